@@ -1,0 +1,46 @@
+"""`d2r calibrate`: estimate per-task (μ, σ) of the raw reward and store them with the model."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("calibrate", help="per-task reward normalisation statistics")
+    p.add_argument("--model", type=Path, required=True, help="checkpoint directory (updated)")
+    p.add_argument(
+        "--data",
+        type=Path,
+        action="append",
+        required=True,
+        help="dataset(s) available before policy learning (repeatable)",
+    )
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from dream2reward import EpisodeInput, RewardModel
+    from dream2reward.data.dataset import Dataset
+    from dream2reward.model.calibration import POOLED, Calibration
+
+    model = RewardModel.load(args.model)
+    by_task: dict[str, list] = {}
+    for d in args.data:
+        ds = Dataset(d)
+        for rec in tqdm(ds.records, desc=f"calibrate {ds.root.name}", unit="ep"):
+            ep = ds.load(rec)
+            s = model.score_episodes([EpisodeInput(ep.frames, ep.task, timestamps=ep.timestamps)])[
+                0
+            ]
+            by_task.setdefault(ep.task, []).append(s.raw[s.valid])
+    cal = Calibration.estimate(by_task)
+    cal.save(Path(args.model) / "calibration.json")
+    mu, sigma = cal.stats[POOLED]
+    print(
+        f"calibrated {len(cal.stats) - 1} tasks (pooled μ={mu:+.4f}, σ={sigma:.4f}) "
+        f"-> {Path(args.model) / 'calibration.json'}"
+    )
+    return 0

@@ -1,0 +1,82 @@
+"""`d2r score CLIP --task TEXT`: per-step rewards of one episode file, as CSV/JSON + a PNG trace."""
+
+from __future__ import annotations
+
+import argparse
+from importlib import resources
+from pathlib import Path
+
+
+def sample_clip() -> Path:
+    """The bundled sample: a held-out Meta-World door-open expert episode (128 px)."""
+    return Path(str(resources.files("dream2reward") / "assets" / "sample_clip.npz"))
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("score", help="score one video or npz episode")
+    p.add_argument(
+        "clip",
+        nargs="?",
+        type=Path,
+        default=None,
+        help="an .mp4/.npz episode (default: the bundled sample clip)",
+    )
+    p.add_argument(
+        "--task", default=None, help="goal text (default for the sample clip: its own instruction)"
+    )
+    p.add_argument(
+        "--model",
+        type=Path,
+        default=None,
+        help="checkpoint directory (default: the embedded default model)",
+    )
+    p.add_argument(
+        "--fps",
+        type=float,
+        default=None,
+        help="frame rate of the clip when it carries no timestamps",
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="rewards file, .csv or .json (default: <clip>.rewards.csv here)",
+    )
+    p.add_argument(
+        "--plot", type=Path, default=None, help="PNG trace (default: next to --out); 'none' to skip"
+    )
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from dream2reward import RewardModel
+    from dream2reward.data.video import read_frames
+    from dream2reward.errors import InputError
+    from dream2reward.plotting import plot_trace
+
+    clip = args.clip or sample_clip()
+    task = args.task
+    if task is None:
+        if args.clip is not None:
+            raise InputError("--task is required: the goal text the clip should accomplish")
+        task = str(np.load(clip)["task"]) if "task" in np.load(clip).files else "open the door"
+    frames, ts, fps = read_frames(clip)
+    model = RewardModel.load(args.model)
+    scores = model.score_episode(frames, task, fps=args.fps or fps, timestamps=ts)
+    out = args.out or Path(f"{clip.stem}.rewards.csv")
+    scores.save(out)
+    plot = None
+    if args.plot is None or str(args.plot).lower() != "none":
+        plot = plot_trace(
+            scores, args.plot or out.with_suffix(".png"), title=f"{clip.name}: {task!r}"
+        )
+    v = scores.valid
+    print(f"{clip.name}: {len(frames)} frames, {int(v.sum())} scored, task {task!r}")
+    print(
+        f"  mean raw {scores.mean_raw:+.4f}   angular {np.nanmean(scores.angular):+.4f}   "
+        f"magnitude {np.nanmean(scores.magnitude):.4f}"
+    )
+    print(f"  rewards -> {out}" + (f"\n  plot    -> {plot}" if plot else ""))
+    return 0

@@ -1,0 +1,116 @@
+"""`d2r train`: train a Dream2Reward field on positive demonstrations (resumable, DDP-ready)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    from dream2reward.model.config import FieldConfig, ModelConfig
+    from dream2reward.training.trainer import TrainConfig
+
+    m, f, t = ModelConfig(), FieldConfig(), TrainConfig()
+    p = sub.add_parser("train", help="train on positive demonstrations")
+    p.add_argument(
+        "--data",
+        type=Path,
+        action="append",
+        required=True,
+        help="dataset directory (repeatable); every episode must be a positive",
+    )
+    p.add_argument("--out", type=Path, required=True, help="run directory (resumes if present)")
+    g = p.add_argument_group("model")
+    g.add_argument(
+        "--fps", type=float, default=None, help="model grid rate (default: the datasets' own fps)"
+    )
+    g.add_argument("--vision", default=m.vision.id, help="visual encoder id")
+    g.add_argument("--vision-path", default=None, help="local directory of a plug-in encoder")
+    g.add_argument(
+        "--vision-option",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="encoder option, e.g. image_size=128 or layer=stage5",
+    )
+    g.add_argument("--language", default=m.language.id, help="language encoder id")
+    g.add_argument("--language-path", default=None)
+    g.add_argument(
+        "--no-language",
+        action="store_true",
+        help="train without goal text (the no-language ablation)",
+    )
+    g.add_argument("--width", type=int, default=f.width)
+    g.add_argument("--depth", type=int, default=f.depth)
+    g.add_argument("--noise-seed", type=int, default=m.noise_seed)
+    g = p.add_argument_group("optimisation")
+    g.add_argument("--steps", type=int, default=t.steps)
+    g.add_argument("--batch-size", type=int, default=t.batch_size)
+    g.add_argument("--lr", type=float, default=t.lr)
+    g.add_argument("--warmup-steps", type=int, default=t.warmup_steps)
+    g.add_argument("--ema-decay", type=float, default=t.ema_decay)
+    g.add_argument("--seed", type=int, default=t.seed)
+    g.add_argument("--val-fraction", type=float, default=t.val_fraction)
+    g.add_argument("--ckpt-every", type=int, default=t.ckpt_every)
+    g.add_argument("--val-every", type=int, default=t.val_every)
+    g.add_argument("--cache-dir", default=None, help="latent cache (default: next to --out)")
+    p.set_defaults(run=run)
+
+
+def parse_options(pairs: list[str]) -> dict:
+    import json
+
+    out = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep:
+            from dream2reward.errors import InputError
+
+            raise InputError(f"option {pair!r} must be KEY=VALUE")
+        try:
+            out[key] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key] = value
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    from dream2reward.data.dataset import Dataset
+    from dream2reward.encoders import EncoderSpec
+    from dream2reward.errors import DataError
+    from dream2reward.model.config import FieldConfig, ModelConfig
+    from dream2reward.training.trainer import TrainConfig, train
+
+    fps = args.fps
+    if fps is None:
+        rates = {r.fps for d in args.data for r in Dataset(d)}
+        if len(rates) != 1 or None in rates:
+            raise DataError(
+                args.data[0],
+                f"episodes have frame rates {sorted(map(str, rates))}; "
+                "pass --fps to choose the model grid",
+            )
+        fps = rates.pop()
+    model_cfg = ModelConfig(
+        vision=EncoderSpec(args.vision, args.vision_path, parse_options(args.vision_option)),
+        language=EncoderSpec(args.language, args.language_path),
+        fps=fps,
+        use_language=not args.no_language,
+        noise_seed=args.noise_seed,
+        field=FieldConfig(width=args.width, depth=args.depth),
+    )
+    cfg = TrainConfig(
+        steps=args.steps,
+        batch_size=args.batch_size,
+        lr=args.lr,
+        warmup_steps=args.warmup_steps,
+        ema_decay=args.ema_decay,
+        seed=args.seed,
+        val_fraction=args.val_fraction,
+        ckpt_every=args.ckpt_every,
+        val_every=args.val_every,
+        cache_dir=args.cache_dir,
+    )
+    path = train(args.data, args.out, model_cfg, cfg)
+    print(f"model -> {path}")
+    return 0

@@ -1,0 +1,109 @@
+"""Encoder interfaces, the frozen-module contract and encoder specs (id + local path + options).
+
+Encoders are frozen: eval mode, `requires_grad=False`, and `train()` cannot switch them back.
+They are never handed to an optimizer (the field's `parameters()` do not include them).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+
+@dataclass(frozen=True)
+class EncoderSpec:
+    """Which encoder: a registry id, an optional local directory, and encoder options."""
+
+    # Registry id, e.g. "efficientnet-lite0", "hf-vision", "minilm", "hf-text".
+    id: str
+    # Local model directory for `transformers` plug-ins; None for embedded encoders.
+    path: str | None = None
+    # Encoder-specific options (resolution, feature layer, pooling), JSON-serialisable.
+    options: dict[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"id": self.id, "path": self.path, "options": dict(self.options)}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> EncoderSpec:
+        return cls(id=d["id"], path=d.get("path"), options=dict(d.get("options") or {}))
+
+    def identity(self) -> str:
+        """What must match between a checkpoint and the encoder it is loaded with (not the path)."""
+        return json.dumps({"id": self.id, "options": self.options}, sort_keys=True)
+
+
+class FrozenModule(nn.Module):
+    """A module whose parameters are frozen and which stays in eval mode."""
+
+    def freeze(self) -> None:
+        for p in self.parameters():
+            p.requires_grad_(False)
+        super().train(False)
+
+    def train(self, mode: bool = True) -> FrozenModule:
+        return super().train(False)  # frozen encoders never leave eval mode
+
+
+class VisualEncoder(FrozenModule):
+    """uint8 RGB frames (N, H, W, 3) of any size -> spatial latents (N, C, h, w) float32."""
+
+    spec: EncoderSpec
+    # (C, h, w) of one latent.
+    latent_shape: tuple[int, int, int]
+    # True when a frame's latent is bitwise independent of the other frames in its batch
+    # (checked by tests); otherwise callers encode frames one at a time.
+    batch_invariant: bool = False
+
+    def preprocess(self, frames: np.ndarray) -> torch.Tensor:
+        """(N, H, W, 3) uint8 -> model input tensor (resize + normalisation)."""
+        raise NotImplementedError
+
+    def features(self, pixels: torch.Tensor) -> torch.Tensor:
+        """Model input -> (N, C, h, w)."""
+        raise NotImplementedError
+
+    @torch.no_grad()
+    def encode(self, frames: np.ndarray) -> torch.Tensor:
+        """Frames -> latents; batch-invariant by construction (see `batch_invariant`)."""
+        if len(frames) == 0:
+            return torch.empty(0, *self.latent_shape)
+        if not self.batch_invariant:
+            return torch.cat(
+                [self.features(self.preprocess(frames[i : i + 1])) for i in range(len(frames))]
+            )
+        return pad_batch(self.features, self.preprocess(frames))
+
+
+class LanguageEncoder(FrozenModule):
+    """Goal text -> fixed-size embedding (D,) float32. Always one text at a time, so the
+    embedding of a text never depends on which other texts were embedded with it."""
+
+    spec: EncoderSpec
+    dim: int
+
+    def embed_one(self, text: str) -> torch.Tensor:
+        raise NotImplementedError
+
+    @torch.no_grad()
+    def embed(self, texts: list[str]) -> torch.Tensor:
+        return (
+            torch.stack([self.embed_one(t) for t in texts]) if texts else torch.empty(0, self.dim)
+        )
+
+
+def pad_batch(fn, x: torch.Tensor) -> torch.Tensor:
+    """Run `fn` on a batch, padding a batch of one to two.
+
+    oneDNN takes a different code path for batch size 1, whose results differ in the last
+    bits from the batched path; every other batch size gives bitwise-identical rows (tested).
+    Padding keeps offline (whole-episode) and streamed (micro-batched) results identical.
+    """
+    if x.shape[0] == 1:
+        return fn(torch.cat([x, x]))[:1]
+    return fn(x)

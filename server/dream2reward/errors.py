@@ -1,0 +1,32 @@
+"""Typed errors a user can act on.
+
+Every message says what was wrong and what to do instead. The serving layer maps these
+onto gRPC status codes; the CLI prints them without a traceback.
+"""
+
+from __future__ import annotations
+
+
+class D2RError(Exception):
+    """Base class of every error Dream2Reward raises on purpose."""
+
+
+class DataError(D2RError):
+    """A dataset, episode or video file is missing, unreadable or malformed."""
+
+    def __init__(self, path: object, problem: str):
+        self.path = str(path)
+        self.problem = problem
+        super().__init__(f"{self.path}: {problem}")
+
+
+class InputError(D2RError, ValueError):
+    """Frames, timestamps or task text passed to a model call are unusable."""
+
+
+class CheckpointError(D2RError):
+    """A checkpoint is missing, corrupt, or was written by an incompatible version."""
+
+
+class EncoderMismatchError(CheckpointError):
+    """A checkpoint is being loaded with encoders other than the ones it was trained with."""

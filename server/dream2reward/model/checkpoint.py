@@ -1,0 +1,111 @@
+"""Checkpoint format: a directory with
+
+    config.json          ModelConfig (encoder ids and options, latent shape, H, h, K, fps,
+                         ODE steps, noise seed, reward constants, version)
+    model.safetensors    EMA field weights (`field.*`), normaliser (`normalizer.*`), the
+                         frozen initial noise (`noise.x0`)
+    calibration.json     per-task (μ, σ) of the raw reward (optional)
+
+No pickle anywhere: tensors in safetensors, everything else JSON.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from safetensors.torch import load_file, save_file
+
+from dream2reward import __version__
+from dream2reward.errors import CheckpointError
+from dream2reward.model.calibration import Calibration
+from dream2reward.model.config import FORMAT_VERSION, ModelConfig
+from dream2reward.model.field import VelocityField
+from dream2reward.model.normalizer import LatentNormalizer
+
+CONFIG, WEIGHTS, CALIBRATION = "config.json", "model.safetensors", "calibration.json"
+
+
+@dataclass
+class ModelWeights:
+    config: ModelConfig
+    field: VelocityField
+    normalizer: LatentNormalizer
+    noise: torch.Tensor
+    calibration: Calibration
+    meta: dict
+
+
+def frozen_noise(config: ModelConfig) -> torch.Tensor:
+    """The global initial-noise tensor x_0 ~ N(0, I) of latent shape, from `noise_seed`."""
+    g = torch.Generator().manual_seed(config.noise_seed)
+    return torch.randn(config.latent_shape, generator=g)
+
+
+def build_field(config: ModelConfig) -> VelocityField:
+    return VelocityField(
+        config.latent_shape,
+        config.history,
+        config.text_dim,
+        config.field,
+        max_offset=max(config.offsets),
+    )
+
+
+def save_model(
+    path: str | Path,
+    config: ModelConfig,
+    field: VelocityField,
+    normalizer: LatentNormalizer,
+    noise: torch.Tensor,
+    calibration: Calibration | None = None,
+    meta: dict | None = None,
+) -> Path:
+    path = Path(path)
+    path.mkdir(parents=True, exist_ok=True)
+    tensors = {f"field.{k}": v.detach().contiguous() for k, v in field.state_dict().items()}
+    tensors |= {f"normalizer.{k}": v.contiguous() for k, v in normalizer.state_dict().items()}
+    tensors["noise.x0"] = noise.contiguous()
+    save_file(tensors, str(path / WEIGHTS))
+    doc = {"config": config.to_dict(), "dream2reward_version": __version__, "meta": meta or {}}
+    (path / CONFIG).write_text(json.dumps(doc, indent=1))
+    if calibration is not None and calibration.stats:
+        calibration.save(path / CALIBRATION)
+    return path
+
+
+def load_weights(path: str | Path) -> ModelWeights:
+    path = Path(path)
+    if not (path / CONFIG).is_file() or not (path / WEIGHTS).is_file():
+        raise CheckpointError(
+            f"{path} is not a Dream2Reward checkpoint: expected {CONFIG} and {WEIGHTS} in it"
+        )
+    try:
+        doc = json.loads((path / CONFIG).read_text())
+        fmt = doc["config"].get("format_version", FORMAT_VERSION)
+        if fmt > FORMAT_VERSION:
+            raise CheckpointError(
+                f"{path}: checkpoint format {fmt} is newer than this "
+                f"dream2reward ({FORMAT_VERSION}); upgrade dream2reward"
+            )
+        config = ModelConfig.from_dict(doc["config"])
+        tensors = load_file(str(path / WEIGHTS))
+    except CheckpointError:
+        raise
+    except Exception as e:
+        raise CheckpointError(f"{path}: unreadable checkpoint ({type(e).__name__}: {e})") from None
+    field = build_field(config)
+    normalizer = LatentNormalizer(config.latent_shape[0])
+    try:
+        field.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("field.")})
+        normalizer.load_state_dict(
+            {k[11:]: v for k, v in tensors.items() if k.startswith("normalizer.")}
+        )
+        noise = tensors["noise.x0"]
+    except (RuntimeError, KeyError) as e:
+        raise CheckpointError(f"{path}: weights do not match config.json ({e})") from None
+    return ModelWeights(
+        config, field, normalizer, noise, Calibration.load(path / CALIBRATION), doc.get("meta", {})
+    )

@@ -1,0 +1,108 @@
+"""Model configuration: frozen dataclasses, one definition per setting, stored in checkpoints."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+from dataclasses import field as dc_field
+from typing import Any
+
+from dream2reward.encoders.base import EncoderSpec
+from dream2reward.model.reward import Readout, RewardParams
+
+FORMAT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class FieldConfig:
+    """Size of the velocity field v_θ (a FiLM-conditioned residual conv net; see model.field)."""
+
+    # Channels of the residual trunk.
+    width: int = 128
+    # Number of residual blocks (two 3×3 convs each).
+    depth: int = 4
+    # Width of the conditioning vector that drives FiLM (goal, τ, κ).
+    cond_dim: int = 256
+    # Sinusoidal features for τ and for κ.
+    freq_dim: int = 64
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Everything needed to rebuild a Dream2Reward model around its weights."""
+
+    # Frozen visual encoder E_ψ.
+    vision: EncoderSpec = dc_field(default_factory=lambda: EncoderSpec("efficientnet-lite0"))
+    # Frozen language encoder.
+    language: EncoderSpec = dc_field(default_factory=lambda: EncoderSpec("minilm"))
+    # (C, h, w) of one visual latent, as produced by `vision`.
+    latent_shape: tuple[int, int, int] = (112, 8, 8)
+    # Dimension of the goal embedding produced by `language`.
+    text_dim: int = 384
+    # Temporal grid (frames per second) the model runs on; inputs are resampled onto it.
+    fps: float = 4.0
+    # H: number of context latents z_{t-κ-H+1 .. t-κ}.
+    history: int = 4
+    # h: deployment horizon (grid steps) of the scored transition z_t - z_{t-h}.
+    horizon: int = 2
+    # K: training offsets κ.
+    offsets: tuple[int, ...] = (1, 2, 4, 8, 16)
+    # Euler steps from τ=0 (noise) to τ=1 (endpoint latent).
+    ode_steps: int = 10
+    # Seed of the frozen global initial-noise tensor x_0 (the tensor itself is stored too).
+    noise_seed: int = 0
+    # False trains and runs the field without the goal text (no-language ablation).
+    use_language: bool = True
+    # Field architecture.
+    field: FieldConfig = dc_field(default_factory=FieldConfig)
+    # Reward constants ε_num, τ_m, λ_pen.
+    reward: RewardParams = dc_field(default_factory=RewardParams)
+    # Which score is returned as `raw` (full; angle / magnitude for ablations).
+    readout: Readout = Readout.FULL
+
+    def __post_init__(self) -> None:
+        if self.horizon not in self.offsets:
+            raise ValueError(f"deployment horizon h={self.horizon} must be one of K={self.offsets}")
+        if not self.fps > 0:
+            raise ValueError(f"fps must be positive, got {self.fps}")
+
+    def to_dict(self) -> dict[str, Any]:
+        d = {f.name: getattr(self, f.name) for f in fields(self)}
+        d["vision"], d["language"] = self.vision.to_dict(), self.language.to_dict()
+        d["field"], d["reward"] = asdict(self.field), asdict(self.reward)
+        d["readout"] = self.readout.value
+        d["latent_shape"], d["offsets"] = list(self.latent_shape), list(self.offsets)
+        d["format_version"] = FORMAT_VERSION
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> ModelConfig:
+        d = dict(d)
+        d.pop("format_version", None)
+        return cls(
+            **{
+                k: v
+                for k, v in d.items()
+                if k
+                not in (
+                    "vision",
+                    "language",
+                    "field",
+                    "reward",
+                    "readout",
+                    "latent_shape",
+                    "offsets",
+                )
+            },
+            vision=EncoderSpec.from_dict(d["vision"]),
+            language=EncoderSpec.from_dict(d["language"]),
+            latent_shape=tuple(d["latent_shape"]),
+            offsets=tuple(d["offsets"]),
+            field=FieldConfig(**d.get("field", {})),
+            reward=RewardParams(**d.get("reward", {})),
+            readout=Readout(d.get("readout", "full")),
+        )
+
+    def replace(self, **changes: Any) -> ModelConfig:
+        from dataclasses import replace
+
+        return replace(self, **changes)

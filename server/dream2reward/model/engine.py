@@ -1,0 +1,90 @@
+"""The reward engine: frozen encoders + EMA field + normaliser + frozen noise, and the three
+model operations everything else is built from (encode, predict, readout).
+
+The offline scorer (`RewardModel`) and the gRPC server both call these, batched however
+they like: every operation is batch-invariant, so a frame's reward does not depend on what
+it was batched with (determinism is an API).
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+
+import numpy as np
+import torch
+
+from dream2reward.encoders import LanguageEncoder, VisualEncoder, pad_batch
+from dream2reward.model.calibration import Calibration
+from dream2reward.model.config import ModelConfig
+from dream2reward.model.field import VelocityField
+from dream2reward.model.flow import euler_sample
+from dream2reward.model.normalizer import LatentNormalizer
+from dream2reward.model.reward import RewardTerms, alignment_reward
+
+
+class RewardEngine:
+    def __init__(
+        self,
+        config: ModelConfig,
+        field: VelocityField,
+        normalizer: LatentNormalizer,
+        noise: torch.Tensor,
+        vision: VisualEncoder,
+        language: LanguageEncoder,
+        calibration: Calibration | None = None,
+        goal_cache_size: int = 1024,
+    ):
+        self.config = config
+        self.field = field.eval()
+        for p in self.field.parameters():
+            p.requires_grad_(False)
+        self.normalizer = normalizer.eval()
+        self.noise = noise  # frozen x_0, (C, h, w)
+        self.vision = vision
+        self.language = language
+        self.calibration = calibration or Calibration()
+        self._goals: OrderedDict[str, torch.Tensor] = OrderedDict()
+        self._goal_cache_size = goal_cache_size
+
+    @torch.no_grad()
+    def goal(self, text: str) -> torch.Tensor:
+        """Goal embedding g (D_g,), cached by text (LRU). Zeros when language is disabled."""
+        if not self.config.use_language:
+            return torch.zeros(self.config.text_dim)
+        g = self._goals.get(text)
+        if g is None:
+            g = self.language.embed_one(text)
+            self._goals[text] = g
+            if len(self._goals) > self._goal_cache_size:
+                self._goals.popitem(last=False)
+        else:
+            self._goals.move_to_end(text)
+        return g
+
+    @torch.no_grad()
+    def encode(self, frames: np.ndarray) -> torch.Tensor:
+        """(N, H, W, 3) uint8 -> normalised latents n(z) (N, C, h, w)."""
+        return self.normalizer(self.vision.encode(frames))
+
+    @torch.no_grad()
+    def predict(self, history: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+        """Endpoint x_1 for contexts (N, H, C, h, w) and goals (N, D_g) at κ = h."""
+        cfg = self.config
+        n = len(history)
+        if n == 0:
+            return torch.empty(0, *cfg.latent_shape)
+        kappa = torch.full((n,), cfg.horizon, dtype=torch.long)
+
+        def run(idx: torch.Tensor) -> torch.Tensor:
+            m = len(idx)
+            x0 = self.noise.expand(m, *self.noise.shape).contiguous()
+            return euler_sample(self.field, x0, history[idx], kappa[idx], goal[idx], cfg.ode_steps)
+
+        return pad_batch(run, torch.arange(n))
+
+    @torch.no_grad()
+    def readout(self, z_t: torch.Tensor, z_start: torch.Tensor, x1: torch.Tensor) -> RewardTerms:
+        """Reward terms for candidates u = z_t - z_{t-h} against v = x_1 - z_{t-h}."""
+        return alignment_reward(
+            z_t - z_start, x1 - z_start, self.config.reward, self.config.readout
+        )

@@ -1,0 +1,71 @@
+"""Per-episode streaming state: the grid clock, a ring buffer of latents, pending predictions.
+
+Used identically by offline scoring and by the server's sessions, so both produce the same
+numbers. It does no model work itself: callers encode frames and integrate the field (in
+batches across episodes) and hand the results back.
+
+Ring buffer: the last H + h grid latents (enough for every future context and start
+latent; padding with step 0 only happens while step 0 is still in the ring).
+Predictive precompute: when step s is filled, the context of target s + h is complete, so
+its prediction can be computed before frame s + h arrives (`targets_ready`).
+"""
+
+from __future__ import annotations
+
+import torch
+
+from dream2reward.model.config import ModelConfig
+from dream2reward.model.context import context_steps
+from dream2reward.model.grid import GridClock, Placement, gap_fill
+
+
+class EpisodeState:
+    def __init__(self, cfg: ModelConfig, goal: torch.Tensor):
+        self.cfg = cfg
+        self.goal = goal  # (D_g,)
+        self.clock = GridClock(cfg.fps)
+        self.keep = cfg.history + cfg.horizon
+        self.latents: dict[int, torch.Tensor] = {}  # grid step -> (C, h, w)
+        self.predictions: dict[int, torch.Tensor] = {}  # target step -> x_1 (C, h, w)
+        self.last_step = -1
+
+    def place(self, timestamp: float) -> Placement:
+        return self.clock.place(timestamp)
+
+    def push(self, placement: Placement, latent: torch.Tensor) -> list[int]:
+        """Add an on-grid frame's latent (and interpolated gap steps); returns the new steps."""
+        k = placement.step
+        assert k is not None and k > self.last_step
+        new = []
+        if placement.gap and self.last_step >= 0:
+            for g, z in gap_fill(self.last_step, self.latents[self.last_step], k, latent):
+                self.latents[g] = z
+                new.append(g)
+        self.latents[k] = latent
+        new.append(k)
+        self.last_step = k
+        for s in [s for s in self.latents if s <= k - self.keep]:
+            del self.latents[s]
+        for s in [s for s in self.predictions if s < k]:
+            del self.predictions[s]
+        return new
+
+    def history(self, target: int) -> torch.Tensor:
+        """(H, C, h, w) context latents for `target` at the deployment horizon."""
+        idx = context_steps(target, self.cfg.horizon, self.cfg.history)
+        return torch.stack([self.latents[int(i)] for i in idx])
+
+    def targets_ready(self, new_steps: list[int], precompute: bool) -> list[int]:
+        """Targets whose prediction can (precompute) or must (otherwise) be computed now."""
+        h = self.cfg.horizon
+        if precompute:
+            return [s + h for s in new_steps if s + h not in self.predictions]
+        last = new_steps[-1]  # only the on-grid step gets a reward; gap steps are context
+        return [last] if last >= h and last not in self.predictions else []
+
+    def scorable(self, step: int) -> bool:
+        return step >= self.cfg.horizon
+
+    def readout_inputs(self, step: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(z_t, z_{t-h}, x_1) for the transition ending at `step`."""
+        return self.latents[step], self.latents[step - self.cfg.horizon], self.predictions[step]

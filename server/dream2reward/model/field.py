@@ -1,0 +1,119 @@
+"""The velocity field v_θ(x_τ, τ | c): the only trainable part of Dream2Reward.
+
+Architecture (suited to spatial latents, trainable on a CPU): a residual conv net over the
+latent grid. Input: x_τ and the H context latents stacked on channels, (N, (H+1)·C, h, w),
+mixed by a 1×1 conv into `width` channels plus a learned positional embedding. `depth`
+residual blocks (GroupNorm → FiLM → SiLU → 3×3 conv, twice) are modulated by a
+conditioning vector built from the goal embedding g, sinusoidal τ and sinusoidal κ.
+A zero-initialised 1×1 conv maps back to C channels (the velocity). With C=112, 8×8,
+width 128, depth 4: about 1.6 M parameters.
+
+Numerics: every op is either a convolution (batch-invariant for batch ≥ 2, see
+encoders.base.pad_batch) or row-wise; the conditioning MLP uses `RowLinear`, which in eval
+mode computes each row on its own, so a sample's output never depends on its batch-mates.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from dream2reward.model.config import FieldConfig
+
+
+class RowLinear(nn.Linear):
+    """nn.Linear whose eval-mode result for a row is independent of the other rows.
+
+    BLAS picks different kernels (and summation orders) for different batch sizes; an
+    elementwise product and a last-dim sum does not. Training uses the fast BLAS path.
+    """
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.training:
+            return F.linear(x, self.weight, self.bias)
+        return (x.unsqueeze(-2) * self.weight).sum(-1) + self.bias
+
+
+def sinusoidal(x: torch.Tensor, dim: int, max_period: float) -> torch.Tensor:
+    """(N,) -> (N, dim) fixed sinusoidal features (non-trainable)."""
+    half = dim // 2
+    freqs = torch.exp(-math.log(max_period) * torch.arange(half, dtype=torch.float32) / half)
+    args = x.float()[:, None] * freqs[None]
+    return torch.cat([torch.cos(args), torch.sin(args)], dim=1)
+
+
+class FiLMBlock(nn.Module):
+    def __init__(self, width: int, cond_dim: int):
+        super().__init__()
+        groups = math.gcd(8, width)
+        self.norm1 = nn.GroupNorm(groups, width)
+        self.conv1 = nn.Conv2d(width, width, 3, padding=1)
+        self.norm2 = nn.GroupNorm(groups, width)
+        self.conv2 = nn.Conv2d(width, width, 3, padding=1)
+        self.film = RowLinear(cond_dim, 4 * width)
+        nn.init.zeros_(self.film.weight)
+        nn.init.zeros_(self.film.bias)
+
+    def forward(self, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+        s1, b1, s2, b2 = self.film(cond)[:, :, None, None].chunk(4, dim=1)  # (N, W, 1, 1) each
+        y = self.conv1(F.silu(self.norm1(x) * (1 + s1) + b1))
+        y = self.conv2(F.silu(self.norm2(y) * (1 + s2) + b2))
+        return x + y
+
+
+class VelocityField(nn.Module):
+    def __init__(
+        self,
+        latent_shape: tuple[int, int, int],
+        history: int,
+        text_dim: int,
+        cfg: FieldConfig,
+        max_offset: int = 16,
+    ):
+        super().__init__()
+        c, h, w = latent_shape
+        self.cfg, self.latent_shape, self.history = cfg, latent_shape, history
+        self.max_offset = max_offset
+        self.inp = nn.Conv2d((history + 1) * c, cfg.width, 1)
+        self.pos = nn.Parameter(torch.zeros(1, cfg.width, h, w))
+        self.goal = RowLinear(text_dim, cfg.cond_dim)
+        self.cond1 = RowLinear(cfg.cond_dim + 2 * cfg.freq_dim, cfg.cond_dim)
+        self.cond2 = RowLinear(cfg.cond_dim, cfg.cond_dim)
+        self.blocks = nn.ModuleList(FiLMBlock(cfg.width, cfg.cond_dim) for _ in range(cfg.depth))
+        self.out_norm = nn.GroupNorm(math.gcd(8, cfg.width), cfg.width)
+        self.out = nn.Conv2d(cfg.width, c, 1)
+        nn.init.zeros_(self.out.weight)
+        nn.init.zeros_(self.out.bias)
+
+    def condition(self, tau: torch.Tensor, kappa: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+        """(N,), (N,), (N, D_g) -> (N, cond_dim)."""
+        f = self.cfg.freq_dim
+        feats = torch.cat(
+            [
+                self.goal(goal),
+                sinusoidal(tau * 1000.0, f, 10000.0),
+                sinusoidal(kappa.float(), f, 4.0 * self.max_offset),
+            ],
+            dim=1,
+        )
+        return self.cond2(F.silu(self.cond1(feats)))
+
+    def forward(
+        self,
+        x: torch.Tensor,
+        tau: torch.Tensor,
+        history: torch.Tensor,
+        kappa: torch.Tensor,
+        goal: torch.Tensor,
+    ) -> torch.Tensor:
+        """x: (N, C, h, w), tau: (N,), history: (N, H, C, h, w), kappa: (N,), goal: (N, D_g)
+        -> velocity (N, C, h, w)."""
+        n = len(x)
+        y = self.inp(torch.cat([x, history.reshape(n, -1, *x.shape[2:])], dim=1)) + self.pos
+        cond = self.condition(tau, kappa, goal)
+        for block in self.blocks:
+            y = block(y, cond)
+        return self.out(F.silu(self.out_norm(y)))

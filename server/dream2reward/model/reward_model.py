@@ -1,0 +1,205 @@
+"""`RewardModel`: the offline scorer and the public entry point of the model package.
+
+    from dream2reward import RewardModel
+    model = RewardModel.load()                 # the embedded default model
+    scores = model.score_episode(frames, "open the door", fps=20)
+    scores.raw, scores.valid                   # per input frame
+
+Frames given without fps or timestamps are taken to be on the model's own grid.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+from collections.abc import Sequence
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from dream2reward.data.episode import check_frames, uniform_timestamps
+from dream2reward.encoders import EncoderSpec, build_language, build_visual
+from dream2reward.errors import CheckpointError, EncoderMismatchError, InputError
+from dream2reward.model.checkpoint import load_weights
+from dream2reward.model.config import ModelConfig
+from dream2reward.model.engine import RewardEngine
+from dream2reward.model.episode_state import EpisodeState
+from dream2reward.model.reward import alignment_reward
+from dream2reward.model.scores import EpisodeScores
+
+
+def default_model_path() -> Path:
+    return Path(str(resources.files("dream2reward") / "assets" / "default_model"))
+
+
+@dataclass(frozen=True)
+class EpisodeInput:
+    """One episode to score: frames plus either fps or per-frame timestamps (or neither)."""
+
+    frames: np.ndarray
+    task: str
+    fps: float | None = None
+    timestamps: np.ndarray | None = None
+
+
+class RewardModel:
+    def __init__(self, engine: RewardEngine, path: Path | None = None, meta: dict | None = None):
+        self.engine = engine
+        self.path = path
+        self.meta = meta or {}
+
+    @property
+    def config(self) -> ModelConfig:
+        return self.engine.config
+
+    @classmethod
+    def load(
+        cls,
+        path: str | Path | None = None,
+        vision: EncoderSpec | None = None,
+        language: EncoderSpec | None = None,
+    ) -> RewardModel:
+        """Load a checkpoint directory (default: the embedded default model).
+
+        `vision` / `language` may point a plug-in encoder at a local directory on this
+        machine; its id and options must match the checkpoint's or EncoderMismatchError.
+        """
+        path = Path(path) if path is not None else default_model_path()
+        if not path.exists():
+            raise CheckpointError(
+                f"no checkpoint at {path}; train one with `d2r train` or pass "
+                "the directory of an existing checkpoint"
+            )
+        w = load_weights(path)
+        cfg = w.config
+        vspec = _resolve(cfg.vision, vision, "visual")
+        lspec = _resolve(cfg.language, language, "language")
+        with contextlib.redirect_stdout(io.StringIO()):  # silence third-party load banners
+            venc, lenc = build_visual(vspec), build_language(lspec)
+        if tuple(venc.latent_shape) != tuple(cfg.latent_shape):
+            raise EncoderMismatchError(
+                f"visual encoder gives latents {venc.latent_shape}, checkpoint expects "
+                f"{cfg.latent_shape}; load it with the encoder it was trained with"
+            )
+        if lenc.dim != cfg.text_dim:
+            raise EncoderMismatchError(
+                f"language encoder gives {lenc.dim}-d embeddings, checkpoint expects "
+                f"{cfg.text_dim}; load it with the encoder it was trained with"
+            )
+        engine = RewardEngine(cfg, w.field, w.normalizer, w.noise, venc, lenc, w.calibration)
+        return cls(engine, path, w.meta)
+
+    def score_episode(
+        self,
+        frames: np.ndarray,
+        task: str,
+        fps: float | None = None,
+        timestamps: np.ndarray | None = None,
+    ) -> EpisodeScores:
+        return self.score_episodes([EpisodeInput(frames, task, fps, timestamps)])[0]
+
+    @torch.no_grad()
+    def score_episodes(
+        self, episodes: Sequence[EpisodeInput], batch_size: int = 64
+    ) -> list[EpisodeScores]:
+        """Score many episodes at once: frames of all episodes are encoded together and all
+        field integrations run in shared batches of `batch_size`."""
+        eng, cfg = self.engine, self.config
+        preps = [self._prepare(e) for e in episodes]
+        # 1. encode every on-grid frame of every episode, in shared batches
+        jobs = [(i, j) for i, p in enumerate(preps) for j in p.on_grid]
+        latents: dict[tuple[int, int], torch.Tensor] = {}
+        for b in range(0, len(jobs), batch_size):
+            chunk = jobs[b : b + batch_size]
+            z = eng.encode(np.stack([preps[i].frames[j] for i, j in chunk]))
+            latents.update(zip(chunk, z, strict=True))
+        # 2. replay each episode through the same state machine the server uses
+        requests, readouts = [], []  # (episode, step, history, goal), (episode, frame, z_t, z_s)
+        for i, p in enumerate(preps):
+            state = EpisodeState(cfg, eng.goal(p.task))
+            for j, placement in zip(p.on_grid, p.placements_on_grid, strict=True):
+                new = state.push(placement, latents[(i, j)])
+                for target in state.targets_ready(new, precompute=False):
+                    requests.append((i, target, state.history(target), state.goal))
+                if state.scorable(placement.step):
+                    z_t = state.latents[placement.step]
+                    readouts.append(
+                        (i, j, placement.step, z_t, state.latents[placement.step - cfg.horizon])
+                    )
+        # 3. integrate the field for every target, in shared batches
+        x1: dict[tuple[int, int], torch.Tensor] = {}
+        for b in range(0, len(requests), batch_size):
+            chunk = requests[b : b + batch_size]
+            pred = eng.predict(
+                torch.stack([r[2] for r in chunk]), torch.stack([r[3] for r in chunk])
+            )
+            x1.update(zip([(r[0], r[1]) for r in chunk], pred, strict=True))
+        # 4. read out every scored transition at once
+        out = [p.empty_scores() for p in preps]
+        if readouts:
+            terms = alignment_reward(
+                torch.stack([r[3] for r in readouts]) - torch.stack([r[4] for r in readouts]),
+                torch.stack([x1[(r[0], r[2])] for r in readouts])
+                - torch.stack([r[4] for r in readouts]),
+                cfg.reward,
+                cfg.readout,
+            )
+            for k, (i, j, *_rest) in enumerate(readouts):
+                s = out[i]
+                s.valid[j] = True
+                s.raw[j], s.angular[j] = float(terms.raw[k]), float(terms.angular[k])
+                s.magnitude[j], s.log_ratio[j] = (
+                    float(terms.magnitude[k]),
+                    float(terms.log_ratio[k]),
+                )
+        for p, s in zip(preps, out, strict=True):
+            s.normalized[:] = np.where(s.valid, eng.calibration.apply(p.task, s.raw), np.nan)
+        return out
+
+    def _prepare(self, e: EpisodeInput) -> _Prepared:
+        frames = np.asarray(e.frames) if not isinstance(e.frames, np.ndarray) else e.frames
+        check_frames(frames)
+        if not isinstance(e.task, str) or not e.task.strip():
+            raise InputError("task must be a non-empty string naming the goal")
+        if e.timestamps is not None:
+            ts = np.asarray(e.timestamps, dtype=np.float64)
+            if ts.shape != (len(frames),):
+                raise InputError(f"{len(frames)} frames but timestamps of shape {ts.shape}")
+        else:
+            ts = uniform_timestamps(len(frames), e.fps or self.config.fps)
+        return _Prepared(frames, e.task, ts, self.config)
+
+
+class _Prepared:
+    def __init__(self, frames: np.ndarray, task: str, ts: np.ndarray, cfg: ModelConfig):
+        self.frames, self.task, self.ts = frames, task, ts
+        from dream2reward.model.grid import GridClock
+
+        clock = GridClock(cfg.fps)
+        placements = [clock.place(t) for t in ts]
+        self.grid_step = np.array([-1 if p.step is None else p.step for p in placements])
+        self.on_grid = [j for j, p in enumerate(placements) if p.step is not None]
+        self.placements_on_grid = [placements[j] for j in self.on_grid]
+
+    def empty_scores(self) -> EpisodeScores:
+        n = len(self.frames)
+        nan = lambda: np.full(n, np.nan)  # noqa: E731
+        return EpisodeScores(
+            self.task, self.ts, self.grid_step, np.zeros(n, bool), nan(), nan(), nan(), nan(), nan()
+        )
+
+
+def _resolve(stored: EncoderSpec, given: EncoderSpec | None, kind: str) -> EncoderSpec:
+    if given is None:
+        return stored
+    if given.id != stored.id or any(
+        k in given.options and given.options[k] != v for k, v in stored.options.items()
+    ):
+        raise EncoderMismatchError(
+            f"checkpoint was trained with {kind} encoder {stored.id!r} {stored.options}, "
+            f"not {given.id!r} {given.options}; pass a matching encoder or retrain"
+        )
+    return EncoderSpec(stored.id, given.path or stored.path, stored.options)

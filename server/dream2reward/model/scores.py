@@ -1,0 +1,72 @@
+"""Per-step scores of one episode, aligned with its input frames."""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+FIELDS = ("raw", "angular", "magnitude", "log_ratio", "normalized")
+
+
+@dataclass
+class EpisodeScores:
+    """One entry per input frame. `valid[i]` is False for frames with no reward: the first h
+    grid steps (no transition yet) and frames off the model's grid; their values are NaN."""
+
+    task: str
+    timestamps: np.ndarray  # (T,) seconds
+    grid_step: np.ndarray  # (T,) int, -1 for off-grid frames
+    valid: np.ndarray  # (T,) bool
+    raw: np.ndarray  # (T,) float64
+    angular: np.ndarray
+    magnitude: np.ndarray
+    log_ratio: np.ndarray
+    normalized: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.valid)
+
+    @property
+    def mean_raw(self) -> float:
+        """Episode-mean raw reward over valid steps (the failure-detection score)."""
+        return float(np.mean(self.raw[self.valid])) if self.valid.any() else float("nan")
+
+    def rows(self) -> list[dict]:
+        return [
+            {
+                "frame": i,
+                "timestamp": float(self.timestamps[i]),
+                "grid_step": int(self.grid_step[i]),
+                "valid": bool(self.valid[i]),
+                **{f: float(getattr(self, f)[i]) for f in FIELDS},
+            }
+            for i in range(len(self))
+        ]
+
+    def save(self, path: str | Path) -> Path:
+        """Write .csv or .json (by suffix), or .npz with one array per field."""
+        path = Path(path)
+        if path.suffix == ".csv":
+            with path.open("w", newline="") as f:
+                w = csv.DictWriter(f, fieldnames=list(self.rows()[0]) if len(self) else ["frame"])
+                w.writeheader()
+                w.writerows(self.rows())
+        elif path.suffix == ".json":
+            path.write_text(
+                json.dumps({"task": self.task, "steps": self.rows()}, indent=1, allow_nan=True)
+            )
+        elif path.suffix == ".npz":
+            np.savez(
+                path,
+                timestamps=self.timestamps,
+                grid_step=self.grid_step,
+                valid=self.valid,
+                **{f: getattr(self, f) for f in FIELDS},
+            )
+        else:
+            raise ValueError(f"unsupported output {path.suffix!r}; use .csv, .json or .npz")
+        return path

@@ -1,0 +1,71 @@
+"""Shared fixtures: a tiny real checkpoint (real encoders, small random field), synthetic clips."""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("HF_HUB_OFFLINE", "1")  # tests never reach for a model hub
+os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
+os.environ.setdefault("MUJOCO_GL", "osmesa")
+os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
+
+import numpy as np
+import pytest
+import torch
+
+from dream2reward.encoders import EncoderSpec
+from dream2reward.model.checkpoint import build_field, frozen_noise, save_model
+from dream2reward.model.config import FieldConfig, ModelConfig
+from dream2reward.model.normalizer import LatentNormalizer
+
+TINY_VISION = EncoderSpec("efficientnet-lite0", options={"image_size": 64, "layer": "stage5"})
+
+
+def tiny_config(**changes) -> ModelConfig:
+    cfg = ModelConfig(
+        vision=TINY_VISION,
+        latent_shape=(112, 4, 4),
+        fps=10.0,
+        field=FieldConfig(width=16, depth=1, cond_dim=32, freq_dim=16),
+    )
+    return cfg.replace(**changes) if changes else cfg
+
+
+def moving_square(n: int = 16, size: int = 64, seed: int = 0, speed: float = 2.0) -> np.ndarray:
+    """(n, size, size, 3) uint8: a coloured square sliding over a textured background."""
+    rng = np.random.default_rng(seed)
+    bg = rng.integers(0, 80, (size, size, 3), dtype=np.uint8)
+    frames = np.repeat(bg[None], n, axis=0)
+    for i in range(n):
+        x = int(4 + speed * i) % (size - 16)
+        frames[i, 20:36, x : x + 16] = (220, 60, 30)
+    return frames
+
+
+def write_tiny_checkpoint(path, cfg: ModelConfig | None = None, seed: int = 0):
+    cfg = cfg or tiny_config()
+    torch.manual_seed(seed)
+    field = build_field(cfg)
+    for p in field.parameters():  # a random but non-trivial field (zero-init layers too)
+        torch.nn.init.normal_(p, std=0.05)
+    norm = LatentNormalizer(cfg.latent_shape[0])
+    norm.mean.normal_(0, 0.1)
+    norm.std.uniform_(0.5, 2.0)
+    return save_model(path, cfg, field, norm, frozen_noise(cfg))
+
+
+@pytest.fixture(scope="session")
+def tiny_ckpt(tmp_path_factory):
+    return write_tiny_checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny")
+
+
+@pytest.fixture(scope="session")
+def tiny_model(tiny_ckpt):
+    from dream2reward import RewardModel
+
+    return RewardModel.load(tiny_ckpt)
+
+
+@pytest.fixture
+def clip():
+    return moving_square()

@@ -1,0 +1,74 @@
+"""`d2r` commands end to end, through the real console entry point."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+
+import numpy as np
+
+from dream2reward.cli.main import main
+from dream2reward.data.video import write_mp4, write_npz
+
+
+def test_score_sample_clip_writes_csv_and_plot(tiny_ckpt, tmp_path, capsys):
+    out = tmp_path / "r.csv"
+    assert main(["score", "--model", str(tiny_ckpt), "--out", str(out)]) == 0
+    rows = list(csv.DictReader(out.open()))
+    # the tiny model runs a 10 fps grid, the clip is 26.7 fps: off-grid frames are invalid
+    assert len(rows) == 32 and rows[0]["valid"] == "False"
+    assert sum(r["valid"] == "True" for r in rows) == 11
+    assert {r["grid_step"] for r in rows if r["valid"] == "True"} == {str(k) for k in range(2, 13)}
+    assert set(rows[0]) >= {"raw", "angular", "magnitude", "log_ratio", "normalized", "valid"}
+    png = out.with_suffix(".png")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "mean raw" in capsys.readouterr().out
+
+
+def test_score_mp4_with_task_to_json(tiny_ckpt, tmp_path):
+    from conftest import moving_square
+
+    clip = tmp_path / "clip.mp4"
+    write_mp4(clip, moving_square(10), fps=10)
+    out = tmp_path / "r.json"
+    rc = main(
+        [
+            "score",
+            str(clip),
+            "--task",
+            "push",
+            "--model",
+            str(tiny_ckpt),
+            "--out",
+            str(out),
+            "--plot",
+            "none",
+        ]
+    )
+    assert rc == 0
+    doc = json.loads(out.read_text())
+    assert doc["task"] == "push" and len(doc["steps"]) == 10
+
+
+def test_unreadable_files_are_one_line_errors(tiny_ckpt, tmp_path, capsys):
+    bad = tmp_path / "bad.mp4"
+    bad.write_bytes(b"\x00" * 100)
+    assert main(["score", str(bad), "--task", "x", "--model", str(tiny_ckpt)]) == 2
+    err = capsys.readouterr().err
+    assert "bad.mp4" in err and "Traceback" not in err
+    npz = tmp_path / "e.npz"
+    np.savez(npz, pixels=np.zeros(3))
+    assert main(["score", str(npz), "--task", "x", "--model", str(tiny_ckpt)]) == 2
+    assert "no 'frames' array" in capsys.readouterr().err
+    write_npz(tmp_path / "ok.npz", np.zeros((3, 8, 8, 3), np.uint8))
+    assert main(["score", str(tmp_path / "ok.npz"), "--model", str(tiny_ckpt)]) == 2
+    assert "--task is required" in capsys.readouterr().err
+
+
+def test_console_script_is_installed():
+    out = subprocess.run(
+        [sys.executable, "-m", "dream2reward.cli.main", "--help"], capture_output=True, text=True
+    )
+    assert out.returncode == 0 and "score" in out.stdout

@@ -1,0 +1,110 @@
+"""Training: the rectified-flow step, kill-and-resume, positives only."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from safetensors.torch import load_file
+
+from conftest import moving_square, tiny_config
+from dream2reward import RewardModel
+from dream2reward.data import DatasetWriter, Episode, uniform_timestamps
+from dream2reward.errors import DataError
+from dream2reward.model.flow import euler_sample, interpolate, velocity_target
+from dream2reward.training import TrainConfig, train
+
+TINY_TRAIN = TrainConfig(
+    steps=4, batch_size=8, warmup_steps=2, ckpt_every=2, val_every=2, log_every=1, val_examples=16
+)
+
+
+def make_dataset(root, n=4, success=None):
+    w = DatasetWriter(root)
+    for i in range(n):
+        f = moving_square(12, seed=i)
+        w.add(
+            Episode(f"ep{i}", "push the square", f, uniform_timestamps(12, 10.0), success=success),
+            fps=10.0,
+        )
+    return root
+
+
+def test_interpolation_and_target_conventions():
+    eps, z1 = torch.randn(3, 2), torch.randn(3, 2)
+    assert torch.equal(interpolate(eps, z1, torch.zeros(3)), eps)
+    assert torch.equal(interpolate(eps, z1, torch.ones(3)), z1)
+    assert torch.allclose(velocity_target(eps, z1), z1 - eps)
+
+
+def test_euler_on_an_analytic_field():
+    class Const(torch.nn.Module):  # v = c: exact after any number of steps
+        def forward(self, x, tau, *_):
+            return torch.full_like(x, 2.0)
+
+    class Quad(torch.nn.Module):  # v = 3τ²: x_1 = x_0 + 1 in the limit
+        def forward(self, x, tau, *_):
+            return 3 * tau.view(-1, 1) ** 2 * torch.ones_like(x)
+
+    x0 = torch.zeros(2, 3)
+    args = (None, None, None)
+    assert torch.allclose(euler_sample(Const(), x0, *args, steps=10), torch.full((2, 3), 2.0))
+    left_riemann = sum(3 * (k / 10) ** 2 for k in range(10)) / 10
+    assert torch.allclose(
+        euler_sample(Quad(), x0, *args, steps=10), torch.full((2, 3), left_riemann)
+    )
+
+
+def test_train_refuses_failure_labelled_episodes(tmp_path):
+    data = make_dataset(tmp_path / "d", success=False)
+    with pytest.raises(DataError, match="success=false"):
+        train([data], tmp_path / "run", tiny_config(), TINY_TRAIN, progress=False)
+
+
+def test_train_then_resume_equals_uninterrupted(tmp_path):
+    data = make_dataset(tmp_path / "d")
+    cache = str(tmp_path / "cache")
+    cfg = TrainConfig(**{**TINY_TRAIN.__dict__, "cache_dir": cache})
+    straight = train([data], tmp_path / "a", tiny_config(), cfg, progress=False)
+    half = TrainConfig(**{**cfg.__dict__, "steps": 2})
+    train([data], tmp_path / "b", tiny_config(), half, progress=False)  # "killed" at step 2
+    resumed = train([data], tmp_path / "b", tiny_config(), cfg, progress=False)
+    a = load_file(str(tmp_path / "a" / "state" / "state.safetensors"))
+    b = load_file(str(tmp_path / "b" / "state" / "state.safetensors"))
+    assert a.keys() == b.keys()
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+    model = RewardModel.load(resumed)
+    assert model.meta["step"] == 4 and model.config.fps == 10.0
+    s = model.score_episode(moving_square(12), "push the square")
+    assert s.valid[2:].all()
+    assert (
+        RewardModel.load(straight).score_episode(moving_square(12), "push the square").raw[5]
+        == s.raw[5]
+    )
+    lines = (tmp_path / "b" / "metrics.csv").read_text().splitlines()
+    assert lines[0] == "step,lr,loss,val_loss" and lines[-1].startswith("4,")
+
+
+def test_resume_with_other_settings_is_refused(tmp_path):
+    data = make_dataset(tmp_path / "d")
+    cfg = TrainConfig(**{**TINY_TRAIN.__dict__, "steps": 2})
+    train([data], tmp_path / "r", tiny_config(), cfg, progress=False)
+    with pytest.raises(Exception, match="different settings"):
+        train(
+            [data],
+            tmp_path / "r",
+            tiny_config(),
+            TrainConfig(**{**cfg.__dict__, "lr": 1.0}),
+            progress=False,
+        )
+
+
+def test_no_language_flag(tmp_path):
+    data = make_dataset(tmp_path / "d")
+    cfg = TrainConfig(**{**TINY_TRAIN.__dict__, "steps": 2})
+    model = RewardModel.load(
+        train([data], tmp_path / "r", tiny_config(use_language=False), cfg, progress=False)
+    )
+    a = model.score_episode(moving_square(8), "push the square").raw
+    b = model.score_episode(moving_square(8), "something else entirely").raw
+    assert (a[2:] == b[2:]).all()
