@@ -1,5 +1,6 @@
 """`d2r`: the Dream2Reward command line.
 
+    d2r serve                                  the gRPC reward server (default model)
     d2r score CLIP --task "open the door"      score one video / npz, write CSV + PNG
     d2r data metaworld --out DIR               render Meta-World demonstrations / rollouts
     d2r train --data DIR --out RUN             train a field on positive demonstrations
@@ -14,10 +15,10 @@ import argparse
 import os
 import sys
 
-from dream2reward.cli import calibrate, data, score, train
+from dream2reward.cli import calibrate, data, score, serve, train
 from dream2reward.errors import D2RError
 
-COMMANDS = (score, data, train, calibrate)
+COMMANDS = (serve, score, data, train, calibrate)
 
 
 def build_parser() -> argparse.ArgumentParser:

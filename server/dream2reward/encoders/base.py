@@ -7,6 +7,7 @@ They are never handed to an optimizer (the field's `parameters()` do not include
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -60,8 +61,8 @@ class VisualEncoder(FrozenModule):
     # (checked by tests); otherwise callers encode frames one at a time.
     batch_invariant: bool = False
 
-    def preprocess(self, frames: np.ndarray) -> torch.Tensor:
-        """(N, H, W, 3) uint8 -> model input tensor (resize + normalisation)."""
+    def preprocess(self, frames: Sequence[np.ndarray]) -> torch.Tensor:
+        """N frames (H, W, 3) uint8, sizes may differ -> model input (resize + normalisation)."""
         raise NotImplementedError
 
     def features(self, pixels: torch.Tensor) -> torch.Tensor:
@@ -69,8 +70,9 @@ class VisualEncoder(FrozenModule):
         raise NotImplementedError
 
     @torch.no_grad()
-    def encode(self, frames: np.ndarray) -> torch.Tensor:
-        """Frames -> latents; batch-invariant by construction (see `batch_invariant`)."""
+    def encode(self, frames: Sequence[np.ndarray]) -> torch.Tensor:
+        """Frames (an (N, H, W, 3) array or a list of (H, W, 3) arrays of any sizes) -> latents;
+        batch-invariant by construction (see `batch_invariant`)."""
         if len(frames) == 0:
             return torch.empty(0, *self.latent_shape)
         if not self.batch_invariant:

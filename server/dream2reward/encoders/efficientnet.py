@@ -19,6 +19,8 @@ package's own reference preprocessing). BatchNorm runs in eval mode with ImageNe
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import cv2
 import numpy as np
 import torch
@@ -69,7 +71,7 @@ class EfficientNetLite0Encoder(VisualEncoder):
         self.latent_shape = (STAGE_CHANNELS[self.layer], side, side)
         self.freeze()
 
-    def preprocess(self, frames: np.ndarray) -> torch.Tensor:
+    def preprocess(self, frames: Sequence[np.ndarray]) -> torch.Tensor:
         s = self.image_size
         out = np.empty((len(frames), s, s, 3), dtype=np.float32)
         for i, f in enumerate(frames):

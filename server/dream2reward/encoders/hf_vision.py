@@ -13,6 +13,7 @@ Transformer GEMMs are not batch-invariant on CPU, so frames are encoded one at a
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from pathlib import Path
 
 import cv2
@@ -65,7 +66,7 @@ class HFVisionEncoder(VisualEncoder):
         )
         self.freeze()
 
-    def preprocess(self, frames: np.ndarray) -> torch.Tensor:
+    def preprocess(self, frames: Sequence[np.ndarray]) -> torch.Tensor:
         s = self.image_size
         out = np.stack(
             [

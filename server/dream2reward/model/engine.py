@@ -9,6 +9,7 @@ it was batched with (determinism is an API).
 from __future__ import annotations
 
 from collections import OrderedDict
+from collections.abc import Sequence
 
 import numpy as np
 import torch
@@ -62,8 +63,8 @@ class RewardEngine:
         return g
 
     @torch.no_grad()
-    def encode(self, frames: np.ndarray) -> torch.Tensor:
-        """(N, H, W, 3) uint8 -> normalised latents n(z) (N, C, h, w)."""
+    def encode(self, frames: Sequence[np.ndarray]) -> torch.Tensor:
+        """N uint8 RGB frames (any sizes) -> normalised latents n(z) (N, C, h, w)."""
         return self.normalizer(self.vision.encode(frames))
 
     @torch.no_grad()

@@ -1,0 +1,245 @@
+from google.protobuf.internal import containers as _containers
+from google.protobuf.internal import enum_type_wrapper as _enum_type_wrapper
+from google.protobuf import descriptor as _descriptor
+from google.protobuf import message as _message
+from collections.abc import Iterable as _Iterable, Mapping as _Mapping
+from typing import ClassVar as _ClassVar, Optional as _Optional, Union as _Union
+
+DESCRIPTOR: _descriptor.FileDescriptor
+
+class DType(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+    __slots__ = ()
+    DTYPE_UNSPECIFIED: _ClassVar[DType]
+    DTYPE_UINT8: _ClassVar[DType]
+    DTYPE_FLOAT32: _ClassVar[DType]
+DTYPE_UNSPECIFIED: DType
+DTYPE_UINT8: DType
+DTYPE_FLOAT32: DType
+
+class RawImage(_message.Message):
+    __slots__ = ("data", "height", "width", "channels", "dtype")
+    DATA_FIELD_NUMBER: _ClassVar[int]
+    HEIGHT_FIELD_NUMBER: _ClassVar[int]
+    WIDTH_FIELD_NUMBER: _ClassVar[int]
+    CHANNELS_FIELD_NUMBER: _ClassVar[int]
+    DTYPE_FIELD_NUMBER: _ClassVar[int]
+    data: bytes
+    height: int
+    width: int
+    channels: int
+    dtype: DType
+    def __init__(self, data: _Optional[bytes] = ..., height: _Optional[int] = ..., width: _Optional[int] = ..., channels: _Optional[int] = ..., dtype: _Optional[_Union[DType, str]] = ...) -> None: ...
+
+class Image(_message.Message):
+    __slots__ = ("encoded", "raw")
+    ENCODED_FIELD_NUMBER: _ClassVar[int]
+    RAW_FIELD_NUMBER: _ClassVar[int]
+    encoded: bytes
+    raw: RawImage
+    def __init__(self, encoded: _Optional[bytes] = ..., raw: _Optional[_Union[RawImage, _Mapping]] = ...) -> None: ...
+
+class EpisodeStart(_message.Message):
+    __slots__ = ("session_id", "task", "fps", "resume", "origin_timestamp", "return_normalized")
+    SESSION_ID_FIELD_NUMBER: _ClassVar[int]
+    TASK_FIELD_NUMBER: _ClassVar[int]
+    FPS_FIELD_NUMBER: _ClassVar[int]
+    RESUME_FIELD_NUMBER: _ClassVar[int]
+    ORIGIN_TIMESTAMP_FIELD_NUMBER: _ClassVar[int]
+    RETURN_NORMALIZED_FIELD_NUMBER: _ClassVar[int]
+    session_id: str
+    task: str
+    fps: float
+    resume: bool
+    origin_timestamp: float
+    return_normalized: bool
+    def __init__(self, session_id: _Optional[str] = ..., task: _Optional[str] = ..., fps: _Optional[float] = ..., resume: _Optional[bool] = ..., origin_timestamp: _Optional[float] = ..., return_normalized: _Optional[bool] = ...) -> None: ...
+
+class Frame(_message.Message):
+    __slots__ = ("index", "timestamp", "image")
+    INDEX_FIELD_NUMBER: _ClassVar[int]
+    TIMESTAMP_FIELD_NUMBER: _ClassVar[int]
+    IMAGE_FIELD_NUMBER: _ClassVar[int]
+    index: int
+    timestamp: float
+    image: Image
+    def __init__(self, index: _Optional[int] = ..., timestamp: _Optional[float] = ..., image: _Optional[_Union[Image, _Mapping]] = ...) -> None: ...
+
+class EpisodeEnd(_message.Message):
+    __slots__ = ()
+    def __init__(self) -> None: ...
+
+class ScoreRequest(_message.Message):
+    __slots__ = ("start", "frame", "end")
+    START_FIELD_NUMBER: _ClassVar[int]
+    FRAME_FIELD_NUMBER: _ClassVar[int]
+    END_FIELD_NUMBER: _ClassVar[int]
+    start: EpisodeStart
+    frame: Frame
+    end: EpisodeEnd
+    def __init__(self, start: _Optional[_Union[EpisodeStart, _Mapping]] = ..., frame: _Optional[_Union[Frame, _Mapping]] = ..., end: _Optional[_Union[EpisodeEnd, _Mapping]] = ...) -> None: ...
+
+class SessionStarted(_message.Message):
+    __slots__ = ("session_id", "resumed", "next_index", "last_grid_step")
+    SESSION_ID_FIELD_NUMBER: _ClassVar[int]
+    RESUMED_FIELD_NUMBER: _ClassVar[int]
+    NEXT_INDEX_FIELD_NUMBER: _ClassVar[int]
+    LAST_GRID_STEP_FIELD_NUMBER: _ClassVar[int]
+    session_id: str
+    resumed: bool
+    next_index: int
+    last_grid_step: int
+    def __init__(self, session_id: _Optional[str] = ..., resumed: _Optional[bool] = ..., next_index: _Optional[int] = ..., last_grid_step: _Optional[int] = ...) -> None: ...
+
+class FrameError(_message.Message):
+    __slots__ = ("code", "message")
+    class Code(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+        __slots__ = ()
+        CODE_UNSPECIFIED: _ClassVar[FrameError.Code]
+        UNDECODABLE: _ClassVar[FrameError.Code]
+        BAD_SHAPE: _ClassVar[FrameError.Code]
+        BAD_DTYPE: _ClassVar[FrameError.Code]
+        TOO_LARGE: _ClassVar[FrameError.Code]
+        NOT_FINITE: _ClassVar[FrameError.Code]
+        OUT_OF_ORDER: _ClassVar[FrameError.Code]
+        MISSING_IMAGE: _ClassVar[FrameError.Code]
+    CODE_UNSPECIFIED: FrameError.Code
+    UNDECODABLE: FrameError.Code
+    BAD_SHAPE: FrameError.Code
+    BAD_DTYPE: FrameError.Code
+    TOO_LARGE: FrameError.Code
+    NOT_FINITE: FrameError.Code
+    OUT_OF_ORDER: FrameError.Code
+    MISSING_IMAGE: FrameError.Code
+    CODE_FIELD_NUMBER: _ClassVar[int]
+    MESSAGE_FIELD_NUMBER: _ClassVar[int]
+    code: FrameError.Code
+    message: str
+    def __init__(self, code: _Optional[_Union[FrameError.Code, str]] = ..., message: _Optional[str] = ...) -> None: ...
+
+class Timing(_message.Message):
+    __slots__ = ("queue_ms", "decode_ms", "compute_ms", "total_ms")
+    QUEUE_MS_FIELD_NUMBER: _ClassVar[int]
+    DECODE_MS_FIELD_NUMBER: _ClassVar[int]
+    COMPUTE_MS_FIELD_NUMBER: _ClassVar[int]
+    TOTAL_MS_FIELD_NUMBER: _ClassVar[int]
+    queue_ms: float
+    decode_ms: float
+    compute_ms: float
+    total_ms: float
+    def __init__(self, queue_ms: _Optional[float] = ..., decode_ms: _Optional[float] = ..., compute_ms: _Optional[float] = ..., total_ms: _Optional[float] = ...) -> None: ...
+
+class FrameScore(_message.Message):
+    __slots__ = ("index", "ready", "raw", "angular", "magnitude", "log_ratio", "normalized", "grid_step", "error", "timing")
+    INDEX_FIELD_NUMBER: _ClassVar[int]
+    READY_FIELD_NUMBER: _ClassVar[int]
+    RAW_FIELD_NUMBER: _ClassVar[int]
+    ANGULAR_FIELD_NUMBER: _ClassVar[int]
+    MAGNITUDE_FIELD_NUMBER: _ClassVar[int]
+    LOG_RATIO_FIELD_NUMBER: _ClassVar[int]
+    NORMALIZED_FIELD_NUMBER: _ClassVar[int]
+    GRID_STEP_FIELD_NUMBER: _ClassVar[int]
+    ERROR_FIELD_NUMBER: _ClassVar[int]
+    TIMING_FIELD_NUMBER: _ClassVar[int]
+    index: int
+    ready: bool
+    raw: float
+    angular: float
+    magnitude: float
+    log_ratio: float
+    normalized: float
+    grid_step: int
+    error: FrameError
+    timing: Timing
+    def __init__(self, index: _Optional[int] = ..., ready: _Optional[bool] = ..., raw: _Optional[float] = ..., angular: _Optional[float] = ..., magnitude: _Optional[float] = ..., log_ratio: _Optional[float] = ..., normalized: _Optional[float] = ..., grid_step: _Optional[int] = ..., error: _Optional[_Union[FrameError, _Mapping]] = ..., timing: _Optional[_Union[Timing, _Mapping]] = ...) -> None: ...
+
+class ScoreResponse(_message.Message):
+    __slots__ = ("started", "score")
+    STARTED_FIELD_NUMBER: _ClassVar[int]
+    SCORE_FIELD_NUMBER: _ClassVar[int]
+    started: SessionStarted
+    score: FrameScore
+    def __init__(self, started: _Optional[_Union[SessionStarted, _Mapping]] = ..., score: _Optional[_Union[FrameScore, _Mapping]] = ...) -> None: ...
+
+class EpisodeHeader(_message.Message):
+    __slots__ = ("task", "fps", "return_normalized")
+    TASK_FIELD_NUMBER: _ClassVar[int]
+    FPS_FIELD_NUMBER: _ClassVar[int]
+    RETURN_NORMALIZED_FIELD_NUMBER: _ClassVar[int]
+    task: str
+    fps: float
+    return_normalized: bool
+    def __init__(self, task: _Optional[str] = ..., fps: _Optional[float] = ..., return_normalized: _Optional[bool] = ...) -> None: ...
+
+class ScoreEpisodeRequest(_message.Message):
+    __slots__ = ("header", "frame")
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    FRAME_FIELD_NUMBER: _ClassVar[int]
+    header: EpisodeHeader
+    frame: Frame
+    def __init__(self, header: _Optional[_Union[EpisodeHeader, _Mapping]] = ..., frame: _Optional[_Union[Frame, _Mapping]] = ...) -> None: ...
+
+class ScoreEpisodeResponse(_message.Message):
+    __slots__ = ("scores", "mean_raw")
+    SCORES_FIELD_NUMBER: _ClassVar[int]
+    MEAN_RAW_FIELD_NUMBER: _ClassVar[int]
+    scores: _containers.RepeatedCompositeFieldContainer[FrameScore]
+    mean_raw: float
+    def __init__(self, scores: _Optional[_Iterable[_Union[FrameScore, _Mapping]]] = ..., mean_raw: _Optional[float] = ...) -> None: ...
+
+class GetModelInfoRequest(_message.Message):
+    __slots__ = ()
+    def __init__(self) -> None: ...
+
+class Limits(_message.Message):
+    __slots__ = ("max_frame_bytes", "max_pixels", "max_sessions", "session_ttl_s", "max_batch_size", "max_message_bytes", "max_episode_frames")
+    MAX_FRAME_BYTES_FIELD_NUMBER: _ClassVar[int]
+    MAX_PIXELS_FIELD_NUMBER: _ClassVar[int]
+    MAX_SESSIONS_FIELD_NUMBER: _ClassVar[int]
+    SESSION_TTL_S_FIELD_NUMBER: _ClassVar[int]
+    MAX_BATCH_SIZE_FIELD_NUMBER: _ClassVar[int]
+    MAX_MESSAGE_BYTES_FIELD_NUMBER: _ClassVar[int]
+    MAX_EPISODE_FRAMES_FIELD_NUMBER: _ClassVar[int]
+    max_frame_bytes: int
+    max_pixels: int
+    max_sessions: int
+    session_ttl_s: float
+    max_batch_size: int
+    max_message_bytes: int
+    max_episode_frames: int
+    def __init__(self, max_frame_bytes: _Optional[int] = ..., max_pixels: _Optional[int] = ..., max_sessions: _Optional[int] = ..., session_ttl_s: _Optional[float] = ..., max_batch_size: _Optional[int] = ..., max_message_bytes: _Optional[int] = ..., max_episode_frames: _Optional[int] = ...) -> None: ...
+
+class ModelInfo(_message.Message):
+    __slots__ = ("model_version", "server_version", "vision_encoder", "language_encoder", "latent_shape", "history", "horizon", "offsets", "fps", "ode_steps", "input_size", "calibrated", "readout", "limits", "precompute", "batching")
+    MODEL_VERSION_FIELD_NUMBER: _ClassVar[int]
+    SERVER_VERSION_FIELD_NUMBER: _ClassVar[int]
+    VISION_ENCODER_FIELD_NUMBER: _ClassVar[int]
+    LANGUAGE_ENCODER_FIELD_NUMBER: _ClassVar[int]
+    LATENT_SHAPE_FIELD_NUMBER: _ClassVar[int]
+    HISTORY_FIELD_NUMBER: _ClassVar[int]
+    HORIZON_FIELD_NUMBER: _ClassVar[int]
+    OFFSETS_FIELD_NUMBER: _ClassVar[int]
+    FPS_FIELD_NUMBER: _ClassVar[int]
+    ODE_STEPS_FIELD_NUMBER: _ClassVar[int]
+    INPUT_SIZE_FIELD_NUMBER: _ClassVar[int]
+    CALIBRATED_FIELD_NUMBER: _ClassVar[int]
+    READOUT_FIELD_NUMBER: _ClassVar[int]
+    LIMITS_FIELD_NUMBER: _ClassVar[int]
+    PRECOMPUTE_FIELD_NUMBER: _ClassVar[int]
+    BATCHING_FIELD_NUMBER: _ClassVar[int]
+    model_version: str
+    server_version: str
+    vision_encoder: str
+    language_encoder: str
+    latent_shape: _containers.RepeatedScalarFieldContainer[int]
+    history: int
+    horizon: int
+    offsets: _containers.RepeatedScalarFieldContainer[int]
+    fps: float
+    ode_steps: int
+    input_size: int
+    calibrated: bool
+    readout: str
+    limits: Limits
+    precompute: bool
+    batching: bool
+    def __init__(self, model_version: _Optional[str] = ..., server_version: _Optional[str] = ..., vision_encoder: _Optional[str] = ..., language_encoder: _Optional[str] = ..., latent_shape: _Optional[_Iterable[int]] = ..., history: _Optional[int] = ..., horizon: _Optional[int] = ..., offsets: _Optional[_Iterable[int]] = ..., fps: _Optional[float] = ..., ode_steps: _Optional[int] = ..., input_size: _Optional[int] = ..., calibrated: _Optional[bool] = ..., readout: _Optional[str] = ..., limits: _Optional[_Union[Limits, _Mapping]] = ..., precompute: _Optional[bool] = ..., batching: _Optional[bool] = ...) -> None: ...

@@ -1,0 +1,49 @@
+"""Proto messages <-> the client's typed values."""
+
+from __future__ import annotations
+
+import math
+
+from dream2reward_client._proto.dream2reward.v1 import reward_pb2 as pb
+from dream2reward_client.types import FrameResult, ModelInfo
+
+
+def frame_result(s: pb.FrameScore) -> FrameResult:
+    err = s.error if s.HasField("error") else None
+    nan = math.nan
+    return FrameResult(
+        index=s.index,
+        ready=s.ready,
+        raw=s.raw if s.ready else nan,
+        angular=s.angular if s.ready else nan,
+        magnitude=s.magnitude if s.ready else nan,
+        log_ratio=s.log_ratio if s.ready else nan,
+        normalized=s.normalized if s.ready else nan,
+        grid_step=s.grid_step,
+        error=err.message if err else None,
+        error_code=pb.FrameError.Code.Name(err.code) if err else None,
+        server_ms=s.timing.total_ms if s.HasField("timing") else nan,
+        queue_ms=s.timing.queue_ms if s.HasField("timing") else nan,
+    )
+
+
+def model_info(m: pb.ModelInfo) -> ModelInfo:
+    lim = m.limits
+    return ModelInfo(
+        model_version=m.model_version,
+        server_version=m.server_version,
+        vision_encoder=m.vision_encoder,
+        language_encoder=m.language_encoder,
+        latent_shape=tuple(m.latent_shape),
+        history=m.history,
+        horizon=m.horizon,
+        offsets=tuple(m.offsets),
+        fps=m.fps,
+        ode_steps=m.ode_steps,
+        input_size=m.input_size,
+        calibrated=m.calibrated,
+        readout=m.readout,
+        precompute=m.precompute,
+        batching=m.batching,
+        limits={f.name: getattr(lim, f.name) for f in lim.DESCRIPTOR.fields},
+    )

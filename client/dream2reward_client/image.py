@@ -1,0 +1,119 @@
+"""Client-side image encoding: lossless PNG (numpy + zlib), JPEG (needs Pillow), or raw pixels;
+optional area downscaling to the model's input size before sending.
+
+PNG is the default: it is lossless, so streamed rewards equal offline scoring exactly.
+"""
+
+from __future__ import annotations
+
+import struct
+import zlib
+from dataclasses import dataclass
+
+import numpy as np
+
+from dream2reward_client._proto.dream2reward.v1 import reward_pb2 as pb
+
+
+@dataclass(frozen=True)
+class ImageEncoding:
+    # "png" (lossless, default), "jpeg" (smaller, lossy; needs pillow) or "raw" (uint8 pixels).
+    format: str = "png"
+    # JPEG quality 1..100.
+    jpeg_quality: int = 90
+    # zlib level for PNG (1 fastest .. 9 smallest).
+    png_level: int = 1
+    # Downscale frames larger than this (square side, pixels) before sending; None keeps size.
+    # `RewardClient(..., downscale=True)` sets it to the model's input size from GetModelInfo.
+    max_side: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.format not in ("png", "jpeg", "raw"):
+            raise ValueError(f"image format must be png, jpeg or raw, got {self.format!r}")
+
+
+def to_proto(frame: np.ndarray | bytes, enc: ImageEncoding) -> pb.Image:
+    """An H×W×3 uint8 array (or already-encoded JPEG/PNG bytes) -> Image message."""
+    if isinstance(frame, bytes | bytearray | memoryview):
+        return pb.Image(encoded=bytes(frame))
+    a = np.asarray(frame)
+    if a.ndim != 3 or a.shape[2] != 3:
+        raise ValueError(f"frame must be H×W×3, got shape {a.shape}")
+    if a.dtype != np.uint8:
+        raise ValueError(f"frame must be uint8 RGB, got {a.dtype}")
+    if enc.max_side and max(a.shape[:2]) > enc.max_side:
+        a = area_resize(a, enc.max_side)
+    if enc.format == "raw":
+        h, w, c = a.shape
+        return pb.Image(
+            raw=pb.RawImage(
+                data=np.ascontiguousarray(a).tobytes(),
+                height=h,
+                width=w,
+                channels=c,
+                dtype=pb.DTYPE_UINT8,
+            )
+        )
+    if enc.format == "png":
+        return pb.Image(encoded=encode_png(a, enc.png_level))
+    return pb.Image(encoded=encode_jpeg(a, enc.jpeg_quality))
+
+
+def encode_png(rgb: np.ndarray, level: int = 1) -> bytes:
+    """Minimal PNG writer: 8-bit RGB, filter type 0 on every row."""
+    h, w, _ = rgb.shape
+    rows = np.concatenate([np.zeros((h, 1), np.uint8), rgb.reshape(h, w * 3)], axis=1)
+
+    def chunk(tag: bytes, data: bytes) -> bytes:
+        return (
+            struct.pack(">I", len(data))
+            + tag
+            + data
+            + struct.pack(">I", zlib.crc32(tag + data) & 0xFFFFFFFF)
+        )
+
+    ihdr = struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0)
+    return (
+        b"\x89PNG\r\n\x1a\n"
+        + chunk(b"IHDR", ihdr)
+        + chunk(b"IDAT", zlib.compress(rows.tobytes(), level))
+        + chunk(b"IEND", b"")
+    )
+
+
+def encode_jpeg(rgb: np.ndarray, quality: int) -> bytes:
+    try:
+        from PIL import Image
+    except ImportError:  # pragma: no cover - depends on the environment
+        raise ImportError(
+            "JPEG encoding needs Pillow: pip install 'dream2reward-client[jpeg]' "
+            "(or use the default lossless PNG)"
+        ) from None
+    import io
+
+    buf = io.BytesIO()
+    Image.fromarray(rgb).save(buf, format="JPEG", quality=int(quality))
+    return buf.getvalue()
+
+
+def area_resize(rgb: np.ndarray, side: int) -> np.ndarray:
+    """Box-filter downscale so the longer side becomes `side` (aspect ratio kept)."""
+    h, w, _ = rgb.shape
+    scale = side / max(h, w)
+    oh, ow = max(1, round(h * scale)), max(1, round(w * scale))
+    a = rgb.astype(np.float32)
+    a = np.einsum("oh,hwc->owc", _box(h, oh), a)
+    a = np.einsum("pw,owc->opc", _box(w, ow), a)
+    return np.clip(np.rint(a), 0, 255).astype(np.uint8)
+
+
+def _box(n_in: int, n_out: int) -> np.ndarray:
+    """(n_out, n_in) weights averaging the input pixels each output pixel covers."""
+    edges = np.linspace(0, n_in, n_out + 1)
+    m = np.zeros((n_out, n_in), np.float32)
+    for o in range(n_out):
+        lo, hi = edges[o], edges[o + 1]
+        for i in range(int(np.floor(lo)), min(n_in, int(np.ceil(hi)))):
+            m[o, i] = min(hi, i + 1) - max(lo, i)
+        m[o] /= m[o].sum()
+    return m

@@ -1,0 +1,116 @@
+"""Sans-IO core of a scoring stream, shared by the sync and async clients.
+
+It builds requests, matches responses to frames, and remembers what a reconnect needs:
+frames sent but not answered (resent; the server answers already-processed indices from its
+per-session cache) and the recent on-grid frames that rebuild a session from scratch on a
+server that lost it (the last H + h grid steps, plus the frame before them, so interpolated
+gap steps are rebuilt too). Replayed frames are placed on the same grid steps because the new
+session is opened with the episode's original first timestamp.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict, deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from dream2reward_client._proto.dream2reward.v1 import reward_pb2 as pb
+from dream2reward_client.convert import frame_result
+from dream2reward_client.image import ImageEncoding, to_proto
+from dream2reward_client.types import Episode, FrameResult, ModelInfo
+
+
+@dataclass
+class _Sent:
+    index: int
+    timestamp: float
+    image: pb.Image
+
+
+class StreamCore:
+    def __init__(self, episode: Episode, info: ModelInfo, encoding: ImageEncoding):
+        self.episode, self.info, self.encoding = episode, info, encoding
+        self.session_id = episode.session_id or ""
+        self.fps = episode.fps or info.fps
+        self.next_index = 0
+        self.origin: float | None = None
+        self.pending: OrderedDict[int, _Sent] = OrderedDict()
+        self.history: deque[tuple[_Sent, int]] = deque()  # acknowledged on-grid frames
+        self.replaying: set[int] = set()
+        self.last_time = float("-inf")
+
+    # -- requests -------------------------------------------------------------------------
+    def start_request(self, resume: bool) -> pb.ScoreRequest:
+        start = pb.EpisodeStart(
+            session_id=self.session_id,
+            task=self.episode.task,
+            fps=self.fps,
+            resume=resume,
+            return_normalized=self.episode.normalized,
+        )
+        if self.origin is not None and not resume:
+            start.origin_timestamp = self.origin
+        return pb.ScoreRequest(start=start)
+
+    def frame_request(self, frame: np.ndarray | bytes, timestamp: float | None) -> pb.ScoreRequest:
+        index = self.next_index
+        ts = float(timestamp) if timestamp is not None else index / self.fps
+        if ts <= self.last_time:
+            raise ValueError(f"timestamp {ts} is not after the previous frame's {self.last_time}")
+        sent = _Sent(index, ts, to_proto(frame, self.encoding))
+        self.next_index += 1
+        self.last_time = ts
+        if self.origin is None:
+            self.origin = ts
+        self.pending[index] = sent
+        return _request(sent)
+
+    def end_request(self) -> pb.ScoreRequest:
+        return pb.ScoreRequest(end=pb.EpisodeEnd())
+
+    # -- responses ------------------------------------------------------------------------
+    def started(self, resp: pb.ScoreResponse) -> pb.SessionStarted:
+        if resp.WhichOneof("kind") != "started":
+            raise RuntimeError("server did not acknowledge the episode start")
+        self.session_id = resp.started.session_id
+        return resp.started
+
+    def result(self, resp: pb.ScoreResponse) -> FrameResult | None:
+        """Record a frame response; None for a replayed frame (its result was seen before)."""
+        s = resp.score
+        if s.index in self.replaying:
+            self.replaying.discard(s.index)
+            return None
+        sent = self.pending.pop(s.index, None)
+        if sent is not None and s.grid_step >= 0 and not s.HasField("error"):
+            self._remember(sent, s.grid_step)
+        return frame_result(s)
+
+    def _remember(self, sent: _Sent, step: int) -> None:
+        self.history.append((sent, step))
+        need_from = step - (self.info.history + self.info.horizon) + 1
+        while len(self.history) > 1 and self.history[1][1] <= need_from:
+            self.history.popleft()  # keep the newest frame at or before need_from
+
+    # -- reconnection ---------------------------------------------------------------------
+    def resend(self, next_index: int | None) -> list[pb.ScoreRequest]:
+        """Requests after a reconnect: a replay (fresh session) then every unanswered frame."""
+        out = []
+        if next_index is None:  # the session was lost: rebuild it from history
+            for sent, _ in self.history:
+                if sent.index not in self.pending:
+                    self.replaying.add(sent.index)
+                    out.append(_request(sent))
+        out += [_request(s) for s in self.pending.values()]
+        return out
+
+    @property
+    def in_flight(self) -> int:
+        return len(self.pending) + len(self.replaying)
+
+
+def _request(sent: _Sent) -> pb.ScoreRequest:
+    return pb.ScoreRequest(
+        frame=pb.Frame(index=sent.index, timestamp=sent.timestamp, image=sent.image)
+    )

@@ -1,0 +1,80 @@
+"""The client's small typed values: Episode, FrameResult, EpisodeResult, ModelInfo, errors."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import grpc
+
+
+@dataclass(frozen=True)
+class Episode:
+    """What to open a stream for."""
+
+    # Natural-language goal.
+    task: str
+    # Reuse to resume a session; None lets the server assign one.
+    session_id: str | None = None
+    # Stream frame rate when `score` is called without timestamps; None: the model's grid rate.
+    fps: float | None = None
+    # Also return per-task normalised rewards (if the model is calibrated).
+    normalized: bool = False
+
+
+@dataclass(frozen=True)
+class FrameResult:
+    """The server's answer for one frame. `ready` is False while no reward exists (the first
+    h grid steps, off-grid frames) and for rejected frames, whose `error` says why."""
+
+    index: int
+    ready: bool
+    raw: float = math.nan
+    angular: float = math.nan
+    magnitude: float = math.nan
+    log_ratio: float = math.nan
+    normalized: float = math.nan
+    grid_step: int = -1
+    error: str | None = None
+    error_code: str | None = None
+    server_ms: float = math.nan
+    queue_ms: float = math.nan
+
+
+@dataclass(frozen=True)
+class EpisodeResult:
+    results: list[FrameResult]
+    mean_raw: float
+
+    @property
+    def raw(self) -> list[float]:
+        return [r.raw for r in self.results]
+
+
+@dataclass(frozen=True)
+class ModelInfo:
+    model_version: str
+    server_version: str
+    vision_encoder: str
+    language_encoder: str
+    latent_shape: tuple[int, ...]
+    history: int
+    horizon: int
+    offsets: tuple[int, ...]
+    fps: float
+    ode_steps: int
+    input_size: int
+    calibrated: bool
+    readout: str
+    precompute: bool
+    batching: bool
+    limits: dict = field(default_factory=dict)
+
+
+class RewardServerError(Exception):
+    """A call ended with a gRPC status; `code` is the grpc.StatusCode."""
+
+    def __init__(self, code: grpc.StatusCode, message: str):
+        self.code = code
+        self.message = message
+        super().__init__(f"{code.name}: {message}")

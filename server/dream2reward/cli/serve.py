@@ -1,0 +1,43 @@
+"""`d2r serve`: the gRPC reward server. With no arguments: the embedded default model on
+localhost:50051, metrics on :9090. Every setting is a flag, a D2R_* variable or a YAML key
+(see serving.settings); flags are generated from the settings, one definition each."""
+
+from __future__ import annotations
+
+import argparse
+import typing
+from pathlib import Path
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    from dream2reward.serving.settings import ServerSettings
+
+    p = sub.add_parser(
+        "serve", help="run the gRPC reward server", description=__doc__.split("\n\n")[0]
+    )
+    for name, f in ServerSettings.model_fields.items():
+        flag = "--" + name.replace("_", "-")
+        kw: dict = {"default": argparse.SUPPRESS, "help": f.description}
+        ann = f.annotation
+        if ann is bool:
+            kw["action"] = argparse.BooleanOptionalAction
+        elif typing.get_origin(ann) is list:  # comma-separated, split by the settings
+            kw.update(type=str, metavar="A,B")
+        else:
+            base = [a for a in typing.get_args(ann) if a is not type(None)] or [ann]
+            kw["type"] = base[0] if base[0] in (int, float, str, Path) else str
+        p.add_argument(flag, dest=name, **kw)
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    import asyncio
+    import logging
+
+    from dream2reward.serving import ServerSettings, serve
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s")
+    given = {k: v for k, v in vars(args).items() if k not in ("command", "run")}
+    settings = ServerSettings(**given)
+    asyncio.run(serve(settings))
+    return 0

@@ -1,0 +1,6 @@
+"""The gRPC serving layer: one RewardServer wrapping one model engine."""
+
+from dream2reward.serving.server import RewardServer, serve
+from dream2reward.serving.settings import ServerSettings
+
+__all__ = ["RewardServer", "ServerSettings", "serve"]

@@ -1,0 +1,63 @@
+"""Bearer-token authentication as a server interceptor.
+
+Clients send `authorization: Bearer <token>` metadata. The health service stays open so
+load balancers and Kubernetes probes need no token.
+"""
+
+from __future__ import annotations
+
+import hmac
+
+import grpc
+import grpc.aio
+
+OPEN_PREFIXES = ("/grpc.health.v1.Health/",)
+
+
+class BearerTokenInterceptor(grpc.aio.ServerInterceptor):
+    def __init__(self, tokens: list[str]):
+        self._tokens = [t.encode() for t in tokens]
+
+    def _allowed(self, metadata) -> bool:
+        for key, value in metadata or ():
+            if key == "authorization" and isinstance(value, str) and value.startswith("Bearer "):
+                given = value[7:].encode()
+                return any(hmac.compare_digest(given, t) for t in self._tokens)
+        return False
+
+    async def intercept_service(self, continuation, details: grpc.HandlerCallDetails):
+        handler = await continuation(details)
+        if (
+            not self._tokens
+            or details.method.startswith(OPEN_PREFIXES)
+            or self._allowed(details.invocation_metadata)
+            or handler is None
+        ):
+            return handler
+        return _deny(handler)
+
+
+def _deny(handler: grpc.RpcMethodHandler) -> grpc.RpcMethodHandler:
+    message = (
+        "missing or invalid bearer token; send metadata 'authorization: Bearer <token>' "
+        "(RewardClient(target, token=...))"
+    )
+
+    async def abort(request, context):
+        await context.abort(grpc.StatusCode.UNAUTHENTICATED, message)
+
+    async def abort_stream(request, context):
+        await context.abort(grpc.StatusCode.UNAUTHENTICATED, message)
+        yield  # pragma: no cover - makes this an async generator
+
+    kw = {
+        "request_deserializer": handler.request_deserializer,
+        "response_serializer": handler.response_serializer,
+    }
+    if handler.request_streaming and handler.response_streaming:
+        return grpc.stream_stream_rpc_method_handler(abort_stream, **kw)
+    if handler.request_streaming:
+        return grpc.stream_unary_rpc_method_handler(abort, **kw)
+    if handler.response_streaming:
+        return grpc.unary_stream_rpc_method_handler(abort_stream, **kw)
+    return grpc.unary_unary_rpc_method_handler(abort, **kw)

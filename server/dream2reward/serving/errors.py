@@ -1,0 +1,25 @@
+"""Errors the serving layer turns into a gRPC status with an actionable message."""
+
+from __future__ import annotations
+
+import grpc
+
+from dream2reward.errors import CheckpointError, D2RError, DataError, InputError
+
+
+class ServingError(D2RError):
+    def __init__(self, code: grpc.StatusCode, message: str):
+        self.code, self.message = code, message
+        super().__init__(message)
+
+
+def status_for(e: Exception) -> tuple[grpc.StatusCode, str]:
+    """The gRPC status for an exception: typed errors keep their message; anything else is
+    INTERNAL with a one-line description (never a traceback over the wire)."""
+    if isinstance(e, ServingError):
+        return e.code, e.message
+    if isinstance(e, InputError | DataError):
+        return grpc.StatusCode.INVALID_ARGUMENT, str(e)
+    if isinstance(e, CheckpointError):
+        return grpc.StatusCode.FAILED_PRECONDITION, str(e)
+    return grpc.StatusCode.INTERNAL, f"internal error ({type(e).__name__}); see server logs"

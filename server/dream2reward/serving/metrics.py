@@ -1,0 +1,92 @@
+"""Prometheus metrics, on a registry owned by one server (no process globals).
+
+Names follow Prometheus conventions (`d2r_` prefix, base units, `_total` counters):
+
+    d2r_frame_latency_seconds          histogram  request received -> response ready
+    d2r_stage_latency_seconds{stage}   histogram  decode, queue, encode, field, readout
+    d2r_batch_size{op}                 histogram  frames per encoder / field batch
+    d2r_active_sessions                gauge
+    d2r_max_sessions                   gauge      the session-table limit (for saturation)
+    d2r_session_evictions_total{reason} counter   ttl, ended
+    d2r_frames_total{outcome}          counter    scored, warmup, off_grid, rejected
+    d2r_errors_total{code}             counter    gRPC status / frame error code
+    d2r_raw_reward{task}               histogram  per-task raw reward (drift / hacking signal)
+    d2r_queue_depth                    gauge      frames waiting for the model
+"""
+
+from __future__ import annotations
+
+from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram
+
+LATENCY_BUCKETS = (
+    0.001,
+    0.0025,
+    0.005,
+    0.0075,
+    0.01,
+    0.015,
+    0.02,
+    0.03,
+    0.05,
+    0.075,
+    0.1,
+    0.15,
+    0.25,
+    0.5,
+    1.0,
+    2.5,
+    5.0,
+)
+REWARD_BUCKETS = tuple(round(-1 + 0.1 * i, 1) for i in range(21))
+BATCH_BUCKETS = (1, 2, 4, 8, 16, 32, 64, 128)
+
+
+class ServerMetrics:
+    def __init__(self, max_task_labels: int = 64):
+        self.registry = r = CollectorRegistry()
+        self.frame_latency = Histogram(
+            "d2r_frame_latency_seconds",
+            "Per-frame latency, request received to response ready",
+            buckets=LATENCY_BUCKETS,
+            registry=r,
+        )
+        self.stage_latency = Histogram(
+            "d2r_stage_latency_seconds",
+            "Per-stage latency",
+            ["stage"],
+            buckets=LATENCY_BUCKETS,
+            registry=r,
+        )
+        self.batch_size = Histogram(
+            "d2r_batch_size", "Frames per model batch", ["op"], buckets=BATCH_BUCKETS, registry=r
+        )
+        self.active_sessions = Gauge("d2r_active_sessions", "Open sessions", registry=r)
+        self.max_sessions = Gauge("d2r_max_sessions", "Session-table capacity", registry=r)
+        self.evictions = Counter(
+            "d2r_session_evictions_total", "Sessions removed", ["reason"], registry=r
+        )
+        self.frames = Counter("d2r_frames_total", "Frames by outcome", ["outcome"], registry=r)
+        self.errors = Counter("d2r_errors_total", "Errors by code", ["code"], registry=r)
+        self.reward = Histogram(
+            "d2r_raw_reward", "Raw reward per task", ["task"], buckets=REWARD_BUCKETS, registry=r
+        )
+        self.queue_depth = Gauge("d2r_queue_depth", "Frames waiting for the model", registry=r)
+        self._tasks: set[str] = set()
+        self._max_tasks = max_task_labels
+        for stage in ("decode", "queue", "encode", "field", "readout"):
+            self.stage_latency.labels(stage)
+        for outcome in ("scored", "warmup", "off_grid", "rejected"):
+            self.frames.labels(outcome)
+        for reason in ("ttl", "ended"):
+            self.evictions.labels(reason)
+        for op in ("encode", "field"):
+            self.batch_size.labels(op)
+
+    def task_label(self, task: str) -> str:
+        """Bounded label cardinality: the first `max_task_labels` tasks, then 'other'."""
+        if task in self._tasks:
+            return task
+        if len(self._tasks) < self._max_tasks:
+            self._tasks.add(task)
+            return task
+        return "other"

@@ -1,0 +1,174 @@
+"""Assembling and running the server: the servicer, health and reflection services, TLS and
+auth, keepalive and message limits, Prometheus, the session reaper, graceful shutdown.
+
+Health: NOT_SERVING until the model is loaded and warmed up (one full frame through encoder
+and field), SERVING after, NOT_SERVING again as soon as shutdown starts. Shutdown (SIGTERM):
+open streams finish the frame in hand and end with UNAVAILABLE ("reconnect and resume"),
+then the server stops after at most `shutdown_grace_s`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import signal
+
+import grpc
+import grpc.aio
+import numpy as np
+from grpc_health.v1 import health, health_pb2, health_pb2_grpc
+from grpc_reflection.v1alpha import reflection
+
+from dream2reward.model.reward_model import EpisodeInput, RewardModel
+from dream2reward.serving.auth import BearerTokenInterceptor
+from dream2reward.serving.metrics import ServerMetrics
+from dream2reward.serving.model_worker import ModelWorker
+from dream2reward.serving.service import RewardServicer
+from dream2reward.serving.session_store import SessionStore
+from dream2reward.serving.settings import ServerSettings
+from dream2reward_client._proto.dream2reward.v1 import reward_pb2 as pb
+from dream2reward_client._proto.dream2reward.v1 import reward_pb2_grpc as pb_grpc
+
+log = logging.getLogger("dream2reward.serving")
+SERVICE = pb.DESCRIPTOR.services_by_name["RewardService"].full_name
+
+
+class RewardServer:
+    """One server process: `await start()`, `port`, `metrics_port`, `await stop()`."""
+
+    def __init__(self, settings: ServerSettings, model: RewardModel | None = None):
+        self.settings = settings
+        self.model = model
+        self.metrics = ServerMetrics(settings.reward_metric_tasks)
+        self.port = settings.port
+        self.metrics_port: int | None = None
+        self._server: grpc.aio.Server | None = None
+        self._reaper: asyncio.Task | None = None
+        self._http = None
+
+    async def start(self) -> None:
+        s = self.settings
+        interceptors = [BearerTokenInterceptor(s.auth_tokens)] if s.auth_tokens else []
+        self._server = grpc.aio.server(
+            interceptors=interceptors,
+            options=[
+                ("grpc.max_receive_message_length", s.max_message_bytes),
+                ("grpc.max_send_message_length", s.max_message_bytes),
+                ("grpc.keepalive_time_ms", int(s.keepalive_time_s * 1000)),
+                ("grpc.keepalive_timeout_ms", int(s.keepalive_timeout_s * 1000)),
+                ("grpc.http2.min_ping_interval_without_data_ms", 5000),
+                ("grpc.keepalive_permit_without_calls", 1),
+            ],
+        )
+        self.health = health.aio.HealthServicer()
+        health_pb2_grpc.add_HealthServicer_to_server(self.health, self._server)
+        await self._set_health(health_pb2.HealthCheckResponse.NOT_SERVING)
+        reflection.enable_server_reflection(
+            (
+                SERVICE,
+                health_pb2.DESCRIPTOR.services_by_name["Health"].full_name,
+                reflection.SERVICE_NAME,
+            ),
+            self._server,
+        )
+        address = f"{s.host}:{s.port}"
+        self.port = (
+            self._server.add_secure_port(address, self._credentials())
+            if s.tls
+            else self._server.add_insecure_port(address)
+        )
+        if s.metrics_port >= 0:
+            from prometheus_client import start_http_server
+
+            self._http, _ = start_http_server(
+                s.metrics_port, addr=s.host, registry=self.metrics.registry
+            )
+            self.metrics_port = self._http.server_port
+        # loading and warm-up happen off the event loop, before SERVING
+        loop = asyncio.get_running_loop()
+        if self.model is None:
+            self.model = await loop.run_in_executor(None, RewardModel.load, s.model)
+        self.worker = ModelWorker(
+            self.model.engine,
+            self.metrics,
+            s.max_batch_size,
+            s.max_queue_delay_ms,
+            s.batching,
+            s.precompute,
+            s.torch_threads,
+        )
+        self.store = SessionStore(s.max_sessions, s.session_ttl_s, self.metrics)
+        self.servicer = RewardServicer(self.model, self.worker, self.store, s, self.metrics)
+        pb_grpc.add_RewardServiceServicer_to_server(self.servicer, self._server)
+        await self._server.start()
+        await loop.run_in_executor(None, self._warm_up)
+        self.worker.start()
+        self._reaper = asyncio.create_task(self._reap())
+        await self._set_health(health_pb2.HealthCheckResponse.SERVING)
+        log.info(
+            "serving %s on %s (metrics :%s)",
+            self.servicer.info.model_version,
+            self.port,
+            self.metrics_port,
+        )
+
+    def _warm_up(self) -> None:
+        h = self.model.config.horizon
+        frames = np.zeros((h + 2, 64, 64, 3), np.uint8)
+        self.model.score_episodes([EpisodeInput(frames, "warm up")])
+
+    def _credentials(self) -> grpc.ServerCredentials:
+        s = self.settings
+        key, cert = s.tls_key.read_bytes(), s.tls_cert.read_bytes()
+        ca = s.tls_client_ca.read_bytes() if s.tls_client_ca else None
+        return grpc.ssl_server_credentials(
+            [(key, cert)], root_certificates=ca, require_client_auth=ca is not None
+        )
+
+    async def _set_health(self, status) -> None:
+        for name in ("", SERVICE):
+            await self.health.set(name, status)
+
+    async def _reap(self) -> None:
+        interval = min(5.0, self.settings.session_ttl_s / 4)
+        while True:
+            await asyncio.sleep(interval)
+            self.store.reap()
+
+    async def stop(self, grace: float | None = None) -> None:
+        """Graceful: NOT_SERVING, tell open streams, drain, stop."""
+        grace = self.settings.shutdown_grace_s if grace is None else grace
+        with contextlib.suppress(Exception):
+            await self._set_health(health_pb2.HealthCheckResponse.NOT_SERVING)
+        if hasattr(self, "servicer"):
+            self.servicer.shutting_down.set()
+        if self._reaper:
+            self._reaper.cancel()
+        if self._server:
+            await self._server.stop(grace)
+        if hasattr(self, "worker"):
+            self.worker.stop()
+        if self._http:
+            self._http.shutdown()
+
+    async def wait(self) -> None:
+        await self._server.wait_for_termination()
+
+
+async def serve(settings: ServerSettings) -> None:
+    """Run until SIGTERM / SIGINT, then shut down gracefully."""
+    server = RewardServer(settings)
+    await server.start()
+    print(
+        f"d2r serve: {server.servicer.info.model_version} on {settings.host}:{server.port}"
+        + (f", metrics on :{server.metrics_port}/metrics" if server.metrics_port else ""),
+        flush=True,
+    )
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        loop.add_signal_handler(sig, stop.set)
+    await stop.wait()
+    print("d2r serve: shutting down (draining open streams)", flush=True)
+    await server.stop()

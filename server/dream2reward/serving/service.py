@@ -1,0 +1,379 @@
+"""The gRPC servicer: Score (bidirectional stream), ScoreEpisode, GetModelInfo.
+
+Transport only: decoding and validation, sessions, turning outcomes into messages and
+errors into statuses. All model work goes through the ModelWorker.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import hashlib
+import math
+import time
+
+import grpc
+import numpy as np
+
+from dream2reward import __version__
+from dream2reward.model.episode_state import EpisodeState
+from dream2reward.model.reward_model import EpisodeInput, RewardModel
+from dream2reward.serving.codec import FrameRejected, decode_image
+from dream2reward.serving.errors import ServingError, status_for
+from dream2reward.serving.model_worker import CallJob, FrameJob, FrameOutcome, ModelWorker
+from dream2reward.serving.session_store import Session, SessionStore
+from dream2reward.serving.settings import ServerSettings
+from dream2reward_client._proto.dream2reward.v1 import reward_pb2 as pb
+from dream2reward_client._proto.dream2reward.v1 import reward_pb2_grpc as pb_grpc
+
+Code = pb.FrameError.Code
+NAN = float("nan")
+
+
+class RewardServicer(pb_grpc.RewardServiceServicer):
+    def __init__(
+        self,
+        model: RewardModel,
+        worker: ModelWorker,
+        store: SessionStore,
+        settings: ServerSettings,
+        metrics,
+    ):
+        self.model, self.worker, self.store = model, worker, store
+        self.settings, self.metrics = settings, metrics
+        self.shutting_down = asyncio.Event()
+        self.info = self._model_info()
+
+    # -- GetModelInfo ---------------------------------------------------------------------
+    async def GetModelInfo(self, request, context):
+        return self.info
+
+    def _model_info(self) -> pb.ModelInfo:
+        cfg, s = self.model.config, self.settings
+        path = self.model.path
+        digest = (
+            hashlib.sha256((path / "model.safetensors").read_bytes()).hexdigest()[:12]
+            if path
+            else "unknown"
+        )
+        venc = self.model.engine.vision
+        return pb.ModelInfo(
+            model_version=f"{path.name if path else 'model'}@{digest}",
+            server_version=__version__,
+            vision_encoder=cfg.vision.id,
+            language_encoder=cfg.language.id,
+            latent_shape=list(cfg.latent_shape),
+            history=cfg.history,
+            horizon=cfg.horizon,
+            offsets=list(cfg.offsets),
+            fps=cfg.fps,
+            ode_steps=cfg.ode_steps,
+            input_size=int(getattr(venc, "image_size", 0)),
+            calibrated=bool(self.model.engine.calibration.stats),
+            readout=cfg.readout.value,
+            precompute=s.precompute,
+            batching=s.batching,
+            limits=pb.Limits(
+                max_frame_bytes=s.max_frame_bytes,
+                max_pixels=s.max_pixels,
+                max_sessions=s.max_sessions,
+                session_ttl_s=s.session_ttl_s,
+                max_batch_size=s.max_batch_size,
+                max_message_bytes=s.max_message_bytes,
+                max_episode_frames=s.max_episode_frames,
+            ),
+        )
+
+    # -- Score ----------------------------------------------------------------------------
+    async def Score(self, request_iterator, context):
+        requests = request_iterator.__aiter__()
+        session: Session | None = None
+        try:
+            first = await self._next(requests)
+            if first is None:
+                return
+            session, resumed = self._open(first)
+            owner = self.store.attach(session)
+            yield pb.ScoreResponse(
+                started=pb.SessionStarted(
+                    session_id=session.id,
+                    resumed=resumed,
+                    next_index=session.next_index,
+                    last_grid_step=session.state.last_step,
+                )
+            )
+            while True:
+                req = await self._next(requests)
+                if req is None:
+                    return  # client went away: the session stays for resume until its TTL
+                kind = req.WhichOneof("kind")
+                if kind == "end":
+                    self.store.close(session, "ended")
+                    return
+                if kind == "start":
+                    raise ServingError(
+                        grpc.StatusCode.FAILED_PRECONDITION,
+                        "an episode is already open on this stream; send "
+                        "EpisodeEnd first or open a new stream",
+                    )
+                if kind is None:
+                    raise ServingError(
+                        grpc.StatusCode.INVALID_ARGUMENT,
+                        "empty ScoreRequest; set start, frame or end",
+                    )
+                self._check_owner(session, owner)
+                yield pb.ScoreResponse(score=await self._score_frame(session, req.frame))
+        except ServingError as e:
+            self.metrics.errors.labels(e.code.name).inc()
+            await context.abort(e.code, e.message)
+        except asyncio.CancelledError:
+            raise
+        except Exception as e:  # never a traceback over the wire
+            code, msg = status_for(e)
+            self.metrics.errors.labels(code.name).inc()
+            await context.abort(code, msg)
+
+    async def _next(self, requests):
+        """The next request, or None when the client is done; ends the call on shutdown."""
+        nxt = asyncio.ensure_future(requests.__anext__())
+        stop = asyncio.ensure_future(self.shutting_down.wait())
+        done, _ = await asyncio.wait({nxt, stop}, return_when=asyncio.FIRST_COMPLETED)
+        if nxt not in done:
+            nxt.cancel()
+            raise ServingError(
+                grpc.StatusCode.UNAVAILABLE,
+                "server is shutting down; reconnect and resume this session "
+                "(the client library replays it onto another server)",
+            )
+        stop.cancel()
+        try:
+            return nxt.result()
+        except StopAsyncIteration:
+            return None
+
+    def _open(self, req: pb.ScoreRequest) -> tuple[Session, bool]:
+        if req.WhichOneof("kind") != "start":
+            raise ServingError(
+                grpc.StatusCode.FAILED_PRECONDITION,
+                "the first message of a Score stream must be an EpisodeStart "
+                "(task, optional session_id and fps); frames came before it",
+            )
+        start = req.start
+        if self.shutting_down.is_set():
+            raise ServingError(
+                grpc.StatusCode.UNAVAILABLE, "server is shutting down; retry on another replica"
+            )
+        if start.resume:
+            if not start.session_id:
+                raise ServingError(
+                    grpc.StatusCode.INVALID_ARGUMENT, "resume=true needs the session_id to resume"
+                )
+            return self.store.resume(start.session_id), True
+        task = start.task.strip()
+        if not task:
+            raise ServingError(
+                grpc.StatusCode.INVALID_ARGUMENT,
+                "EpisodeStart.task is empty; send the goal text of the episode",
+            )
+        if start.fps < 0 or not math.isfinite(start.fps):
+            raise ServingError(
+                grpc.StatusCode.INVALID_ARGUMENT,
+                f"EpisodeStart.fps must be a positive rate (or 0 for the model's "
+                f"{self.model.config.fps:g} fps), got {start.fps}",
+            )
+        engine = self.model.engine
+
+        def make_state() -> EpisodeState:
+            st = EpisodeState(self.model.config, engine.goal(task))
+            if start.HasField("origin_timestamp"):
+                st.clock.t0 = start.origin_timestamp
+            return st
+
+        s = self.store.create(
+            start.session_id,
+            make_state,
+            task,
+            start.fps or self.model.config.fps,
+            start.return_normalized,
+        )
+        return s, False
+
+    def _check_owner(self, session: Session, owner: int) -> None:
+        if session.closed:
+            self.store.resume(session.id)  # raises NOT_FOUND with the expiry message
+        if session.owner != owner:
+            raise ServingError(
+                grpc.StatusCode.ABORTED,
+                f"session {session.id!r} was resumed by another stream; this stream is closed",
+            )
+
+    async def _score_frame(self, session: Session, frame: pb.Frame) -> pb.FrameScore:
+        received = time.perf_counter()
+        session.last_seen = time.monotonic()
+        cached = session.results.get(frame.index)
+        if cached is not None:
+            return cached  # a resend after reconnect: same answer, no recomputation
+        if frame.index < session.next_index:
+            return self._reject(
+                frame.index,
+                Code.OUT_OF_ORDER,
+                f"frame index {frame.index} is not after the last one "
+                f"({session.next_index - 1}); indices must increase",
+                received,
+            )
+        if self.worker.depth >= self.settings.max_pending_frames:
+            raise ServingError(
+                grpc.StatusCode.RESOURCE_EXHAUSTED,
+                f"{self.worker.depth} frames are queued (limit "
+                f"{self.settings.max_pending_frames}); slow down and resume",
+            )
+        ts = frame.timestamp if frame.HasField("timestamp") else frame.index / session.fps
+        if not math.isfinite(ts):
+            return self._reject(frame.index, Code.OUT_OF_ORDER, "timestamp is not finite", received)
+        try:
+            pixels = await asyncio.to_thread(
+                decode_image, frame.image, self.settings.max_frame_bytes, self.settings.max_pixels
+            )
+        except FrameRejected as e:
+            return self._reject(frame.index, e.code, e.message, received)
+        decoded = time.perf_counter()
+        self.metrics.stage_latency.labels("decode").observe(decoded - received)
+        job = FrameJob(session, pixels, ts, received)
+        out: FrameOutcome = await asyncio.wrap_future(self.worker.submit(job))
+        if out.error:
+            return self._reject(frame.index, Code.OUT_OF_ORDER, out.error, received)
+        session.next_index = frame.index + 1
+        score = self._frame_score(session, frame.index, out, received, decoded)
+        session.remember(frame.index, score)
+        return score
+
+    def _frame_score(
+        self, session: Session, index: int, out: FrameOutcome, received: float, decoded: float
+    ) -> pb.FrameScore:
+        m = self.metrics
+        total = time.perf_counter() - received
+        m.frame_latency.observe(total)
+        if out.ready:
+            m.frames.labels("scored").inc()
+            m.reward.labels(m.task_label(session.task)).observe(out.raw)
+        else:
+            m.frames.labels("off_grid" if out.grid_step < 0 else "warmup").inc()
+        normalized = NAN
+        if out.ready and session.normalized:
+            normalized = float(
+                self.model.engine.calibration.apply(session.task, np.array([out.raw]))[0]
+            )
+        return pb.FrameScore(
+            index=index,
+            ready=out.ready,
+            raw=out.raw,
+            angular=out.angular,
+            magnitude=out.magnitude,
+            log_ratio=out.log_ratio,
+            normalized=normalized,
+            grid_step=out.grid_step,
+            timing=pb.Timing(
+                queue_ms=out.queue_ms,
+                decode_ms=(decoded - received) * 1e3,
+                compute_ms=out.compute_ms,
+                total_ms=total * 1e3,
+            ),
+        )
+
+    def _reject(self, index: int, code: int, message: str, received: float) -> pb.FrameScore:
+        self.metrics.frames.labels("rejected").inc()
+        self.metrics.errors.labels(Code.Name(code)).inc()
+        return pb.FrameScore(
+            index=index,
+            ready=False,
+            raw=NAN,
+            angular=NAN,
+            magnitude=NAN,
+            log_ratio=NAN,
+            normalized=NAN,
+            grid_step=-1,
+            error=pb.FrameError(code=code, message=message),
+            timing=pb.Timing(total_ms=(time.perf_counter() - received) * 1e3),
+        )
+
+    # -- ScoreEpisode ---------------------------------------------------------------------
+    async def ScoreEpisode(self, request_iterator, context):
+        try:
+            header, frames, stamps = None, [], []
+            async for req in request_iterator:
+                kind = req.WhichOneof("kind")
+                if header is None:
+                    if kind != "header":
+                        raise ServingError(
+                            grpc.StatusCode.FAILED_PRECONDITION,
+                            "the first ScoreEpisode message must be an EpisodeHeader (task, fps)",
+                        )
+                    header = req.header
+                    continue
+                if kind != "frame":
+                    raise ServingError(
+                        grpc.StatusCode.INVALID_ARGUMENT, "after the header, send only frames"
+                    )
+                if len(frames) >= self.settings.max_episode_frames:
+                    raise ServingError(
+                        grpc.StatusCode.RESOURCE_EXHAUSTED,
+                        f"episode exceeds {self.settings.max_episode_frames} "
+                        "frames; split it or use the Score stream",
+                    )
+                try:
+                    frames.append(
+                        await asyncio.to_thread(
+                            decode_image,
+                            req.frame.image,
+                            self.settings.max_frame_bytes,
+                            self.settings.max_pixels,
+                        )
+                    )
+                except FrameRejected as e:
+                    raise ServingError(
+                        grpc.StatusCode.INVALID_ARGUMENT, f"frame {req.frame.index}: {e.message}"
+                    ) from None
+                stamps.append(req.frame.timestamp if req.frame.HasField("timestamp") else None)
+            if header is None or not header.task.strip():
+                raise ServingError(
+                    grpc.StatusCode.INVALID_ARGUMENT,
+                    "send an EpisodeHeader with a non-empty task, then frames",
+                )
+            if not frames:
+                raise ServingError(grpc.StatusCode.INVALID_ARGUMENT, "the episode has no frames")
+            if any(t is None for t in stamps) and not all(t is None for t in stamps):
+                raise ServingError(
+                    grpc.StatusCode.INVALID_ARGUMENT, "give a timestamp on every frame or on none"
+                )
+            if len({f.shape for f in frames}) > 1:
+                raise ServingError(
+                    grpc.StatusCode.INVALID_ARGUMENT,
+                    "all frames of an episode must have the same size",
+                )
+            ts = None if stamps[0] is None else np.array(stamps)
+            ep = EpisodeInput(np.stack(frames), header.task, header.fps or None, ts)
+            scores = await asyncio.wrap_future(
+                self.worker.submit(
+                    CallJob(
+                        lambda: self.model.score_episodes([ep], self.settings.max_batch_size)[0]
+                    )
+                )
+            )
+            out = []
+            for i, ok in enumerate(scores.valid):
+                out.append(
+                    pb.FrameScore(
+                        index=i,
+                        ready=bool(ok),
+                        raw=scores.raw[i],
+                        angular=scores.angular[i],
+                        magnitude=scores.magnitude[i],
+                        log_ratio=scores.log_ratio[i],
+                        normalized=scores.normalized[i] if header.return_normalized else NAN,
+                        grid_step=int(scores.grid_step[i]),
+                    )
+                )
+            return pb.ScoreEpisodeResponse(scores=out, mean_raw=scores.mean_raw)
+        except Exception as e:
+            code, msg = status_for(e)
+            self.metrics.errors.labels(code.name).inc()
+            await context.abort(code, msg)

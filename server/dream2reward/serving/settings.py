@@ -1,0 +1,93 @@
+"""Server settings: one definition per setting, read from (highest first) `d2r serve` flags,
+`D2R_*` environment variables, an optional YAML file (`--config` / `D2R_CONFIG`), defaults.
+
+    D2R_PORT=6000 D2R_AUTH_TOKENS='["s3cret"]' d2r serve --config serve.yaml --max-sessions 64
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+from pydantic import Field, field_validator
+from pydantic_settings import (
+    BaseSettings,
+    NoDecode,
+    PydanticBaseSettingsSource,
+    SettingsConfigDict,
+    YamlConfigSettingsSource,
+)
+
+
+class ServerSettings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="D2R_", extra="forbid", frozen=True)
+
+    host: str = Field("127.0.0.1", description="address to listen on (0.0.0.0 for all)")
+    port: int = Field(50051, description="gRPC port (0 picks a free one)")
+    metrics_port: int = Field(9090, description="Prometheus /metrics HTTP port (-1 disables)")
+    model: Path | None = Field(None, description="checkpoint directory (default: embedded model)")
+    max_sessions: int = Field(1024, description="open episodes held at once", ge=1)
+    session_ttl_s: float = Field(60.0, description="idle seconds before a session is evicted", gt=0)
+    batching: bool = Field(True, description="micro-batch frames across sessions")
+    max_batch_size: int = Field(32, description="frames per encoder / field batch", ge=1)
+    max_queue_delay_ms: float = Field(2.0, description="longest wait to fill a batch", ge=0)
+    precompute: bool = Field(True, description="predict Δẑ⁺_t when frame t-h arrives")
+    max_frame_bytes: int = Field(8 << 20, description="largest encoded or raw image", ge=1)
+    max_pixels: int = Field(2048 * 2048, description="largest image, width × height", ge=1)
+    max_episode_frames: int = Field(20000, description="frames per ScoreEpisode call", ge=1)
+    max_message_bytes: int = Field(16 << 20, description="gRPC max message size", ge=1024)
+    max_pending_frames: int = Field(
+        256,
+        description="frames queued for the model at once; "
+        "beyond it new frames get RESOURCE_EXHAUSTED",
+        ge=1,
+    )
+    keepalive_time_s: float = Field(30.0, description="HTTP/2 keepalive ping interval")
+    keepalive_timeout_s: float = Field(10.0, description="keepalive ping ack timeout")
+    shutdown_grace_s: float = Field(10.0, description="drain time for open streams on SIGTERM")
+    tls_cert: Path | None = Field(None, description="server certificate (PEM) to enable TLS")
+    tls_key: Path | None = Field(None, description="server private key (PEM)")
+    tls_client_ca: Path | None = Field(None, description="CA (PEM) for mutual TLS client certs")
+    auth_tokens: Annotated[list[str], NoDecode] = Field(
+        default_factory=list, description="accepted bearer tokens (empty: no auth)"
+    )
+    torch_threads: int = Field(0, description="intra-op threads for the model (0: torch default)")
+    reward_metric_tasks: int = Field(
+        64,
+        description="distinct task labels on the reward "
+        "histogram before the rest are pooled as 'other'",
+        ge=0,
+    )
+    config: Path | None = Field(None, description="YAML file with any of these settings")
+
+    @field_validator("auth_tokens", mode="before")
+    @classmethod
+    def _split_tokens(cls, v: object) -> object:
+        if isinstance(v, str):  # D2R_AUTH_TOKENS="a,b" or '["a", "b"]'
+            if v.strip().startswith("["):
+                import json
+
+                return json.loads(v)
+            return [t for t in (s.strip() for s in v.split(",")) if t]
+        return v
+
+    @classmethod
+    def settings_customise_sources(
+        cls, settings_cls, init_settings, env_settings, dotenv_settings, file_secret_settings
+    ) -> tuple[PydanticBaseSettingsSource, ...]:
+        import os
+
+        sources: list[PydanticBaseSettingsSource] = [init_settings, env_settings]
+        path = (
+            init_settings.init_kwargs.get("config")  # type: ignore[attr-defined]
+            or os.environ.get("D2R_CONFIG")
+        )
+        if path:
+            if not Path(path).is_file():
+                raise FileNotFoundError(f"config file {path} not found")
+            sources.append(YamlConfigSettingsSource(settings_cls, yaml_file=path))
+        return tuple(sources)
+
+    @property
+    def tls(self) -> bool:
+        return self.tls_cert is not None
