@@ -59,10 +59,8 @@ def main() -> int:
         stale = [
             str(p.relative_to(tmp))
             for p in Path(tmp).rglob("*")
-            if (p.is_file()
-            and not (OUT_DIR / p.relative_to(tmp)).is_file())
-            or (p.is_file()
-            and not filecmp.cmp(p, OUT_DIR / p.relative_to(tmp), shallow=False))
+            if (p.is_file() and not (OUT_DIR / p.relative_to(tmp)).is_file())
+            or (p.is_file() and not filecmp.cmp(p, OUT_DIR / p.relative_to(tmp), shallow=False))
         ]
     if stale:
         print(f"generated code is stale: {stale}; run `python proto/generate.py`")
