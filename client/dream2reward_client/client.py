@@ -190,6 +190,14 @@ class ScoreStream:
         return self._core.session_id
 
     def __enter__(self) -> ScoreStream:
+        if self._core.session_id:  # a named session: continue it if the server still has it
+            try:
+                self._open(resume=True)
+                return self
+            except RewardServerError as e:
+                if e.code != grpc.StatusCode.NOT_FOUND:
+                    raise
+                self._abandon()
         self._open(resume=False)
         return self
 

@@ -73,8 +73,14 @@ class StreamCore:
     def started(self, resp: pb.ScoreResponse) -> pb.SessionStarted:
         if resp.WhichOneof("kind") != "started":
             raise RuntimeError("server did not acknowledge the episode start")
-        self.session_id = resp.started.session_id
-        return resp.started
+        st = resp.started
+        self.session_id = st.session_id
+        if st.resumed and self.next_index == 0 and st.next_index > 0:
+            # a new client object resuming a session another one started: continue after it
+            self.next_index = st.next_index
+            if st.HasField("origin_timestamp"):
+                self.origin = st.origin_timestamp
+        return st
 
     def result(self, resp: pb.ScoreResponse) -> FrameResult | None:
         """Record a frame response; None for a replayed frame (its result was seen before)."""

@@ -59,12 +59,21 @@ class EpisodeState:
         """Targets whose prediction can (precompute) or must (otherwise) be computed now."""
         h = self.cfg.horizon
         if precompute:
-            return [s + h for s in new_steps if s + h not in self.predictions]
-        last = new_steps[-1]  # only the on-grid step gets a reward; gap steps are context
-        return [last] if last >= h and last not in self.predictions else []
+            out = [s + h for s in new_steps if s + h not in self.predictions]
+        else:
+            last = new_steps[-1]  # only the on-grid step gets a reward; gap steps are context
+            out = [last] if last >= h and last not in self.predictions else []
+        return [t for t in out if self.has_context(t)]
+
+    def has_context(self, target: int) -> bool:
+        """False only in a session rebuilt by replay, for targets reaching before the replay."""
+        return all(
+            int(i) in self.latents
+            for i in context_steps(target, self.cfg.horizon, self.cfg.history)
+        )
 
     def scorable(self, step: int) -> bool:
-        return step >= self.cfg.horizon
+        return step >= self.cfg.horizon and step - self.cfg.horizon in self.latents
 
     def readout_inputs(self, step: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(z_t, z_{t-h}, x_1) for the transition ending at `step`."""

@@ -175,11 +175,19 @@ class ModelWorker:
             st = j.session.state
             new = st.push(p, latents[id(j)])
             targets = st.targets_ready(new, self.precompute)
-            if p.step >= cfg.horizon and p.step not in st.predictions and p.step not in targets:
+            scorable = st.scorable(p.step)
+            if (
+                scorable
+                and p.step not in st.predictions
+                and p.step not in targets
+                and st.has_context(p.step)
+            ):
                 targets.append(p.step)  # first steps after (re)start: nothing was precomputed
             for target in targets:
                 requests.append((j.session, target, st.history(target)))
-            if not st.scorable(p.step):
+            if not scorable or (p.step not in st.predictions and p.step not in targets):
+                # warm-up steps, or (in a session rebuilt by replay) steps whose transition
+                # reaches before the replayed frames
                 self._answer(j, FrameOutcome(p.step, False), t0)
                 continue
             z_t, z_s = st.latents[p.step], st.latents[p.step - cfg.horizon]

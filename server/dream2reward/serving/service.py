@@ -207,11 +207,21 @@ class RewardServicer(pb_grpc.RewardServiceServicer):
             )
 
     async def _score_frame(self, session: Session, frame: pb.Frame) -> pb.FrameScore:
-        received = time.perf_counter()
         session.last_seen = time.monotonic()
         cached = session.results.get(frame.index)
         if cached is not None:
             return cached  # a resend after reconnect: same answer, no recomputation
+        task = session.inflight.get(frame.index)
+        if task is None:
+            # a task of its own: if this stream is cancelled mid-frame (a dropped connection),
+            # the frame still completes and is cached, so a resend gets the same answer
+            task = asyncio.ensure_future(self._process_frame(session, frame))
+            session.inflight[frame.index] = task
+            task.add_done_callback(lambda _t, i=frame.index: session.inflight.pop(i, None))
+        return await asyncio.shield(task)
+
+    async def _process_frame(self, session: Session, frame: pb.Frame) -> pb.FrameScore:
+        received = time.perf_counter()
         if frame.index < session.next_index:
             return self._reject(
                 frame.index,

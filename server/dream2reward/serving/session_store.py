@@ -32,6 +32,8 @@ class Session:
     owner: int = 0
     # Responses by frame index, so a client that resends after a reconnect gets the same answer.
     results: OrderedDict = field(default_factory=OrderedDict)
+    # Frames being processed, by index: a resend of one of them waits for the same answer.
+    inflight: dict = field(default_factory=dict)
     closed: bool = False
 
     def remember(self, index: int, response: object, keep: int = 256) -> None:

@@ -24,15 +24,15 @@ _sym_db = _symbol_database.Default()
 
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x1c\x64ream2reward/v1/reward.proto\x12\x0f\x64ream2reward.v1\"p\n\x08RawImage\x12\x0c\n\x04\x64\x61ta\x18\x01 \x01(\x0c\x12\x0e\n\x06height\x18\x02 \x01(\r\x12\r\n\x05width\x18\x03 \x01(\r\x12\x10\n\x08\x63hannels\x18\x04 \x01(\r\x12%\n\x05\x64type\x18\x05 \x01(\x0e\x32\x16.dream2reward.v1.DType\"L\n\x05Image\x12\x11\n\x07\x65ncoded\x18\x01 \x01(\x0cH\x00\x12(\n\x03raw\x18\x02 \x01(\x0b\x32\x19.dream2reward.v1.RawImageH\x00\x42\x06\n\x04\x64\x61ta\"\x9c\x01\n\x0c\x45pisodeStart\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\x0c\n\x04task\x18\x02 \x01(\t\x12\x0b\n\x03\x66ps\x18\x03 \x01(\x01\x12\x0e\n\x06resume\x18\x04 \x01(\x08\x12\x1d\n\x10origin_timestamp\x18\x05 \x01(\x01H\x00\x88\x01\x01\x12\x19\n\x11return_normalized\x18\x06 \x01(\x08\x42\x13\n\x11_origin_timestamp\"c\n\x05\x46rame\x12\r\n\x05index\x18\x01 \x01(\x04\x12\x16\n\ttimestamp\x18\x02 \x01(\x01H\x00\x88\x01\x01\x12%\n\x05image\x18\x03 \x01(\x0b\x32\x16.dream2reward.v1.ImageB\x0c\n\n_timestamp\"\x0c\n\nEpisodeEnd\"\x9b\x01\n\x0cScoreRequest\x12.\n\x05start\x18\x01 \x01(\x0b\x32\x1d.dream2reward.v1.EpisodeStartH\x00\x12\'\n\x05\x66rame\x18\x02 \x01(\x0b\x32\x16.dream2reward.v1.FrameH\x00\x12*\n\x03\x65nd\x18\x03 \x01(\x0b\x32\x1b.dream2reward.v1.EpisodeEndH\x00\x42\x06\n\x04kind\"a\n\x0eSessionStarted\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\x0f\n\x07resumed\x18\x02 \x01(\x08\x12\x12\n\nnext_index\x18\x03 \x01(\x04\x12\x16\n\x0elast_grid_step\x18\x04 \x01(\x03\"\xdf\x01\n\nFrameError\x12.\n\x04\x63ode\x18\x01 \x01(\x0e\x32 .dream2reward.v1.FrameError.Code\x12\x0f\n\x07message\x18\x02 \x01(\t\"\x8f\x01\n\x04\x43ode\x12\x14\n\x10\x43ODE_UNSPECIFIED\x10\x00\x12\x0f\n\x0bUNDECODABLE\x10\x01\x12\r\n\tBAD_SHAPE\x10\x02\x12\r\n\tBAD_DTYPE\x10\x03\x12\r\n\tTOO_LARGE\x10\x04\x12\x0e\n\nNOT_FINITE\x10\x05\x12\x10\n\x0cOUT_OF_ORDER\x10\x06\x12\x11\n\rMISSING_IMAGE\x10\x07\"S\n\x06Timing\x12\x10\n\x08queue_ms\x18\x01 \x01(\x01\x12\x11\n\tdecode_ms\x18\x02 \x01(\x01\x12\x12\n\ncompute_ms\x18\x03 \x01(\x01\x12\x10\n\x08total_ms\x18\x04 \x01(\x01\"\xea\x01\n\nFrameScore\x12\r\n\x05index\x18\x01 \x01(\x04\x12\r\n\x05ready\x18\x02 \x01(\x08\x12\x0b\n\x03raw\x18\x03 \x01(\x01\x12\x0f\n\x07\x61ngular\x18\x04 \x01(\x01\x12\x11\n\tmagnitude\x18\x05 \x01(\x01\x12\x11\n\tlog_ratio\x18\x06 \x01(\x01\x12\x12\n\nnormalized\x18\x07 \x01(\x01\x12\x11\n\tgrid_step\x18\x08 \x01(\x03\x12*\n\x05\x65rror\x18\t \x01(\x0b\x32\x1b.dream2reward.v1.FrameError\x12\'\n\x06timing\x18\n \x01(\x0b\x32\x17.dream2reward.v1.Timing\"y\n\rScoreResponse\x12\x32\n\x07started\x18\x01 \x01(\x0b\x32\x1f.dream2reward.v1.SessionStartedH\x00\x12,\n\x05score\x18\x02 \x01(\x0b\x32\x1b.dream2reward.v1.FrameScoreH\x00\x42\x06\n\x04kind\"E\n\rEpisodeHeader\x12\x0c\n\x04task\x18\x01 \x01(\t\x12\x0b\n\x03\x66ps\x18\x02 \x01(\x01\x12\x19\n\x11return_normalized\x18\x03 \x01(\x08\"x\n\x13ScoreEpisodeRequest\x12\x30\n\x06header\x18\x01 \x01(\x0b\x32\x1e.dream2reward.v1.EpisodeHeaderH\x00\x12\'\n\x05\x66rame\x18\x02 \x01(\x0b\x32\x16.dream2reward.v1.FrameH\x00\x42\x06\n\x04kind\"U\n\x14ScoreEpisodeResponse\x12+\n\x06scores\x18\x01 \x03(\x0b\x32\x1b.dream2reward.v1.FrameScore\x12\x10\n\x08mean_raw\x18\x02 \x01(\x01\"\x15\n\x13GetModelInfoRequest\"\xb1\x01\n\x06Limits\x12\x17\n\x0fmax_frame_bytes\x18\x01 \x01(\x04\x12\x12\n\nmax_pixels\x18\x02 \x01(\x04\x12\x14\n\x0cmax_sessions\x18\x03 \x01(\r\x12\x15\n\rsession_ttl_s\x18\x04 \x01(\x01\x12\x16\n\x0emax_batch_size\x18\x05 \x01(\r\x12\x19\n\x11max_message_bytes\x18\x06 \x01(\x04\x12\x1a\n\x12max_episode_frames\x18\x07 \x01(\r\"\xdd\x02\n\tModelInfo\x12\x15\n\rmodel_version\x18\x01 \x01(\t\x12\x16\n\x0eserver_version\x18\x02 \x01(\t\x12\x16\n\x0evision_encoder\x18\x03 \x01(\t\x12\x18\n\x10language_encoder\x18\x04 \x01(\t\x12\x14\n\x0clatent_shape\x18\x05 \x03(\r\x12\x0f\n\x07history\x18\x06 \x01(\r\x12\x0f\n\x07horizon\x18\x07 \x01(\r\x12\x0f\n\x07offsets\x18\x08 \x03(\r\x12\x0b\n\x03\x66ps\x18\t \x01(\x01\x12\x11\n\tode_steps\x18\n \x01(\r\x12\x12\n\ninput_size\x18\x0b \x01(\r\x12\x12\n\ncalibrated\x18\x0c \x01(\x08\x12\x0f\n\x07readout\x18\r \x01(\t\x12\'\n\x06limits\x18\x0e \x01(\x0b\x32\x17.dream2reward.v1.Limits\x12\x12\n\nprecompute\x18\x0f \x01(\x08\x12\x10\n\x08\x62\x61tching\x18\x10 \x01(\x08*B\n\x05\x44Type\x12\x15\n\x11\x44TYPE_UNSPECIFIED\x10\x00\x12\x0f\n\x0b\x44TYPE_UINT8\x10\x01\x12\x11\n\rDTYPE_FLOAT32\x10\x02\x32\x8c\x02\n\rRewardService\x12J\n\x05Score\x12\x1d.dream2reward.v1.ScoreRequest\x1a\x1e.dream2reward.v1.ScoreResponse(\x01\x30\x01\x12]\n\x0cScoreEpisode\x12$.dream2reward.v1.ScoreEpisodeRequest\x1a%.dream2reward.v1.ScoreEpisodeResponse(\x01\x12P\n\x0cGetModelInfo\x12$.dream2reward.v1.GetModelInfoRequest\x1a\x1a.dream2reward.v1.ModelInfob\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x1c\x64ream2reward/v1/reward.proto\x12\x0f\x64ream2reward.v1\"p\n\x08RawImage\x12\x0c\n\x04\x64\x61ta\x18\x01 \x01(\x0c\x12\x0e\n\x06height\x18\x02 \x01(\r\x12\r\n\x05width\x18\x03 \x01(\r\x12\x10\n\x08\x63hannels\x18\x04 \x01(\r\x12%\n\x05\x64type\x18\x05 \x01(\x0e\x32\x16.dream2reward.v1.DType\"L\n\x05Image\x12\x11\n\x07\x65ncoded\x18\x01 \x01(\x0cH\x00\x12(\n\x03raw\x18\x02 \x01(\x0b\x32\x19.dream2reward.v1.RawImageH\x00\x42\x06\n\x04\x64\x61ta\"\x9c\x01\n\x0c\x45pisodeStart\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\x0c\n\x04task\x18\x02 \x01(\t\x12\x0b\n\x03\x66ps\x18\x03 \x01(\x01\x12\x0e\n\x06resume\x18\x04 \x01(\x08\x12\x1d\n\x10origin_timestamp\x18\x05 \x01(\x01H\x00\x88\x01\x01\x12\x19\n\x11return_normalized\x18\x06 \x01(\x08\x42\x13\n\x11_origin_timestamp\"c\n\x05\x46rame\x12\r\n\x05index\x18\x01 \x01(\x04\x12\x16\n\ttimestamp\x18\x02 \x01(\x01H\x00\x88\x01\x01\x12%\n\x05image\x18\x03 \x01(\x0b\x32\x16.dream2reward.v1.ImageB\x0c\n\n_timestamp\"\x0c\n\nEpisodeEnd\"\x9b\x01\n\x0cScoreRequest\x12.\n\x05start\x18\x01 \x01(\x0b\x32\x1d.dream2reward.v1.EpisodeStartH\x00\x12\'\n\x05\x66rame\x18\x02 \x01(\x0b\x32\x16.dream2reward.v1.FrameH\x00\x12*\n\x03\x65nd\x18\x03 \x01(\x0b\x32\x1b.dream2reward.v1.EpisodeEndH\x00\x42\x06\n\x04kind\"\x95\x01\n\x0eSessionStarted\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\x0f\n\x07resumed\x18\x02 \x01(\x08\x12\x12\n\nnext_index\x18\x03 \x01(\x04\x12\x16\n\x0elast_grid_step\x18\x04 \x01(\x03\x12\x1d\n\x10origin_timestamp\x18\x05 \x01(\x01H\x00\x88\x01\x01\x42\x13\n\x11_origin_timestamp\"\xdf\x01\n\nFrameError\x12.\n\x04\x63ode\x18\x01 \x01(\x0e\x32 .dream2reward.v1.FrameError.Code\x12\x0f\n\x07message\x18\x02 \x01(\t\"\x8f\x01\n\x04\x43ode\x12\x14\n\x10\x43ODE_UNSPECIFIED\x10\x00\x12\x0f\n\x0bUNDECODABLE\x10\x01\x12\r\n\tBAD_SHAPE\x10\x02\x12\r\n\tBAD_DTYPE\x10\x03\x12\r\n\tTOO_LARGE\x10\x04\x12\x0e\n\nNOT_FINITE\x10\x05\x12\x10\n\x0cOUT_OF_ORDER\x10\x06\x12\x11\n\rMISSING_IMAGE\x10\x07\"S\n\x06Timing\x12\x10\n\x08queue_ms\x18\x01 \x01(\x01\x12\x11\n\tdecode_ms\x18\x02 \x01(\x01\x12\x12\n\ncompute_ms\x18\x03 \x01(\x01\x12\x10\n\x08total_ms\x18\x04 \x01(\x01\"\xea\x01\n\nFrameScore\x12\r\n\x05index\x18\x01 \x01(\x04\x12\r\n\x05ready\x18\x02 \x01(\x08\x12\x0b\n\x03raw\x18\x03 \x01(\x01\x12\x0f\n\x07\x61ngular\x18\x04 \x01(\x01\x12\x11\n\tmagnitude\x18\x05 \x01(\x01\x12\x11\n\tlog_ratio\x18\x06 \x01(\x01\x12\x12\n\nnormalized\x18\x07 \x01(\x01\x12\x11\n\tgrid_step\x18\x08 \x01(\x03\x12*\n\x05\x65rror\x18\t \x01(\x0b\x32\x1b.dream2reward.v1.FrameError\x12\'\n\x06timing\x18\n \x01(\x0b\x32\x17.dream2reward.v1.Timing\"y\n\rScoreResponse\x12\x32\n\x07started\x18\x01 \x01(\x0b\x32\x1f.dream2reward.v1.SessionStartedH\x00\x12,\n\x05score\x18\x02 \x01(\x0b\x32\x1b.dream2reward.v1.FrameScoreH\x00\x42\x06\n\x04kind\"E\n\rEpisodeHeader\x12\x0c\n\x04task\x18\x01 \x01(\t\x12\x0b\n\x03\x66ps\x18\x02 \x01(\x01\x12\x19\n\x11return_normalized\x18\x03 \x01(\x08\"x\n\x13ScoreEpisodeRequest\x12\x30\n\x06header\x18\x01 \x01(\x0b\x32\x1e.dream2reward.v1.EpisodeHeaderH\x00\x12\'\n\x05\x66rame\x18\x02 \x01(\x0b\x32\x16.dream2reward.v1.FrameH\x00\x42\x06\n\x04kind\"U\n\x14ScoreEpisodeResponse\x12+\n\x06scores\x18\x01 \x03(\x0b\x32\x1b.dream2reward.v1.FrameScore\x12\x10\n\x08mean_raw\x18\x02 \x01(\x01\"\x15\n\x13GetModelInfoRequest\"\xb1\x01\n\x06Limits\x12\x17\n\x0fmax_frame_bytes\x18\x01 \x01(\x04\x12\x12\n\nmax_pixels\x18\x02 \x01(\x04\x12\x14\n\x0cmax_sessions\x18\x03 \x01(\r\x12\x15\n\rsession_ttl_s\x18\x04 \x01(\x01\x12\x16\n\x0emax_batch_size\x18\x05 \x01(\r\x12\x19\n\x11max_message_bytes\x18\x06 \x01(\x04\x12\x1a\n\x12max_episode_frames\x18\x07 \x01(\r\"\xdd\x02\n\tModelInfo\x12\x15\n\rmodel_version\x18\x01 \x01(\t\x12\x16\n\x0eserver_version\x18\x02 \x01(\t\x12\x16\n\x0evision_encoder\x18\x03 \x01(\t\x12\x18\n\x10language_encoder\x18\x04 \x01(\t\x12\x14\n\x0clatent_shape\x18\x05 \x03(\r\x12\x0f\n\x07history\x18\x06 \x01(\r\x12\x0f\n\x07horizon\x18\x07 \x01(\r\x12\x0f\n\x07offsets\x18\x08 \x03(\r\x12\x0b\n\x03\x66ps\x18\t \x01(\x01\x12\x11\n\tode_steps\x18\n \x01(\r\x12\x12\n\ninput_size\x18\x0b \x01(\r\x12\x12\n\ncalibrated\x18\x0c \x01(\x08\x12\x0f\n\x07readout\x18\r \x01(\t\x12\'\n\x06limits\x18\x0e \x01(\x0b\x32\x17.dream2reward.v1.Limits\x12\x12\n\nprecompute\x18\x0f \x01(\x08\x12\x10\n\x08\x62\x61tching\x18\x10 \x01(\x08*B\n\x05\x44Type\x12\x15\n\x11\x44TYPE_UNSPECIFIED\x10\x00\x12\x0f\n\x0b\x44TYPE_UINT8\x10\x01\x12\x11\n\rDTYPE_FLOAT32\x10\x02\x32\x8c\x02\n\rRewardService\x12J\n\x05Score\x12\x1d.dream2reward.v1.ScoreRequest\x1a\x1e.dream2reward.v1.ScoreResponse(\x01\x30\x01\x12]\n\x0cScoreEpisode\x12$.dream2reward.v1.ScoreEpisodeRequest\x1a%.dream2reward.v1.ScoreEpisodeResponse(\x01\x12P\n\x0cGetModelInfo\x12$.dream2reward.v1.GetModelInfoRequest\x1a\x1a.dream2reward.v1.ModelInfob\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
 _builder.BuildTopDescriptorsAndMessages(DESCRIPTOR, 'dream2reward.v1.reward_pb2', _globals)
 if not _descriptor._USE_C_DESCRIPTORS:
   DESCRIPTOR._loaded_options = None
-  _globals['_DTYPE']._serialized_start=2278
-  _globals['_DTYPE']._serialized_end=2344
+  _globals['_DTYPE']._serialized_start=2331
+  _globals['_DTYPE']._serialized_end=2397
   _globals['_RAWIMAGE']._serialized_start=49
   _globals['_RAWIMAGE']._serialized_end=161
   _globals['_IMAGE']._serialized_start=163
@@ -45,30 +45,30 @@ if not _descriptor._USE_C_DESCRIPTORS:
   _globals['_EPISODEEND']._serialized_end=513
   _globals['_SCOREREQUEST']._serialized_start=516
   _globals['_SCOREREQUEST']._serialized_end=671
-  _globals['_SESSIONSTARTED']._serialized_start=673
-  _globals['_SESSIONSTARTED']._serialized_end=770
-  _globals['_FRAMEERROR']._serialized_start=773
-  _globals['_FRAMEERROR']._serialized_end=996
-  _globals['_FRAMEERROR_CODE']._serialized_start=853
-  _globals['_FRAMEERROR_CODE']._serialized_end=996
-  _globals['_TIMING']._serialized_start=998
-  _globals['_TIMING']._serialized_end=1081
-  _globals['_FRAMESCORE']._serialized_start=1084
-  _globals['_FRAMESCORE']._serialized_end=1318
-  _globals['_SCORERESPONSE']._serialized_start=1320
-  _globals['_SCORERESPONSE']._serialized_end=1441
-  _globals['_EPISODEHEADER']._serialized_start=1443
-  _globals['_EPISODEHEADER']._serialized_end=1512
-  _globals['_SCOREEPISODEREQUEST']._serialized_start=1514
-  _globals['_SCOREEPISODEREQUEST']._serialized_end=1634
-  _globals['_SCOREEPISODERESPONSE']._serialized_start=1636
-  _globals['_SCOREEPISODERESPONSE']._serialized_end=1721
-  _globals['_GETMODELINFOREQUEST']._serialized_start=1723
-  _globals['_GETMODELINFOREQUEST']._serialized_end=1744
-  _globals['_LIMITS']._serialized_start=1747
-  _globals['_LIMITS']._serialized_end=1924
-  _globals['_MODELINFO']._serialized_start=1927
-  _globals['_MODELINFO']._serialized_end=2276
-  _globals['_REWARDSERVICE']._serialized_start=2347
-  _globals['_REWARDSERVICE']._serialized_end=2615
+  _globals['_SESSIONSTARTED']._serialized_start=674
+  _globals['_SESSIONSTARTED']._serialized_end=823
+  _globals['_FRAMEERROR']._serialized_start=826
+  _globals['_FRAMEERROR']._serialized_end=1049
+  _globals['_FRAMEERROR_CODE']._serialized_start=906
+  _globals['_FRAMEERROR_CODE']._serialized_end=1049
+  _globals['_TIMING']._serialized_start=1051
+  _globals['_TIMING']._serialized_end=1134
+  _globals['_FRAMESCORE']._serialized_start=1137
+  _globals['_FRAMESCORE']._serialized_end=1371
+  _globals['_SCORERESPONSE']._serialized_start=1373
+  _globals['_SCORERESPONSE']._serialized_end=1494
+  _globals['_EPISODEHEADER']._serialized_start=1496
+  _globals['_EPISODEHEADER']._serialized_end=1565
+  _globals['_SCOREEPISODEREQUEST']._serialized_start=1567
+  _globals['_SCOREEPISODEREQUEST']._serialized_end=1687
+  _globals['_SCOREEPISODERESPONSE']._serialized_start=1689
+  _globals['_SCOREEPISODERESPONSE']._serialized_end=1774
+  _globals['_GETMODELINFOREQUEST']._serialized_start=1776
+  _globals['_GETMODELINFOREQUEST']._serialized_end=1797
+  _globals['_LIMITS']._serialized_start=1800
+  _globals['_LIMITS']._serialized_end=1977
+  _globals['_MODELINFO']._serialized_start=1980
+  _globals['_MODELINFO']._serialized_end=2329
+  _globals['_REWARDSERVICE']._serialized_start=2400
+  _globals['_REWARDSERVICE']._serialized_end=2668
 # @@protoc_insertion_point(module_scope)

@@ -79,16 +79,18 @@ class ScoreRequest(_message.Message):
     def __init__(self, start: _Optional[_Union[EpisodeStart, _Mapping]] = ..., frame: _Optional[_Union[Frame, _Mapping]] = ..., end: _Optional[_Union[EpisodeEnd, _Mapping]] = ...) -> None: ...
 
 class SessionStarted(_message.Message):
-    __slots__ = ("session_id", "resumed", "next_index", "last_grid_step")
+    __slots__ = ("session_id", "resumed", "next_index", "last_grid_step", "origin_timestamp")
     SESSION_ID_FIELD_NUMBER: _ClassVar[int]
     RESUMED_FIELD_NUMBER: _ClassVar[int]
     NEXT_INDEX_FIELD_NUMBER: _ClassVar[int]
     LAST_GRID_STEP_FIELD_NUMBER: _ClassVar[int]
+    ORIGIN_TIMESTAMP_FIELD_NUMBER: _ClassVar[int]
     session_id: str
     resumed: bool
     next_index: int
     last_grid_step: int
-    def __init__(self, session_id: _Optional[str] = ..., resumed: _Optional[bool] = ..., next_index: _Optional[int] = ..., last_grid_step: _Optional[int] = ...) -> None: ...
+    origin_timestamp: float
+    def __init__(self, session_id: _Optional[str] = ..., resumed: _Optional[bool] = ..., next_index: _Optional[int] = ..., last_grid_step: _Optional[int] = ..., origin_timestamp: _Optional[float] = ...) -> None: ...
 
 class FrameError(_message.Message):
     __slots__ = ("code", "message")

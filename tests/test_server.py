@@ -1,0 +1,381 @@
+"""The gRPC server through a real localhost channel and the real client."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import threading
+import time
+import urllib.request
+
+import grpc
+import numpy as np
+import pytest
+from grpc_health.v1 import health_pb2, health_pb2_grpc
+
+from conftest import moving_square, running_server
+from dream2reward_client import (
+    AsyncRewardClient,
+    Episode,
+    ImageEncoding,
+    Retry,
+    RewardClient,
+    RewardServerError,
+)
+from dream2reward_client._proto.dream2reward.v1 import reward_pb2 as pb
+from dream2reward_client._proto.dream2reward.v1 import reward_pb2_grpc as pb_grpc
+from dream2reward_client.image import encode_png
+
+FRAMES = moving_square(14)
+
+
+def same(a, b) -> bool:
+    return np.array_equal(np.asarray(a, float), np.asarray(b, float), equal_nan=True)
+
+
+@pytest.fixture(scope="module")
+def server(tiny_model):
+    with running_server(tiny_model) as s:
+        yield s
+
+
+@pytest.fixture(scope="module")
+def offline(tiny_model):
+    return tiny_model.score_episode(FRAMES, "push the square")
+
+
+@pytest.fixture
+def client(server):
+    with RewardClient(f"localhost:{server.port}", retry=Retry(initial_backoff_s=0.05)) as c:
+        yield c
+
+
+def test_model_info_handshake(client, tiny_model):
+    info = client.info()
+    assert info.history == 4 and info.horizon == 2 and info.fps == tiny_model.config.fps
+    assert info.latent_shape == (112, 4, 4) and info.input_size == 64
+    assert info.limits["max_sessions"] == 1024 and info.precompute and info.batching
+
+
+@pytest.mark.parametrize("fmt", ["png", "raw"])
+def test_streamed_equals_offline_exactly(server, offline, fmt):
+    with RewardClient(f"localhost:{server.port}", encoding=ImageEncoding(format=fmt)) as c:
+        with c.stream(Episode(task="push the square")) as s:
+            results = [s.score(f) for f in FRAMES]
+    assert [r.index for r in results] == list(range(len(FRAMES)))
+    assert [r.ready for r in results] == list(offline.valid)
+    assert same([r.raw for r in results], offline.raw)
+    assert same([r.angular for r in results], offline.angular)
+    assert same([r.magnitude for r in results], offline.magnitude)
+    assert same([r.log_ratio for r in results], offline.log_ratio)
+    assert all(r.error is None and r.server_ms > 0 for r in results)
+
+
+def test_pipelined_and_encoded_bytes(client, offline):
+    with client.stream(Episode(task="push the square")) as s:
+        results = list(s.score_many([encode_png(f) for f in FRAMES], ahead=5))
+    assert same([r.raw for r in results], offline.raw)
+
+
+def test_async_client_same_surface(server, offline):
+    async def go():
+        async with AsyncRewardClient(f"localhost:{server.port}") as c:
+            info = await c.info()
+            async with c.stream(Episode(task="push the square")) as s:
+                one = [await s.score(f) for f in FRAMES[:3]]
+                rest = [r async for r in s.score_many(FRAMES[3:], ahead=4)]
+            ep = await c.score_episode(FRAMES, "push the square")
+            return info, one + rest, ep
+
+    info, results, ep = asyncio.run(go())
+    assert info.horizon == 2
+    assert same([r.raw for r in results], offline.raw)
+    assert same(ep.raw, offline.raw)
+
+
+def test_score_episode_unary(client, offline, tiny_model):
+    ep = client.score_episode(FRAMES, "push the square")
+    assert same(ep.raw, offline.raw) and ep.mean_raw == pytest.approx(offline.mean_raw)
+    ts = np.arange(len(FRAMES)) / 20.0  # 20 Hz onto the 10 fps grid
+    ep2 = client.score_episode(FRAMES, "push the square", timestamps=ts)
+    off2 = tiny_model.score_episode(FRAMES, "push the square", timestamps=ts)
+    assert same(ep2.raw, off2.raw) and [r.grid_step for r in ep2.results] == list(off2.grid_step)
+
+
+def test_resampled_stream_matches_offline(client, tiny_model):
+    ts = np.arange(len(FRAMES)) / 30.0  # 30 Hz stream on a 10 fps model grid
+    off = tiny_model.score_episode(FRAMES, "push", timestamps=ts)
+    with client.stream(Episode(task="push")) as s:
+        res = [s.score(f, t) for f, t in zip(FRAMES, ts, strict=True)]
+    assert same([r.raw for r in res], off.raw)
+    assert [r.grid_step for r in res] == list(off.grid_step)
+
+
+def test_16_concurrent_streams(server, tiny_model):
+    clips = {i: moving_square(10 + i % 4, seed=i) for i in range(16)}
+    tasks = {i: f"task {i % 3}" for i in clips}
+    out: dict[int, list] = {}
+
+    def worker(i):
+        with RewardClient(f"localhost:{server.port}") as c, c.stream(Episode(task=tasks[i])) as s:
+            out[i] = [s.score(f).raw for f in clips[i]]
+
+    threads = [threading.Thread(target=worker, args=(i,)) for i in clips]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(120)
+    assert len(out) == 16
+    for i in clips:
+        assert same(out[i], tiny_model.score_episode(clips[i], tasks[i]).raw), i
+    text = urllib.request.urlopen(f"http://localhost:{server.metrics_port}/metrics").read().decode()
+    sums = {
+        line.split()[0]: float(line.split()[1])
+        for line in text.splitlines()
+        if line.startswith("d2r_batch_size_") and 'op="encode"' in line
+    }
+    assert sums['d2r_batch_size_sum{op="encode"}'] > sums['d2r_batch_size_count{op="encode"}']
+
+
+def test_resume_after_client_disconnect(client, offline):
+    sid = "resume-me"
+    s = client.stream(Episode(task="push the square", session_id=sid)).__enter__()
+    first = [s.score(f).raw for f in FRAMES[:8]]
+    s._abandon()  # the connection drops without EpisodeEnd
+    with client.stream(Episode(task="push the square", session_id=sid)) as s2:
+        rest = [s2.score(f).raw for f in FRAMES[8:]]
+    assert same(first + rest, offline.raw)
+
+
+def test_resume_after_server_restart(tiny_model, offline):
+    with running_server(tiny_model) as a:
+        port = a.port
+        c = RewardClient(f"localhost:{port}", retry=Retry(attempts=20, initial_backoff_s=0.05))
+        s = c.stream(Episode(task="push the square")).__enter__()
+        first = [s.score(f).raw for f in FRAMES[:8]]
+    with running_server(tiny_model, port=port):  # a fresh server: the session is gone
+        rest = [s.score(f).raw for f in FRAMES[8:]]
+        s.close()
+    assert s.reconnects >= 1
+    assert same(first + rest, offline.raw)
+    c.close()
+
+
+def test_ttl_eviction_and_replay(tiny_model, offline):
+    with running_server(tiny_model, session_ttl_s=0.4) as srv:
+        c = RewardClient(f"localhost:{srv.port}", retry=Retry(initial_backoff_s=0.05))
+        with c.stream(Episode(task="push the square")) as s:
+            first = [s.score(f).raw for f in FRAMES[:7]]
+            sid = s.session_id
+            time.sleep(1.2)  # idle past the TTL: the reaper evicts the session
+            assert sid not in srv.store.sessions
+            rest = [s.score(f).raw for f in FRAMES[7:]]
+            assert s.reconnects == 1
+        assert same(first + rest, offline.raw)
+        stub = pb_grpc.RewardServiceStub(c._channel)
+        with pytest.raises(grpc.RpcError) as e:
+            list(
+                stub.Score(
+                    iter(
+                        [
+                            pb.ScoreRequest(
+                                start=pb.EpisodeStart(
+                                    session_id="never-seen", task="x", resume=True
+                                )
+                            )
+                        ]
+                    )
+                )
+            )
+        assert e.value.code() == grpc.StatusCode.NOT_FOUND and "unknown" in e.value.details()
+        text = urllib.request.urlopen(f"http://localhost:{srv.metrics_port}/metrics").read()
+        assert b'd2r_session_evictions_total{reason="ttl"} 1.0' in text
+        c.close()
+
+
+def test_max_sessions(tiny_model):
+    with running_server(tiny_model, max_sessions=2) as srv:
+        c = RewardClient(f"localhost:{srv.port}")
+        a = c.stream(Episode(task="a")).__enter__()
+        b = c.stream(Episode(task="b")).__enter__()
+        with pytest.raises(RewardServerError) as e:
+            c.stream(Episode(task="c")).__enter__()
+        assert e.value.code == grpc.StatusCode.RESOURCE_EXHAUSTED
+        assert "EpisodeEnd" in e.value.message
+        a.close()  # EpisodeEnd frees a slot
+        with c.stream(Episode(task="c")) as s3:
+            assert s3.score(FRAMES[0]).index == 0
+        b.close()
+        c.close()
+
+
+def _raw_stream(client, requests):
+    stub = pb_grpc.RewardServiceStub(client._channel)
+    return list(stub.Score(iter(requests)))
+
+
+def _frame(i, **image):
+    return pb.ScoreRequest(frame=pb.Frame(index=i, image=pb.Image(**image)))
+
+
+def test_bad_frames_get_per_frame_errors_and_the_stream_survives(client):
+    good = encode_png(FRAMES[0])
+    raw = pb.RawImage(
+        data=FRAMES[0].tobytes(), height=64, width=64, channels=3, dtype=pb.DTYPE_UINT8
+    )
+    nan = np.full((4, 4, 3), np.nan, np.float32)
+    cases = [
+        ("UNDECODABLE", {"encoded": b"\x89PNG\r\n\x1a\n" + b"\x00" * 40}),
+        ("UNDECODABLE", {"encoded": b"hello"}),
+        (
+            "BAD_SHAPE",
+            {
+                "raw": pb.RawImage(
+                    data=b"\x00" * 10, height=2, width=2, channels=3, dtype=pb.DTYPE_UINT8
+                )
+            },
+        ),
+        (
+            "BAD_SHAPE",
+            {
+                "raw": pb.RawImage(
+                    data=b"\x00" * 16, height=2, width=2, channels=4, dtype=pb.DTYPE_UINT8
+                )
+            },
+        ),
+        ("BAD_DTYPE", {"raw": pb.RawImage(data=b"\x00" * 12, height=2, width=2, channels=3)}),
+        (
+            "NOT_FINITE",
+            {
+                "raw": pb.RawImage(
+                    data=nan.tobytes(), height=4, width=4, channels=3, dtype=pb.DTYPE_FLOAT32
+                )
+            },
+        ),
+        (
+            "TOO_LARGE",
+            {
+                "raw": pb.RawImage(
+                    data=b"", height=5000, width=5000, channels=3, dtype=pb.DTYPE_UINT8
+                )
+            },
+        ),
+        ("TOO_LARGE", {"encoded": encode_png(np.zeros((2100, 2100, 3), np.uint8))}),
+        ("MISSING_IMAGE", {}),
+    ]
+    reqs = [pb.ScoreRequest(start=pb.EpisodeStart(task="push"))]
+    for i, (_, image) in enumerate(cases):
+        reqs.append(_frame(i, **image))
+    n = len(cases)
+    reqs += [_frame(n, raw=raw), _frame(n - 3, encoded=good), _frame(n + 1, encoded=good)]
+    reqs.append(
+        pb.ScoreRequest(frame=pb.Frame(index=n + 2, timestamp=0.0, image=pb.Image(encoded=good)))
+    )
+    out = _raw_stream(client, reqs)
+    assert out[0].WhichOneof("kind") == "started"
+    scores = [r.score for r in out[1:]]
+    for s, (code, _) in zip(scores, cases, strict=False):
+        assert pb.FrameError.Code.Name(s.error.code) == code and not s.ready
+        assert s.error.message and math.isnan(s.raw)
+    assert not scores[n].HasField("error")  # the stream is still usable
+    assert pb.FrameError.Code.Name(scores[n + 1].error.code) == "OUT_OF_ORDER"  # older index
+    assert not scores[n + 2].HasField("error")
+    assert pb.FrameError.Code.Name(scores[n + 3].error.code) == "OUT_OF_ORDER"  # timestamp
+
+
+def test_a_resent_index_gets_the_same_answer(client):
+    good = [encode_png(f) for f in FRAMES[:4]]
+    reqs = [pb.ScoreRequest(start=pb.EpisodeStart(task="push"))]
+    reqs += [_frame(i, encoded=g) for i, g in enumerate(good)] + [_frame(3, encoded=good[3])]
+    out = [r.score for r in _raw_stream(client, reqs)[1:]]
+    assert out[3].ready and out[4] == out[3]  # idempotent retransmission, not recomputed
+
+
+def test_protocol_violations_end_the_call_with_a_status(client):
+    def status(reqs):
+        with pytest.raises(grpc.RpcError) as e:
+            _raw_stream(client, reqs)
+        return e.value.code(), e.value.details()
+
+    code, msg = status([_frame(0, encoded=encode_png(FRAMES[0]))])
+    assert code == grpc.StatusCode.FAILED_PRECONDITION and "EpisodeStart" in msg
+    code, msg = status([pb.ScoreRequest(start=pb.EpisodeStart(task=" "))])
+    assert code == grpc.StatusCode.INVALID_ARGUMENT and "task" in msg
+    code, msg = status(
+        [
+            pb.ScoreRequest(start=pb.EpisodeStart(task="a")),
+            pb.ScoreRequest(start=pb.EpisodeStart(task="b")),
+        ]
+    )
+    assert code == grpc.StatusCode.FAILED_PRECONDITION and "EpisodeEnd" in msg
+    code, msg = status([pb.ScoreRequest(start=pb.EpisodeStart(task="a", resume=True))])
+    assert code == grpc.StatusCode.INVALID_ARGUMENT and "session_id" in msg
+    code, msg = status([pb.ScoreRequest(start=pb.EpisodeStart(task="a", fps=-1))])
+    assert code == grpc.StatusCode.INVALID_ARGUMENT and "fps" in msg
+    assert "Traceback" not in msg
+
+
+def test_batching_and_precompute_can_be_switched_off(tiny_model, offline):
+    with running_server(tiny_model, batching=False, precompute=False) as srv:
+        c = RewardClient(f"localhost:{srv.port}")
+        info = c.info()
+        assert not info.batching and not info.precompute
+        with c.stream(Episode(task="push the square")) as s:
+            raws = [s.score(f).raw for f in FRAMES]
+        assert same(raws, offline.raw)
+        text = urllib.request.urlopen(f"http://localhost:{srv.metrics_port}/metrics").read()
+        assert b'd2r_batch_size_bucket{le="1.0",op="encode"} 14.0' in text
+        c.close()
+
+
+def test_auth(tiny_model):
+    with running_server(tiny_model, auth_tokens=["s3cret"]) as srv:
+        target = f"localhost:{srv.port}"
+        with pytest.raises(RewardServerError) as e:
+            RewardClient(target).info()
+        assert e.value.code == grpc.StatusCode.UNAUTHENTICATED and "Bearer" in e.value.message
+        with pytest.raises(RewardServerError) as e:
+            RewardClient(target, token="wrong").info()
+        assert e.value.code == grpc.StatusCode.UNAUTHENTICATED
+        c = RewardClient(target, token="s3cret")
+        with c.stream(Episode(task="push")) as s:
+            assert s.score(FRAMES[0]).index == 0
+        health = health_pb2_grpc.HealthStub(grpc.insecure_channel(target))  # probes need no token
+        assert health.Check(health_pb2.HealthCheckRequest()).status == 1
+
+
+def test_health_and_graceful_shutdown(tiny_model):
+    with running_server(tiny_model) as srv:
+        ch = grpc.insecure_channel(f"localhost:{srv.port}")
+        health = health_pb2_grpc.HealthStub(ch)
+        svc = "dream2reward.v1.RewardService"
+        assert (
+            health.Check(health_pb2.HealthCheckRequest(service=svc)).status
+            == health_pb2.HealthCheckResponse.SERVING
+        )
+        c = RewardClient(f"localhost:{srv.port}", retry=Retry(attempts=1, initial_backoff_s=0.01))
+        s = c.stream(Episode(task="push")).__enter__()
+        s.score(FRAMES[0])
+        asyncio.run_coroutine_threadsafe(srv.servicer.shutting_down.wait(), srv.loop)
+        srv.loop.call_soon_threadsafe(srv.servicer.shutting_down.set)
+        with pytest.raises(RewardServerError) as e:
+            s.score(FRAMES[1])
+        assert e.value.code == grpc.StatusCode.UNAVAILABLE
+
+
+def test_metrics_names(server, client):
+    with client.stream(Episode(task="push the square")) as s:
+        for f in FRAMES[:4]:
+            s.score(f)
+    text = urllib.request.urlopen(f"http://localhost:{server.metrics_port}/metrics").read().decode()
+    for name in (
+        "d2r_frame_latency_seconds_bucket",
+        'd2r_stage_latency_seconds_count{stage="encode"}',
+        'd2r_stage_latency_seconds_count{stage="field"}',
+        "d2r_active_sessions",
+        'd2r_frames_total{outcome="scored"}',
+        'd2r_raw_reward_bucket{le="0.0",task="push the square"}',
+        "d2r_queue_depth",
+        "d2r_max_sessions",
+    ):
+        assert name in text, name

@@ -1,0 +1,83 @@
+"""TLS and mutual TLS with certificates made for the test (cryptography)."""
+
+from __future__ import annotations
+
+import datetime
+
+import grpc
+import pytest
+from cryptography import x509
+from cryptography.hazmat.primitives import hashes, serialization
+from cryptography.hazmat.primitives.asymmetric import ec
+from cryptography.x509.oid import NameOID
+
+from conftest import moving_square, running_server
+from dream2reward_client import TLS, Episode, Retry, RewardClient, RewardServerError
+
+
+def _cert(name, issuer=None, issuer_key=None, ca=False):
+    key = ec.generate_private_key(ec.SECP256R1())
+    subject = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, name)])
+    now = datetime.datetime.now(datetime.timezone.utc)
+    b = (
+        x509.CertificateBuilder()
+        .subject_name(subject)
+        .issuer_name(issuer.subject if issuer else subject)
+        .public_key(key.public_key())
+        .serial_number(x509.random_serial_number())
+        .not_valid_before(now - datetime.timedelta(minutes=1))
+        .not_valid_after(now + datetime.timedelta(days=1))
+        .add_extension(x509.BasicConstraints(ca=ca, path_length=None), critical=True)
+    )
+    if not ca:
+        b = b.add_extension(
+            x509.SubjectAlternativeName([x509.DNSName("localhost")]), critical=False
+        )
+    cert = b.sign(issuer_key or key, hashes.SHA256())
+    pem = cert.public_bytes(serialization.Encoding.PEM)
+    kpem = key.private_bytes(
+        serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption()
+    )
+    return cert, key, pem, kpem
+
+
+@pytest.fixture(scope="module")
+def pki(tmp_path_factory):
+    d = tmp_path_factory.mktemp("pki")
+    ca, ca_key, ca_pem, _ = _cert("d2r test CA", ca=True)
+    _, _, srv_pem, srv_key = _cert("localhost", ca, ca_key)
+    _, _, cli_pem, cli_key = _cert("worker-1", ca, ca_key)
+    for name, data in [("ca.pem", ca_pem), ("server.pem", srv_pem), ("server.key", srv_key)]:
+        (d / name).write_bytes(data)
+    return {"dir": d, "ca": ca_pem, "client": (cli_pem, cli_key)}
+
+
+def test_tls(tiny_model, pki):
+    d = pki["dir"]
+    with running_server(tiny_model, tls_cert=d / "server.pem", tls_key=d / "server.key") as srv:
+        c = RewardClient(f"localhost:{srv.port}", tls=TLS(root_certificates=pki["ca"]))
+        with c.stream(Episode(task="push")) as s:
+            assert s.score(moving_square(1)[0]).index == 0
+        plain = RewardClient(f"localhost:{srv.port}", timeout_s=3, retry=Retry(attempts=1))
+        with pytest.raises(RewardServerError) as e:
+            plain.info()
+        assert e.value.code == grpc.StatusCode.UNAVAILABLE
+
+
+def test_mutual_tls(tiny_model, pki):
+    d = pki["dir"]
+    with running_server(
+        tiny_model, tls_cert=d / "server.pem", tls_key=d / "server.key", tls_client_ca=d / "ca.pem"
+    ) as srv:
+        cert, key = pki["client"]
+        ok = RewardClient(
+            f"localhost:{srv.port}",
+            tls=TLS(root_certificates=pki["ca"], certificate_chain=cert, private_key=key),
+        )
+        assert ok.info().horizon == 2
+        anon = RewardClient(
+            f"localhost:{srv.port}", tls=TLS(root_certificates=pki["ca"]), timeout_s=3
+        )
+        with pytest.raises(RewardServerError) as e:
+            anon.info()
+        assert e.value.code == grpc.StatusCode.UNAVAILABLE
