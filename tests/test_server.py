@@ -59,9 +59,9 @@ def test_model_info_handshake(client, tiny_model):
 
 @pytest.mark.parametrize("fmt", ["png", "raw"])
 def test_streamed_equals_offline_exactly(server, offline, fmt):
-    with RewardClient(f"localhost:{server.port}", encoding=ImageEncoding(format=fmt)) as c:
-        with c.stream(Episode(task="push the square")) as s:
-            results = [s.score(f) for f in FRAMES]
+    c = RewardClient(f"localhost:{server.port}", encoding=ImageEncoding(format=fmt))
+    with c, c.stream(Episode(task="push the square")) as s:
+        results = [s.score(f) for f in FRAMES]
     assert [r.index for r in results] == list(range(len(FRAMES)))
     assert [r.ready for r in results] == list(offline.valid)
     assert same([r.raw for r in results], offline.raw)
