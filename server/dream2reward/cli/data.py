@@ -29,6 +29,30 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     m.add_argument("--noise-std", type=float, default=1.0)
     m.add_argument("--workers", type=int, default=1)
     m.set_defaults(run=run_metaworld)
+    f = dsub.add_parser("folder", help="import a folder of videos / npz files of one task")
+    f.add_argument("src", type=Path)
+    f.add_argument("--out", type=Path, required=True)
+    f.add_argument("--task", required=True, help="the goal text of every episode")
+    f.add_argument("--fps", type=float, default=None, help="when the files carry no rate")
+    f.add_argument(
+        "--success",
+        choices=["true", "false"],
+        default=None,
+        help="label every episode (default: unlabelled demonstrations)",
+    )
+    f.set_defaults(run=run_folder)
+    h = dsub.add_parser("hdf5", help="import robomimic / LIBERO HDF5 demonstrations")
+    h.add_argument("src", type=Path, nargs="+")
+    h.add_argument("--out", type=Path, required=True)
+    h.add_argument(
+        "--camera",
+        default="agentview_rgb",
+        help="obs key (agentview_image in robomimic, agentview_rgb in LIBERO)",
+    )
+    h.add_argument("--task", default=None, help="default: the file's language_instruction")
+    h.add_argument("--fps", type=float, default=20.0)
+    h.add_argument("--flip", action="store_true", help="flip frames upright (LIBERO)")
+    h.set_defaults(run=run_hdf5)
 
 
 def run_metaworld(args: argparse.Namespace) -> int:
@@ -50,3 +74,31 @@ def run_metaworld(args: argparse.Namespace) -> int:
     n = generate(cfg, args.out)
     print(f"wrote {n} episodes to {args.out} ({cfg.fps:.3f} fps)")
     return 0
+
+
+def _report(rep, out) -> int:
+    for problem in rep.skipped:
+        print(f"skipped: {problem}")
+    print(
+        f"wrote {rep.written} episodes to {out}"
+        + (f" ({len(rep.skipped)} skipped)" if rep.skipped else "")
+    )
+    return 0
+
+
+def run_folder(args: argparse.Namespace) -> int:
+    from dream2reward.data.readers import import_video_folder
+
+    success = None if args.success is None else args.success == "true"
+    return _report(import_video_folder(args.src, args.out, args.task, args.fps, success), args.out)
+
+
+def run_hdf5(args: argparse.Namespace) -> int:
+    from dream2reward.data.readers import ImportReport, import_hdf5
+
+    total = ImportReport()
+    for src in args.src:
+        rep = import_hdf5(src, args.out, args.camera, args.task, args.fps, args.flip)
+        total.written += rep.written
+        total.skipped += rep.skipped
+    return _report(total, args.out)

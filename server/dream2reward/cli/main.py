@@ -5,6 +5,7 @@
     d2r data metaworld --out DIR               render Meta-World demonstrations / rollouts
     d2r train --data DIR --out RUN             train a field on positive demonstrations
     d2r calibrate --model CKPT --data DIR      per-task (μ, σ) of the raw reward
+    d2r label --model CKPT --data DIR --out D  per-step rewards for a whole dataset
 
 Errors Dream2Reward raises on purpose are printed as one line (no traceback), exit code 2.
 """
@@ -15,10 +16,10 @@ import argparse
 import os
 import sys
 
-from dream2reward.cli import calibrate, data, score, serve, train
+from dream2reward.cli import calibrate, data, label, score, serve, train
 from dream2reward.errors import D2RError
 
-COMMANDS = (serve, score, data, train, calibrate)
+COMMANDS = (serve, score, label, data, train, calibrate)
 
 
 def build_parser() -> argparse.ArgumentParser:

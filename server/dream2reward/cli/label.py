@@ -1,0 +1,24 @@
+"""`d2r label --model CKPT --data DIR --out DIR`: per-step rewards for a whole dataset."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("label", help="write per-step rewards for every episode of a dataset")
+    p.add_argument("--model", type=Path, default=None, help="checkpoint (default: embedded)")
+    p.add_argument("--data", type=Path, required=True, help="dataset directory")
+    p.add_argument("--out", type=Path, required=True, help="output directory (resumable)")
+    p.add_argument("--episodes-per-batch", type=int, default=8)
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from dream2reward import RewardModel
+    from dream2reward.labeling import label_dataset
+
+    n = label_dataset(RewardModel.load(args.model), args.data, args.out, args.episodes_per_batch)
+    print(f"labelled {n} episodes -> {args.out / 'index.jsonl'}")
+    return 0

@@ -1,0 +1,144 @@
+"""Converters from common layouts into the dataset format.
+
+- `import_video_folder`: a folder of videos (mp4 …) or npz files, all of one task.
+- `import_hdf5`: robomimic / LIBERO HDF5 (`data/demo_i/obs/<camera>`, uint8 T×H×W×3),
+  one episode per demo; the task comes from the file's `data` attributes
+  (`problem_info` JSON with `language_instruction`, as LIBERO writes it) or `--task`.
+
+Each bad input file or demo is reported with its name and problem and skipped, so one bad
+episode never silently poisons a run; the import fails only when nothing usable is left.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from dream2reward.data.dataset import DatasetWriter
+from dream2reward.data.episode import Episode, uniform_timestamps
+from dream2reward.data.video import VIDEO_SUFFIXES, read_frames
+from dream2reward.errors import DataError
+
+
+@dataclass
+class ImportReport:
+    written: int = 0
+    skipped: list[str] = field(default_factory=list)  # "path: problem"
+
+    def check(self, source: object) -> ImportReport:
+        if self.written == 0:
+            raise DataError(
+                source,
+                "no usable episodes"
+                + (f"; problems: {'; '.join(self.skipped[:5])}" if self.skipped else ""),
+            )
+        return self
+
+
+def import_video_folder(
+    src: str | Path,
+    out: str | Path,
+    task: str,
+    fps: float | None = None,
+    success: bool | None = None,
+) -> ImportReport:
+    src, rep = Path(src), ImportReport()
+    writer = DatasetWriter(out)
+    files = sorted(p for p in src.iterdir() if p.suffix.lower() in (*VIDEO_SUFFIXES, ".npz"))
+    if not files:
+        raise DataError(
+            src, f"no video or npz files in this folder (looked for {(*VIDEO_SUFFIXES, '.npz')})"
+        )
+    for p in files:
+        eid = p.stem
+        if eid in writer:
+            continue
+        try:
+            frames, ts, video_fps = read_frames(p)
+            if ts is None:
+                rate = fps or video_fps
+                if rate is None:
+                    raise DataError(p, "no frame rate in the file; pass --fps")
+                ts = uniform_timestamps(len(frames), rate)
+            writer.add(Episode(eid, task, frames, ts, success=success, source=str(p)))
+            rep.written += 1
+        except DataError as e:
+            rep.skipped.append(str(e))
+    return rep.check(src)
+
+
+def import_hdf5(
+    path: str | Path,
+    out: str | Path,
+    camera: str = "agentview_rgb",
+    task: str | None = None,
+    fps: float = 20.0,
+    flip: bool = False,
+    success: bool | None = None,
+) -> ImportReport:
+    import h5py
+
+    path, rep = Path(path), ImportReport()
+    writer = DatasetWriter(out)
+    try:
+        f = h5py.File(path, "r")
+    except OSError as e:
+        raise DataError(path, f"not a readable HDF5 file ({e})") from None
+    with f:
+        if "data" not in f:
+            raise DataError(
+                path,
+                "no 'data' group: expected the robomimic / LIBERO layout data/demo_i/obs/<camera>",
+            )
+        text = task or _hdf5_task(f["data"], path)
+        demos = sorted(f["data"].keys(), key=lambda k: (len(k), k))
+        for name in demos:
+            eid = f"{path.stem}-{name}"
+            if eid in writer:
+                continue
+            where = f"{path}:data/{name}/obs/{camera}"
+            try:
+                obs = f["data"][name].get("obs")
+                if obs is None or camera not in obs:
+                    cams = sorted(obs.keys()) if obs is not None else []
+                    raise DataError(where, f"missing; cameras present: {cams}")
+                frames = np.asarray(obs[camera])
+                if frames.ndim != 4 or frames.shape[-1] != 3 or frames.dtype != np.uint8:
+                    raise DataError(
+                        where, f"expected uint8 T×H×W×3, got {frames.dtype} {frames.shape}"
+                    )
+                if flip:  # LIBERO renders upside down
+                    frames = np.ascontiguousarray(frames[:, ::-1])
+                writer.add(
+                    Episode(
+                        eid,
+                        text,
+                        frames,
+                        uniform_timestamps(len(frames), fps),
+                        success=success,
+                        source=where,
+                    )
+                )
+                rep.written += 1
+            except DataError as e:
+                rep.skipped.append(str(e))
+    return rep.check(path)
+
+
+def _hdf5_task(data, path: Path) -> str:
+    info = data.attrs.get("problem_info")
+    if info is not None:
+        try:
+            text = json.loads(info).get("language_instruction")
+            if text:
+                return str(text).strip()
+        except (TypeError, ValueError):
+            pass
+    raise DataError(
+        path,
+        "no task text in the file (data.attrs['problem_info'] has no "
+        "language_instruction); pass --task",
+    )

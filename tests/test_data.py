@@ -1,0 +1,192 @@
+"""Dataset format, readers, labelling, and the Meta-World generator."""
+
+from __future__ import annotations
+
+import ctypes.util
+import json
+
+import h5py
+import numpy as np
+import pytest
+
+from conftest import moving_square
+from dream2reward.cli.main import main
+from dream2reward.data import Dataset, DatasetWriter, Episode, uniform_timestamps
+from dream2reward.data.readers import import_hdf5, import_video_folder
+from dream2reward.data.video import write_mp4, write_npz
+from dream2reward.errors import DataError
+
+
+def test_writer_reader_round_trip(tmp_path):
+    w = DatasetWriter(tmp_path)
+    f = moving_square(6)
+    ts = np.array([0.0, 0.05, 0.11, 0.2, 0.21, 0.3])
+    w.add(Episode("a", "push", f, ts, success=True, source="unit"))
+    w.add(Episode("b", "pull", f[:3], uniform_timestamps(3, 10), success=None), fps=10.0)
+    ds = Dataset(tmp_path)
+    assert [r.id for r in ds] == ["a", "b"] and ds.tasks == ["pull", "push"]
+    a = ds.load(ds.records[0])
+    assert np.array_equal(a.frames, f) and np.array_equal(a.timestamps, ts) and a.success is True
+    assert ds.records[1].success is None and ds.records[1].fps == 10.0
+    with pytest.raises(DataError, match="already present"):
+        w.add(Episode("a", "push", f, ts))
+
+
+def test_bad_index_lines_name_the_line(tmp_path):
+    (tmp_path / "episodes.jsonl").write_text(
+        '{"id": "x", "task": "t", "path": "x.npz"}\n{"id": 1}\n'
+    )
+    with pytest.raises(DataError, match=r"episodes\.jsonl:2"):
+        Dataset(tmp_path)
+    with pytest.raises(DataError, match="missing"):
+        Dataset(tmp_path / "nope")
+
+
+def test_video_folder_import_skips_bad_files(tmp_path):
+    src = tmp_path / "videos"
+    src.mkdir()
+    write_mp4(src / "ep1.mp4", moving_square(8), fps=15)
+    write_npz(src / "ep2.npz", moving_square(5), np.arange(5) / 10)
+    (src / "broken.mp4").write_bytes(b"\x00" * 64)
+    rep = import_video_folder(src, tmp_path / "ds", task="push the square")
+    assert rep.written == 2 and len(rep.skipped) == 1 and "broken.mp4" in rep.skipped[0]
+    ds = Dataset(tmp_path / "ds")
+    ep1 = ds.load(next(r for r in ds if r.id == "ep1"))
+    assert ep1.frames.shape == (8, 64, 64, 3) and ep1.timestamps[1] == pytest.approx(1 / 15)
+    assert ds.load(next(r for r in ds if r.id == "ep2")).timestamps[-1] == pytest.approx(0.4)
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with pytest.raises(DataError, match="no video"):
+        import_video_folder(empty, tmp_path / "ds2", task="x")
+
+
+def _hdf5(path, demos, camera="agentview_rgb", instruction="open the drawer"):
+    with h5py.File(path, "w") as f:
+        data = f.create_group("data")
+        if instruction:
+            data.attrs["problem_info"] = json.dumps({"language_instruction": instruction})
+        for name, frames in demos.items():
+            obs = data.create_group(f"{name}/obs")
+            if frames is not None:
+                obs.create_dataset(camera, data=frames)
+
+
+def test_hdf5_import_libero_layout(tmp_path):
+    p = tmp_path / "demo.hdf5"
+    _hdf5(
+        p,
+        {
+            "demo_0": moving_square(7),
+            "demo_1": moving_square(4, seed=2),
+            "demo_2": np.zeros((3, 8, 8), np.float32),
+            "demo_3": None,
+        },
+    )
+    rep = import_hdf5(p, tmp_path / "ds", flip=True)
+    assert rep.written == 2 and len(rep.skipped) == 2
+    assert any("demo_2" in s and "uint8" in s for s in rep.skipped)
+    assert any("demo_3" in s and "missing" in s for s in rep.skipped)
+    ds = Dataset(tmp_path / "ds")
+    assert ds.tasks == ["open the drawer"]
+    ep = ds.load(ds.records[0])
+    assert np.array_equal(ep.frames, moving_square(7)[:, ::-1])
+
+
+def test_hdf5_errors(tmp_path):
+    (tmp_path / "x.hdf5").write_bytes(b"junk")
+    with pytest.raises(DataError, match="HDF5"):
+        import_hdf5(tmp_path / "x.hdf5", tmp_path / "ds")
+    _hdf5(tmp_path / "y.hdf5", {"demo_0": moving_square(3)}, instruction=None)
+    with pytest.raises(DataError, match="--task"):
+        import_hdf5(tmp_path / "y.hdf5", tmp_path / "ds")
+    rep = import_hdf5(tmp_path / "y.hdf5", tmp_path / "ds", task="given")
+    assert rep.written == 1
+
+
+def test_label_command_is_resumable(tiny_ckpt, tmp_path):
+    w = DatasetWriter(tmp_path / "ds")
+    for i in range(3):
+        w.add(
+            Episode(
+                f"e{i}",
+                "push",
+                moving_square(6 + i, seed=i),
+                uniform_timestamps(6 + i, 10),
+                success=i != 1,
+            ),
+            fps=10.0,
+        )
+    out = tmp_path / "labels"
+    assert (
+        main(
+            [
+                "label",
+                "--model",
+                str(tiny_ckpt),
+                "--data",
+                str(tmp_path / "ds"),
+                "--out",
+                str(out),
+                "--episodes-per-batch",
+                "2",
+            ]
+        )
+        == 0
+    )
+    lines = [json.loads(x) for x in (out / "index.jsonl").read_text().splitlines()]
+    assert [x["id"] for x in lines] == ["e0", "e1", "e2"] and lines[1]["success"] is False
+    z = np.load(out / "e2.npz")
+    assert set(z.files) >= {"raw", "angular", "magnitude", "log_ratio", "normalized", "valid"}
+    assert len(z["raw"]) == 8 and not z["valid"][:2].any() and z["valid"][2:].all()
+    assert (
+        main(
+            ["label", "--model", str(tiny_ckpt), "--data", str(tmp_path / "ds"), "--out", str(out)]
+        )
+        == 0
+    )
+    assert len((out / "index.jsonl").read_text().splitlines()) == 3  # nothing redone
+
+
+osmesa = pytest.mark.skipif(
+    ctypes.util.find_library("OSMesa") is None, reason="needs OSMesa: apt-get install -y libosmesa6"
+)
+
+
+@pytest.mark.sim
+@osmesa
+def test_metaworld_generator_tiny_dataset(tmp_path):
+    out = tmp_path / "mw"
+    args = [
+        "data",
+        "metaworld",
+        "--out",
+        str(out),
+        "--tasks",
+        "reach-v3",
+        "--seeds-per-task",
+        "1",
+        "--seed-start",
+        "7",
+        "--resolution",
+        "48",
+        "--frame-interval",
+        "4",
+        "--modes",
+        "expert,random",
+    ]
+    assert main(args) == 0
+    ds = Dataset(out)
+    recs = {r.id: r for r in ds}
+    assert set(recs) == {"reach-expert-s000007", "reach-random-s000007"}
+    expert, rnd = recs["reach-expert-s000007"], recs["reach-random-s000007"]
+    assert expert.success is True and rnd.success is False  # the env's flag, not the mode
+    assert expert.task == "reach the goal position" and expert.fps == pytest.approx(20.0)
+    ep = ds.load(expert)
+    assert ep.frames.shape[1:] == (48, 48, 3) and len(ep) == expert.num_frames
+    assert np.allclose(np.diff(ep.timestamps), 0.05)  # 4 env steps x 12.5 ms
+    assert len(ds.load(rnd)) == len(ep)  # the same length rule for every mode of a seed
+    again = tmp_path / "mw2"
+    assert main([*args[:3], str(again), *args[4:]]) == 0  # deterministic by seed
+    assert np.array_equal(Dataset(again).load(Dataset(again).records[0]).frames, ep.frames)
+    assert main(args) == 0  # resuming a complete dataset writes nothing new
+    assert len(Dataset(out)) == 2
