@@ -379,3 +379,44 @@ def test_metrics_names(server, client):
         "d2r_max_sessions",
     ):
         assert name in text, name
+
+
+def test_gymnasium_wrapper(server, tiny_model):
+    import gymnasium as gym
+
+    from dream2reward_client.gym import RewardWrapper
+
+    class Slide(gym.Env):  # a tiny env whose render is the moving square
+        metadata = {"render_modes": ["rgb_array"]}
+        render_mode = "rgb_array"
+        dt = 0.1
+        observation_space = gym.spaces.Discrete(1)
+        action_space = gym.spaces.Discrete(1)
+
+        def reset(self, seed=None, options=None):
+            self.t = 0
+            return 0, {}
+
+        def step(self, action):
+            self.t += 1
+            return 0, 5.0, self.t >= 9, False, {}
+
+        def render(self):
+            return FRAMES[self.t]
+
+    client = RewardClient(f"localhost:{server.port}")
+    env = RewardWrapper(Slide(), client, task="push the square", mode="add", scale=2.0)
+    _, info = env.reset()
+    assert not info["d2r"]["ready"]
+    rewards, infos = [], []
+    done = False
+    while not done:
+        _, r, term, trunc, info = env.step(0)
+        rewards.append(r)
+        infos.append(info)
+        done = term or trunc
+    off = tiny_model.score_episode(FRAMES[:10], "push the square")
+    assert rewards[0] == 5.0 and not infos[0]["d2r"]["ready"]  # step 1: no reward yet
+    assert rewards[1:] == [5.0 + 2.0 * x for x in off.raw[2:10]]
+    assert infos[-1]["d2r"]["raw"] == off.raw[9] and infos[-1]["env_reward"] == 5.0
+    env.close()

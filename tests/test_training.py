@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 from safetensors.torch import load_file
@@ -108,3 +109,44 @@ def test_no_language_flag(tmp_path):
     a = model.score_episode(moving_square(8), "push the square").raw
     b = model.score_episode(moving_square(8), "something else entirely").raw
     assert (a[2:] == b[2:]).all()
+
+
+def test_baselines_train_and_score(tmp_path):
+    from dream2reward.baselines import load_scorer
+    from dream2reward.baselines.training import train_baseline
+    from dream2reward.errors import InputError
+    from dream2reward.model.reward_model import EpisodeInput
+
+    data = make_dataset(tmp_path / "d")
+    vision = tiny_config().vision
+    for kind in ("progress", "goal"):
+        path = train_baseline(
+            kind,
+            [data],
+            tmp_path / kind,
+            fps=10.0,
+            vision=vision,
+            steps=3,
+            batch_size=8,
+            cache_dir=tmp_path / "cache",
+            progress=False,
+        )
+        scorer = load_scorer(path)
+        s = scorer.score_episodes([EpisodeInput(moving_square(12), "push the square")])[0]
+        assert s.valid.all() and np.isfinite(s.raw).all()
+        if kind == "progress":
+            assert ((s.raw >= 0) & (s.raw <= 1)).all()
+        else:
+            assert (np.abs(s.raw) <= 1).all()
+            with pytest.raises(InputError, match="no goal latent"):
+                scorer.score_episodes([EpisodeInput(moving_square(4), "unseen task")])
+
+
+def test_rewind_labels_decrease_on_the_rewound_part():
+    from dream2reward.baselines.progress import rewind_batch
+
+    rng = np.random.default_rng(0)
+    idx, eps, labels = rewind_batch(np.array([10]), np.array([0]), 4, 400, 1.0, rng)
+    assert ((labels >= 0) & (labels <= 1)).all()
+    back = [i for i in range(400) if idx[i, -1] < idx[i, -2]]  # the current frame went back
+    assert back and all(labels[i] == idx[i, -1] / 9 for i in back)

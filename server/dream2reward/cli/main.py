@@ -16,10 +16,10 @@ import argparse
 import os
 import sys
 
-from dream2reward.cli import calibrate, data, label, score, serve, train
+from dream2reward.cli import baseline, calibrate, data, label, score, serve, train
 from dream2reward.errors import D2RError
 
-COMMANDS = (serve, score, label, data, train, calibrate)
+COMMANDS = (serve, score, label, data, train, calibrate, baseline)
 
 
 def build_parser() -> argparse.ArgumentParser:

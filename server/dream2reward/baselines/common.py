@@ -1,0 +1,123 @@
+"""What every baseline shares: frozen encoders, grid latents, a checkpoint format, and the
+per-frame scoring loop that fills `EpisodeScores` (native output in `raw`; the alignment
+components do not exist for baselines and stay NaN)."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+from safetensors.torch import load_file, save_file
+
+from dream2reward.encoders import EncoderSpec, build_language, build_visual
+from dream2reward.errors import CheckpointError
+from dream2reward.model.grid import GridClock
+from dream2reward.model.normalizer import LatentNormalizer
+from dream2reward.model.reward_model import EpisodeInput
+from dream2reward.model.scores import EpisodeScores
+from dream2reward.training.latent_cache import grid_latents
+
+BASELINE_FILE = "baseline.json"
+
+
+class BaselineScorer:
+    """Base class: subclasses implement `grid_scores(latents (K, C, h, w), task) -> (K,)`."""
+
+    kind = "baseline"
+
+    def __init__(self, meta: dict, tensors: dict[str, torch.Tensor]):
+        self.meta = meta
+        self.vision_spec = EncoderSpec.from_dict(meta["vision"])
+        self.language_spec = EncoderSpec.from_dict(meta["language"])
+        self.fps = float(meta["fps"])
+        with contextlib.redirect_stdout(io.StringIO()):
+            self.vision = build_visual(self.vision_spec)
+        self.language = build_language(self.language_spec)
+        self.normalizer = LatentNormalizer(int(meta["channels"]))
+        self.normalizer.load_state_dict(
+            {"mean": tensors["normalizer.mean"], "std": tensors["normalizer.std"]}
+        )
+        self.name = meta.get("name", self.kind)
+
+    @classmethod
+    def load(cls, path: str | Path) -> BaselineScorer:
+        from dream2reward.baselines.goal_similarity import GoalSimilarity
+        from dream2reward.baselines.progress import ProgressRegression
+
+        path = Path(path)
+        try:
+            meta = json.loads((path / BASELINE_FILE).read_text())
+            tensors = load_file(str(path / "weights.safetensors"))
+        except (OSError, ValueError) as e:
+            raise CheckpointError(f"{path}: unreadable baseline checkpoint ({e})") from None
+        kinds = {c.kind: c for c in (ProgressRegression, GoalSimilarity)}
+        if meta.get("kind") not in kinds:
+            raise CheckpointError(f"{path}: unknown baseline kind {meta.get('kind')!r}")
+        return kinds[meta["kind"]](meta, tensors)
+
+    def save(self, path: str | Path, tensors: dict[str, torch.Tensor]) -> Path:
+        path = Path(path)
+        path.mkdir(parents=True, exist_ok=True)
+        tensors = {
+            **tensors,
+            "normalizer.mean": self.normalizer.mean,
+            "normalizer.std": self.normalizer.std,
+        }
+        save_file(
+            {k: v.contiguous() for k, v in tensors.items()}, str(path / "weights.safetensors")
+        )
+        (path / BASELINE_FILE).write_text(json.dumps(self.meta, indent=1))
+        return path
+
+    def grid_scores(self, latents: torch.Tensor, task: str) -> np.ndarray:
+        raise NotImplementedError
+
+    @torch.no_grad()
+    def score_episodes(
+        self, episodes: Sequence[EpisodeInput], batch_size: int = 64
+    ) -> list[EpisodeScores]:
+        out = []
+        for e in episodes:
+            frames = np.asarray(e.frames)
+            ts = (
+                np.asarray(e.timestamps, dtype=np.float64)
+                if e.timestamps is not None
+                else np.arange(len(frames), dtype=np.float64) / (e.fps or self.fps)
+            )
+            clock = GridClock(self.fps)
+            steps = np.array([-1 if p.step is None else p.step for p in map(clock.place, ts)])
+            z = self.normalizer(grid_latents(self.vision, frames, ts, self.fps, batch_size))
+            q = self.grid_scores(z, e.task)  # (K,) one per grid step
+            on = steps >= 0
+            raw = np.full(len(frames), np.nan)
+            raw[on] = q[steps[on]]
+            nan = np.full(len(frames), np.nan)
+            out.append(
+                EpisodeScores(
+                    e.task,
+                    ts,
+                    steps,
+                    np.isfinite(raw),
+                    raw,
+                    nan.copy(),
+                    nan.copy(),
+                    nan.copy(),
+                    nan.copy(),
+                )
+            )
+        return out
+
+
+def encoders_meta(vision, language, fps: float) -> dict:
+    return {
+        "vision": vision.spec.to_dict(),
+        "language": language.spec.to_dict(),
+        "fps": fps,
+        "channels": vision.latent_shape[0],
+        "latent_shape": list(vision.latent_shape),
+    }

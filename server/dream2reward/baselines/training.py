@@ -1,0 +1,106 @@
+"""`d2r train-baseline --kind progress|goal`: baselines on the same positives and encoders."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from dream2reward.baselines.common import encoders_meta
+from dream2reward.baselines.goal_similarity import GoalSimilarity
+from dream2reward.baselines.progress import ProgressNet, ProgressRegression, rewind_batch
+from dream2reward.encoders import EncoderSpec, build_language, build_visual
+from dream2reward.errors import D2RError
+from dream2reward.model.normalizer import LatentNormalizer
+from dream2reward.training.latent_cache import LatentCache
+from dream2reward.training.trainer import _positives
+
+
+def train_baseline(
+    kind: str,
+    data: list[str | Path],
+    out: str | Path,
+    fps: float,
+    vision: EncoderSpec = EncoderSpec("efficientnet-lite0"),
+    language: EncoderSpec = EncoderSpec("minilm"),
+    steps: int = 2000,
+    batch_size: int = 64,
+    lr: float = 3e-4,
+    history: int = 4,
+    seed: int = 0,
+    rewind_p: float = 0.5,
+    cache_dir: str | Path | None = None,
+    progress: bool = True,
+) -> Path:
+    from tqdm import tqdm
+
+    if kind not in ("progress", "goal"):
+        raise D2RError(f"unknown baseline {kind!r}; choose progress or goal")
+    out = Path(out)
+    with contextlib.redirect_stdout(io.StringIO()):
+        venc = build_visual(vision)
+    lenc = build_language(language)
+    records = _positives(data)
+    cache = LatentCache(cache_dir or out.parent / "latent-cache", venc, fps)
+    lat = [
+        torch.from_numpy(cache.get(ds, r).astype(np.float32))
+        for ds, r in tqdm(records, desc="encode", unit="ep", disable=not progress)
+    ]
+    norm = LatentNormalizer(venc.latent_shape[0]).fit(torch.cat(lat))
+    with torch.no_grad():
+        lat = [norm(z) for z in lat]
+    tasks = sorted({r.task for _, r in records})
+    meta = {
+        **encoders_meta(venc, lenc, fps),
+        "kind": kind,
+        "tasks": tasks,
+        "train_episodes": len(records),
+    }
+    if kind == "goal":
+        goals = torch.stack(
+            [
+                torch.stack(
+                    [z[-1] for z, (_, r) in zip(lat, records, strict=True) if r.task == t]
+                ).mean(0)
+                for t in tasks
+            ]
+        )
+        scorer = GoalSimilarity.__new__(GoalSimilarity)
+        scorer.meta, scorer.normalizer = {**meta, "name": "goal-similarity"}, norm
+        return scorer.save(out, {"goals": goals})
+
+    torch.manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    net = ProgressNet(venc.latent_shape, history, lenc.dim)
+    opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=0.01)
+    flat = torch.cat(lat)
+    lengths = np.array([len(z) for z in lat])
+    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+    goal_of = {t: lenc.embed_one(t) for t in tasks}
+    goals = torch.stack([goal_of[r.task] for _, r in records])
+    net.train()
+    for step in tqdm(range(steps), desc="train progress", unit="step", disable=not progress):
+        for g in opt.param_groups:
+            g["lr"] = lr * min(1.0, (step + 1) / 100) * 0.5 * (1 + np.cos(np.pi * step / steps))
+        idx, eps, labels = rewind_batch(lengths, starts, history, batch_size, rewind_p, rng)
+        logits = net(flat[torch.from_numpy(idx)], goals[torch.from_numpy(eps)])
+        loss = torch.nn.functional.binary_cross_entropy_with_logits(
+            logits, torch.from_numpy(labels).float()
+        )
+        opt.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
+        opt.step()
+    scorer = ProgressRegression.__new__(ProgressRegression)
+    scorer.meta = {
+        **meta,
+        "name": "progress-regression",
+        "history": history,
+        "rewind_p": rewind_p,
+        "steps": steps,
+    }
+    scorer.normalizer = norm
+    return scorer.save(out, {f"net.{k}": v for k, v in net.state_dict().items()})

@@ -1,0 +1,57 @@
+"""`d2r train-baseline --kind progress|goal --data DIR --out DIR`: comparison baselines trained
+on the same positives with the same frozen encoders; `d2r eval` scores them side by side."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("train-baseline", help="train a progress or goal-similarity baseline")
+    p.add_argument("--kind", choices=["progress", "goal"], required=True)
+    p.add_argument("--data", type=Path, action="append", required=True)
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument(
+        "--like",
+        type=Path,
+        default=None,
+        help="copy encoders and grid fps from this Dream2Reward checkpoint",
+    )
+    p.add_argument("--fps", type=float, default=None)
+    p.add_argument("--steps", type=int, default=2000)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--cache-dir", default=None)
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from dream2reward.baselines.training import train_baseline
+    from dream2reward.data.dataset import Dataset
+    from dream2reward.encoders import EncoderSpec
+    from dream2reward.errors import DataError
+
+    vision, language, fps = EncoderSpec("efficientnet-lite0"), EncoderSpec("minilm"), args.fps
+    if args.like is not None:
+        from dream2reward.model.checkpoint import load_weights
+
+        cfg = load_weights(args.like).config
+        vision, language, fps = cfg.vision, cfg.language, fps or cfg.fps
+    if fps is None:
+        rates = {r.fps for d in args.data for r in Dataset(d)}
+        if len(rates) != 1 or None in rates:
+            raise DataError(args.data[0], "pass --fps or --like to choose the grid")
+        fps = rates.pop()
+    path = train_baseline(
+        args.kind,
+        args.data,
+        args.out,
+        fps,
+        vision,
+        language,
+        args.steps,
+        seed=args.seed,
+        cache_dir=args.cache_dir,
+    )
+    print(f"{args.kind} baseline -> {path}")
+    return 0
