@@ -6,6 +6,7 @@ import asyncio
 import math
 import threading
 import time
+import typing
 import urllib.request
 
 import grpc
@@ -387,7 +388,7 @@ def test_gymnasium_wrapper(server, tiny_model):
     from dream2reward_client.gym import RewardWrapper
 
     class Slide(gym.Env):  # a tiny env whose render is the moving square
-        metadata = {"render_modes": ["rgb_array"]}
+        metadata: typing.ClassVar[dict] = {"render_modes": ["rgb_array"]}
         render_mode = "rgb_array"
         dt = 0.1
         observation_space = gym.spaces.Discrete(1)

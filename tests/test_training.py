@@ -146,7 +146,7 @@ def test_rewind_labels_decrease_on_the_rewound_part():
     from dream2reward.baselines.progress import rewind_batch
 
     rng = np.random.default_rng(0)
-    idx, eps, labels = rewind_batch(np.array([10]), np.array([0]), 4, 400, 1.0, rng)
+    idx, _, labels = rewind_batch(np.array([10]), np.array([0]), 4, 400, 1.0, rng)
     assert ((labels >= 0) & (labels <= 1)).all()
     back = [i for i in range(400) if idx[i, -1] < idx[i, -2]]  # the current frame went back
     assert back and all(labels[i] == idx[i, -1] / 9 for i in back)
