@@ -1,0 +1,39 @@
+"""`d2r eval --model CKPT --data DIR --out REPORT_DIR`: the paper's diagnostics, side by side."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("eval", help="evaluate on a labelled dataset; writes report.md")
+    p.add_argument("--model", type=Path, default=None, help="checkpoint (default: embedded)")
+    p.add_argument("--data", type=Path, required=True, help="labelled dataset")
+    p.add_argument("--out", type=Path, required=True, help="report directory")
+    p.add_argument(
+        "--baseline",
+        type=Path,
+        action="append",
+        default=[],
+        help="a d2r train-baseline checkpoint (repeatable)",
+    )
+    p.add_argument(
+        "--no-language-model",
+        type=Path,
+        default=None,
+        help="a model trained with --no-language, for that ablation",
+    )
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from dream2reward.evaluation.runner import evaluate
+
+    r = evaluate(args.model, args.data, args.out, args.baseline, args.no_language_model)
+    print(f"{r['episodes']} episodes ({r['failures']} failed), {r['tasks']} tasks")
+    print(f"{'method':20s}  AUC    macro   gap")
+    for name, m in r["methods"].items():
+        print(f"{name:20s}  {m['auc']:.3f}  {m['macro_auc']:.3f}  {m['gap']:+.3f}")
+    print(f"report -> {args.out / 'report.md'}")
+    return 0

@@ -1,0 +1,1 @@
+"""Evaluation: the paper's diagnostics, ablations and baselines on labelled datasets."""

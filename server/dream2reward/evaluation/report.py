@@ -1,0 +1,156 @@
+"""The evaluation report: report.md (tables), metrics.json (every number), PNG figures."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from dream2reward.model.reward import ema_smooth
+
+PAPER = {
+    "auc": 0.95,
+    "gap": 0.376,
+    "flat_fraction": 0.024,
+    "coverage": 0.942,
+    "low_quality_negative_fraction": 0.745,
+    "reward_time_mi": 0.011,
+    "effective_credit_fraction": 0.801,
+    "failure_drop_min_auc": 0.661,
+    "end_segment_gap": 0.098,
+    "failed_end_segment_reward": -0.091,
+}
+COLUMNS = [
+    ("auc", "AUC ↑"),
+    ("macro_auc", "macro AUC ↑"),
+    ("gap", "gap ↑"),
+    ("flat_fraction", "flat ↓"),
+    ("coverage", "coverage ↑"),
+    ("low_quality_negative_fraction", "low-q neg ↑"),
+    ("reward_time_mi", "I(R;T) ↓"),
+]
+CREDIT = [
+    ("effective_credit_fraction", "eff. credit ↑"),
+    ("failure_drop_min_auc", "fail-drop min-AUC ↑"),
+    ("end_segment_gap", "end gap ↑"),
+    ("failed_end_segment_reward", "failed end ↓"),
+]
+
+
+def _table(results: dict, cols) -> list[str]:
+    lines = ["| method | " + " | ".join(c for _, c in cols) + " |", "|---" * (len(cols) + 1) + "|"]
+    for name, m in results["methods"].items():
+        lines.append(f"| {name} | " + " | ".join(f"{m[k]:.3f}" for k, _ in cols) + " |")
+    paper = [f"{PAPER[k]:.3f}" if k in PAPER else "–" for k, _ in cols]
+    lines.append("| *paper (D2R)* | " + " | ".join(paper) + " |")
+    return lines
+
+
+def write_report(
+    out: Path, results: dict, streams: dict, success: np.ndarray, comp: dict, wrong: dict
+) -> None:
+    (out / "metrics.json").write_text(json.dumps(results, indent=1, default=float))
+    figs = [
+        _roc(out, streams, success),
+        _traces(out, streams, results["examples"]),
+        _boxes(out, comp, wrong, success),
+    ]
+    mech = results["mechanism"]
+    md = [
+        f"# Evaluation: {results['dataset']}",
+        "",
+        f"{results['episodes']} episodes ({results['successes']} successful, "
+        f"{results['failures']} failed) over {results['tasks']} tasks. AUC: failure detection "
+        "from the episode-mean native reward (pooled; macro over tasks); gap: success − "
+        "failure after per-method min–max to [0, 1]; per-step statistics on per-task "
+        "median/MAD-normalised streams, macro over tasks.",
+        "",
+        "## Failure separation and signal quality",
+        "",
+        *_table(results, COLUMNS),
+        "",
+        "## Transition-label statistics",
+        "",
+        *_table(results, CREDIT),
+        "",
+        "## Mechanism diagnostics (per-trajectory means)",
+        "",
+        "| component | successful | wrong language | failed | Wilcoxon p (succ vs wrong) "
+        "| Mann–Whitney p (succ vs fail) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for k, label in (
+        ("raw", "raw r_t"),
+        ("angular", "angular a_t"),
+        ("abs_log_ratio", "abs log ρ_t"),
+    ):
+        e = mech[k]
+        md.append(
+            f"| {label} | {e['success']:+.3f} | {e['wrong_language']:+.3f} | "
+            f"{e['failure']:+.3f} | {e.get('wilcoxon_p', float('nan')):.2g} | "
+            f"{e['mannwhitney_p']:.2g} |"
+        )
+    md += ["", *[f"![{f.stem}]({f.name})" for f in figs], ""]
+    (out / "report.md").write_text("\n".join(md))
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _roc(out: Path, streams: dict, success: np.ndarray) -> Path:
+    from sklearn.metrics import roc_curve
+
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(5, 5))
+    for name, st in streams.items():
+        fpr, tpr, _ = roc_curve(~success, -np.array([s.mean() for s in st]))
+        ax.plot(fpr, tpr, label=name)
+    ax.plot([0, 1], [0, 1], "k:", lw=0.8)
+    ax.set_xlabel("false positive rate")
+    ax.set_ylabel("failure detection rate")
+    ax.legend(fontsize=7)
+    ax.set_title("Failure-detection ROC")
+    fig.tight_layout()
+    fig.savefig(out / "roc.png", dpi=110)
+    plt.close(fig)
+    return out / "roc.png"
+
+
+def _traces(out: Path, streams: dict, examples: dict) -> Path:
+    plt = _plt()
+    names = list(streams)
+    fig, axes = plt.subplots(len(names), 1, figsize=(8, 1.8 * len(names)), squeeze=False)
+    for ax, name in zip(axes[:, 0], names, strict=True):
+        for key, color in (("success", "tab:green"), ("failure", "tab:red")):
+            if key in examples:
+                s = streams[name][examples[key]["index"]]
+                ax.plot(s, color=color, alpha=0.25, lw=1)
+                ax.plot(ema_smooth(s), color=color, lw=2, label=f"{key}: {examples[key]['id']}")
+        ax.set_ylabel(name, fontsize=8)
+    axes[0, 0].legend(fontsize=7)
+    axes[-1, 0].set_xlabel("grid step (EMA 0.35 for display)")
+    fig.tight_layout()
+    fig.savefig(out / "traces.png", dpi=100)
+    plt.close(fig)
+    return out / "traces.png"
+
+
+def _boxes(out: Path, comp: dict, wrong: dict, success: np.ndarray) -> Path:
+    plt = _plt()
+    fig, axes = plt.subplots(1, 3, figsize=(11, 3.5))
+    for ax, k in zip(axes, ("raw", "abs_log_ratio", "angular"), strict=True):
+        x = np.array(comp[k])
+        groups = [x[success], np.array([w for _, w in wrong[k]]), x[~success]]
+        ax.boxplot(groups, tick_labels=["successful", "wrong language", "failed"])
+        ax.set_title(k)
+    fig.tight_layout()
+    fig.savefig(out / "components.png", dpi=100)
+    plt.close(fig)
+    return out / "components.png"
