@@ -88,7 +88,7 @@ def evaluate(
                 wrong["raw"].append((b + i, s.raw[v].mean()))
                 wrong["angular"].append((b + i, s.angular[v].mean()))
                 wrong["abs_log_ratio"].append((b + i, np.abs(s.log_ratio[v]).mean()))
-        for i, (e, s) in enumerate(zip(eps, full, strict=True)):
+        for i, e in enumerate(eps):
             key = "success" if e.success else "failure"
             if key not in examples or (e.source.endswith("/stall") and key == "failure"):
                 examples[key] = {"index": b + i, "id": e.id, "task": e.task}
