@@ -134,3 +134,31 @@ def test_bad_task_and_timestamps(tiny_model, clip):
         tiny_model.score_episode(clip, "push", timestamps=np.arange(3.0))
     with pytest.raises(InputError, match="increase"):
         tiny_model.score_episode(clip, "push", timestamps=np.zeros(len(clip)))
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_engine_is_batch_invariant_at_any_thread_count(tiny_model, threads):
+    """Whatever a frame is batched with, its latent and prediction are bitwise the same."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        eng = tiny_model.engine
+        frames = moving_square(19)
+        full = eng.encode(list(frames))
+        for n in (1, 2, 3, 7, 16, 19):
+            assert torch.equal(eng.encode(list(frames[:n])), full[:n])
+        assert torch.equal(eng.encode(list(frames[5:12])), full[5:12])
+        g = torch.Generator().manual_seed(0)
+        hist = torch.randn(19, 4, *tiny_model.config.latent_shape, generator=g)
+        goal = torch.randn(19, tiny_model.config.text_dim, generator=g)
+        ref = torch.cat([eng.predict(hist[i : i + 1], goal[i : i + 1]) for i in range(19)])
+        for n in (2, 5, 16, 19):
+            assert torch.equal(eng.predict(hist[:n], goal[:n]), ref[:n])
+        z = full[:, None].expand(19, 3, *full.shape[1:])
+        one = [
+            eng.readout(z[i : i + 1, 0], z[i : i + 1, 1] * 0.5, z[i : i + 1, 2] * 2).raw
+            for i in range(19)
+        ]
+        assert torch.equal(eng.readout(z[:, 0], z[:, 1] * 0.5, z[:, 2] * 2).raw, torch.cat(one))
+    finally:
+        torch.set_num_threads(before)

@@ -129,6 +129,14 @@ class AsyncScoreStream:
         self._core = StreamCore(
             self._episode, await self._client.info(), await self._client.encoding()
         )
+        if self._core.named:  # a named session: continue it if the server still has it
+            try:
+                await self._open(resume=True)
+                return self
+            except RewardServerError as e:
+                if e.code != grpc.StatusCode.NOT_FOUND:
+                    raise
+                self._call.cancel()
         await self._open(resume=False)
         return self
 
@@ -186,7 +194,7 @@ class AsyncScoreStream:
             self._call = None
 
     async def _open(self, resume: bool) -> pb.SessionStarted:
-        self._call = self._client._stub.Score(metadata=self._client._metadata)
+        self._call = self._client._stub.Score(metadata=self._core.metadata(self._client._metadata))
         try:
             await self._call.write(self._core.start_request(resume))
             resp = await self._call.read()

@@ -190,7 +190,7 @@ class ScoreStream:
         return self._core.session_id
 
     def __enter__(self) -> ScoreStream:
-        if self._core.session_id:  # a named session: continue it if the server still has it
+        if self._core.named:  # a named session: continue it if the server still has it
             try:
                 self._open(resume=True)
                 return self
@@ -258,7 +258,9 @@ class ScoreStream:
         q: queue.Queue = queue.Queue()
         q.put(self._core.start_request(resume))
         self._requests = q
-        self._call = self._client._stub.Score(iter(q.get, _END), metadata=self._client._metadata)
+        self._call = self._client._stub.Score(
+            iter(q.get, _END), metadata=self._core.metadata(self._client._metadata)
+        )
         self._responses = self._call
         try:
             return self._core.started(next(self._responses))
@@ -277,7 +279,7 @@ class ScoreStream:
             self._abandon()
             try:
                 try:
-                    started = self._open(resume=bool(self._core.session_id))
+                    started = self._open(resume=True)
                     next_index = started.next_index
                 except RewardServerError as e:
                     if e.code != grpc.StatusCode.NOT_FOUND:

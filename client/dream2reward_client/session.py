@@ -10,6 +10,7 @@ session is opened with the episode's original first timestamp.
 
 from __future__ import annotations
 
+import uuid
 from collections import OrderedDict, deque
 from dataclasses import dataclass
 
@@ -31,7 +32,10 @@ class _Sent:
 class StreamCore:
     def __init__(self, episode: Episode, info: ModelInfo, encoding: ImageEncoding):
         self.episode, self.info, self.encoding = episode, info, encoding
-        self.session_id = episode.session_id or ""
+        # the client names every session, so a load balancer can hash on it (x-session-id)
+        # from the first call on; only a user-given id is resumed on open
+        self.named = episode.session_id is not None
+        self.session_id = episode.session_id or uuid.uuid4().hex
         self.fps = episode.fps or info.fps
         self.next_index = 0
         self.origin: float | None = None
@@ -65,6 +69,9 @@ class StreamCore:
             self.origin = ts
         self.pending[index] = sent
         return _request(sent)
+
+    def metadata(self, base: tuple) -> tuple:
+        return (*base, ("x-session-id", self.session_id))
 
     def end_request(self) -> pb.ScoreRequest:
         return pb.ScoreRequest(end=pb.EpisodeEnd())

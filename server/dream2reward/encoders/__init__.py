@@ -11,7 +11,6 @@ from dream2reward.encoders.base import (
     FrozenModule,
     LanguageEncoder,
     VisualEncoder,
-    pad_batch,
 )
 from dream2reward.errors import CheckpointError
 
@@ -50,5 +49,4 @@ __all__ = [
     "VisualEncoder",
     "build_language",
     "build_visual",
-    "pad_batch",
 ]

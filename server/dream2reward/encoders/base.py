@@ -15,6 +15,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from dream2reward.numerics import fixed_chunks
+
 
 @dataclass(frozen=True)
 class EncoderSpec:
@@ -57,9 +59,6 @@ class VisualEncoder(FrozenModule):
     spec: EncoderSpec
     # (C, h, w) of one latent.
     latent_shape: tuple[int, int, int]
-    # True when a frame's latent is bitwise independent of the other frames in its batch
-    # (checked by tests); otherwise callers encode frames one at a time.
-    batch_invariant: bool = False
 
     def preprocess(self, frames: Sequence[np.ndarray]) -> torch.Tensor:
         """N frames (H, W, 3) uint8, sizes may differ -> model input (resize + normalisation)."""
@@ -72,14 +71,10 @@ class VisualEncoder(FrozenModule):
     @torch.no_grad()
     def encode(self, frames: Sequence[np.ndarray]) -> torch.Tensor:
         """Frames (an (N, H, W, 3) array or a list of (H, W, 3) arrays of any sizes) -> latents;
-        batch-invariant by construction (see `batch_invariant`)."""
+        batch-invariant: fixed-shape network calls (see dream2reward.numerics)."""
         if len(frames) == 0:
             return torch.empty(0, *self.latent_shape)
-        if not self.batch_invariant:
-            return torch.cat(
-                [self.features(self.preprocess(frames[i : i + 1])) for i in range(len(frames))]
-            )
-        return pad_batch(self.features, self.preprocess(frames))
+        return fixed_chunks(self.features, self.preprocess(frames))
 
 
 class LanguageEncoder(FrozenModule):
@@ -97,15 +92,3 @@ class LanguageEncoder(FrozenModule):
         return (
             torch.stack([self.embed_one(t) for t in texts]) if texts else torch.empty(0, self.dim)
         )
-
-
-def pad_batch(fn, x: torch.Tensor) -> torch.Tensor:
-    """Run `fn` on a batch, padding a batch of one to two.
-
-    oneDNN takes a different code path for batch size 1, whose results differ in the last
-    bits from the batched path; every other batch size gives bitwise-identical rows (tested).
-    Padding keeps offline (whole-episode) and streamed (micro-batched) results identical.
-    """
-    if x.shape[0] == 1:
-        return fn(torch.cat([x, x]))[:1]
-    return fn(x)

@@ -6,8 +6,8 @@ CLS / register tokens are dropped. Preprocessing: bicubic-free area resize to th
 `image_size`, then the mean/std of the directory's `preprocessor_config.json` (ImageNet
 mean/std when absent). The paper's RAEv2 / DINOv3 ViT-L/16 at 256 px gives (1024, 16, 16).
 
-Transformer GEMMs are not batch-invariant on CPU, so frames are encoded one at a time
-(`batch_invariant = False`): determinism first, throughput second.
+Like every encoder, it runs on fixed-shape chunks, so a frame's latent never depends on
+its batch-mates (dream2reward.numerics).
 """
 
 from __future__ import annotations
@@ -28,8 +28,6 @@ IMAGENET_STD = [0.229, 0.224, 0.225]
 
 
 class HFVisionEncoder(VisualEncoder):
-    batch_invariant = False
-
     def __init__(self, spec: EncoderSpec):
         super().__init__()
         from transformers import AutoConfig, AutoModel

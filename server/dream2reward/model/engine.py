@@ -14,13 +14,14 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
-from dream2reward.encoders import LanguageEncoder, VisualEncoder, pad_batch
+from dream2reward.encoders import LanguageEncoder, VisualEncoder
 from dream2reward.model.calibration import Calibration
 from dream2reward.model.config import ModelConfig
 from dream2reward.model.field import VelocityField
 from dream2reward.model.flow import euler_sample
 from dream2reward.model.normalizer import LatentNormalizer
 from dream2reward.model.reward import RewardTerms, alignment_reward
+from dream2reward.numerics import fixed_chunks
 
 
 class RewardEngine:
@@ -81,7 +82,7 @@ class RewardEngine:
             x0 = self.noise.expand(m, *self.noise.shape).contiguous()
             return euler_sample(self.field, x0, history[idx], kappa[idx], goal[idx], cfg.ode_steps)
 
-        return pad_batch(run, torch.arange(n))
+        return fixed_chunks(run, torch.arange(n))
 
     @torch.no_grad()
     def readout(self, z_t: torch.Tensor, z_start: torch.Tensor, x1: torch.Tensor) -> RewardTerms:

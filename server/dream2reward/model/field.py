@@ -8,9 +8,9 @@ conditioning vector built from the goal embedding g, sinusoidal τ and sinusoida
 A zero-initialised 1×1 conv maps back to C channels (the velocity). With C=112, 8×8,
 width 128, depth 4: about 1.6 M parameters.
 
-Numerics: every op is either a convolution (batch-invariant for batch ≥ 2, see
-encoders.base.pad_batch) or row-wise; the conditioning MLP uses `RowLinear`, which in eval
-mode computes each row on its own, so a sample's output never depends on its batch-mates.
+Numerics: at inference the field is always called on fixed-shape chunks
+(dream2reward.numerics), so a sample's output never depends on its batch-mates; `RowLinear`
+additionally keeps the conditioning MLP row-wise in eval mode.
 """
 
 from __future__ import annotations

@@ -27,7 +27,6 @@ from dream2reward.model.checkpoint import load_weights
 from dream2reward.model.config import ModelConfig
 from dream2reward.model.engine import RewardEngine
 from dream2reward.model.episode_state import EpisodeState
-from dream2reward.model.reward import alignment_reward
 from dream2reward.model.scores import EpisodeScores
 
 
@@ -140,12 +139,10 @@ class RewardModel:
         # 4. read out every scored transition at once
         out = [p.empty_scores() for p in preps]
         if readouts:
-            terms = alignment_reward(
-                torch.stack([r[3] for r in readouts]) - torch.stack([r[4] for r in readouts]),
-                torch.stack([x1[(r[0], r[2])] for r in readouts])
-                - torch.stack([r[4] for r in readouts]),
-                cfg.reward,
-                cfg.readout,
+            terms = eng.readout(
+                torch.stack([r[3] for r in readouts]),
+                torch.stack([r[4] for r in readouts]),
+                torch.stack([x1[(r[0], r[2])] for r in readouts]),
             )
             for k, (i, j, *_rest) in enumerate(readouts):
                 s = out[i]

@@ -1,0 +1,26 @@
+# The server, Prometheus scraping it, and Grafana with the provisioned dashboard.
+#   docker compose -f deploy/compose.yaml up --build
+#   grafana: http://localhost:3000 (admin/admin) -> Dream2Reward
+services:
+  d2r:
+    build: {context: .., dockerfile: Dockerfile}
+    environment:
+      D2R_HOST: 0.0.0.0
+      D2R_PORT: "50051"
+      D2R_METRICS_PORT: "9090"
+    ports: ["50051:50051"]
+  prometheus:
+    image: prom/prometheus:v2.53.0
+    command: ["--config.file=/etc/prometheus/prometheus.yml"]
+    volumes: ["./prometheus:/etc/prometheus:ro"]
+    ports: ["9091:9090"]
+    depends_on: [d2r]
+  grafana:
+    image: grafana/grafana:11.1.0
+    environment:
+      GF_AUTH_ANONYMOUS_ENABLED: "true"
+    volumes:
+      - ./grafana/provisioning:/etc/grafana/provisioning:ro
+      - ./grafana/dashboards:/var/lib/grafana/dashboards:ro
+    ports: ["3000:3000"]
+    depends_on: [prometheus]
