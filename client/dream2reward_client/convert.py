@@ -45,5 +45,6 @@ def model_info(m: pb.ModelInfo) -> ModelInfo:
         readout=m.readout,
         precompute=m.precompute,
         batching=m.batching,
+        threads=m.threads,
         limits={f.name: getattr(lim, f.name) for f in lim.DESCRIPTOR.fields},
     )

@@ -68,6 +68,7 @@ class ModelInfo:
     readout: str
     precompute: bool
     batching: bool
+    threads: int = 0
     limits: dict = field(default_factory=dict)
 
 

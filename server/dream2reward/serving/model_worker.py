@@ -72,13 +72,11 @@ class ModelWorker:
         max_queue_delay_ms: float = 2.0,
         batching: bool = True,
         precompute: bool = True,
-        torch_threads: int = 0,
     ):
         self.engine, self.metrics = engine, metrics
         self.max_batch = max_batch_size if batching else 1
         self.max_delay = max_queue_delay_ms / 1000.0 if batching else 0.0
         self.precompute = precompute
-        self.torch_threads = torch_threads
         self.queue: queue.Queue = queue.Queue()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="d2r-model", daemon=True)
@@ -102,8 +100,6 @@ class ModelWorker:
 
     # -- the worker thread ----------------------------------------------------------------
     def _run(self) -> None:
-        if self.torch_threads:
-            torch.set_num_threads(self.torch_threads)
         while not self._stop.is_set():
             job = self.queue.get()
             if job is None:

@@ -17,6 +17,7 @@ import signal
 import grpc
 import grpc.aio
 import numpy as np
+import torch
 from grpc_health.v1 import health, health_pb2, health_pb2_grpc
 from grpc_reflection.v1alpha import reflection
 
@@ -85,6 +86,8 @@ class RewardServer:
                 s.metrics_port, addr=s.host, registry=self.metrics.registry
             )
             self.metrics_port = self._http.server_port
+        if s.torch_threads:  # process-wide; reported in ModelInfo (determinism holds per count)
+            torch.set_num_threads(s.torch_threads)
         # loading and warm-up happen off the event loop, before SERVING
         loop = asyncio.get_running_loop()
         if self.model is None:
@@ -96,7 +99,6 @@ class RewardServer:
             s.max_queue_delay_ms,
             s.batching,
             s.precompute,
-            s.torch_threads,
         )
         self.store = SessionStore(s.max_sessions, s.session_ttl_s, self.metrics)
         self.servicer = RewardServicer(self.model, self.worker, self.store, s, self.metrics)

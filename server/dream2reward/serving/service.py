@@ -13,6 +13,7 @@ import time
 
 import grpc
 import numpy as np
+import torch
 
 from dream2reward import __version__
 from dream2reward.model.episode_state import EpisodeState
@@ -57,7 +58,8 @@ class RewardServicer(pb_grpc.RewardServiceServicer):
         )
         venc = self.model.engine.vision
         return pb.ModelInfo(
-            model_version=f"{path.name if path else 'model'}@{digest}",
+            model_version=f"{self.model.meta.get('name') or (path.name if path else 'model')}"
+            f"@{digest}",
             server_version=__version__,
             vision_encoder=cfg.vision.id,
             language_encoder=cfg.language.id,
@@ -72,6 +74,7 @@ class RewardServicer(pb_grpc.RewardServiceServicer):
             readout=cfg.readout.value,
             precompute=s.precompute,
             batching=s.batching,
+            threads=torch.get_num_threads(),
             limits=pb.Limits(
                 max_frame_bytes=s.max_frame_bytes,
                 max_pixels=s.max_pixels,
