@@ -31,8 +31,10 @@ def test_random_encoded_bytes(data):
 
 
 @settings(max_examples=3000, deadline=None)
-@given(st.lists(st.tuples(st.integers(0, len(PNG) - 1), st.integers(0, 255)), max_size=8),
-       st.integers(8, len(PNG)))
+@given(
+    st.lists(st.tuples(st.integers(0, len(PNG) - 1), st.integers(0, 255)), max_size=8),
+    st.integers(8, len(PNG)),
+)
 def test_mutated_png(mutations, cut):
     data = bytearray(PNG[:cut])
     for pos, val in mutations:
@@ -42,19 +44,28 @@ def test_mutated_png(mutations, cut):
 
 
 @settings(max_examples=3000, deadline=None)
-@given(st.binary(max_size=600), st.integers(0, 70), st.integers(0, 70), st.integers(0, 5),
-       st.integers(0, 4))
+@given(
+    st.binary(max_size=600),
+    st.integers(0, 70),
+    st.integers(0, 70),
+    st.integers(0, 5),
+    st.integers(0, 4),
+)
 def test_random_raw_images(data, h, w, c, dtype):
     _decode(pb.Image(raw=pb.RawImage(data=data, height=h, width=w, channels=c, dtype=dtype)))
 
 
 @settings(max_examples=500, deadline=None)
-@given(st.integers(1, 8), st.integers(1, 8),
-       st.floats(allow_nan=True, allow_infinity=True, width=32))
+@given(
+    st.integers(1, 8), st.integers(1, 8), st.floats(allow_nan=True, allow_infinity=True, width=32)
+)
 def test_float_raw_with_special_values(h, w, value):
     a = np.full((h, w, 3), value, np.float32)
-    _decode(pb.Image(raw=pb.RawImage(data=a.tobytes(), height=h, width=w, channels=3,
-                                     dtype=pb.DTYPE_FLOAT32)))
+    _decode(
+        pb.Image(
+            raw=pb.RawImage(data=a.tobytes(), height=h, width=w, channels=3, dtype=pb.DTYPE_FLOAT32)
+        )
+    )
 
 
 def test_random_request_streams_against_a_live_server(tiny_model):
@@ -66,11 +77,20 @@ def test_random_request_streams_against_a_live_server(tiny_model):
     from dream2reward_client._proto.dream2reward.v1 import reward_pb2_grpc as pb_grpc
 
     rng = np.random.default_rng(0)
-    images = [pb.Image(encoded=PNG), pb.Image(encoded=b"junk"), pb.Image(),
-              pb.Image(raw=pb.RawImage(data=b"\x00" * 12, height=2, width=2, channels=3,
-                                       dtype=pb.DTYPE_UINT8))]
-    allowed = {grpc.StatusCode.FAILED_PRECONDITION, grpc.StatusCode.INVALID_ARGUMENT,
-               grpc.StatusCode.NOT_FOUND, grpc.StatusCode.ALREADY_EXISTS}
+    images = [
+        pb.Image(encoded=PNG),
+        pb.Image(encoded=b"junk"),
+        pb.Image(),
+        pb.Image(
+            raw=pb.RawImage(data=b"\x00" * 12, height=2, width=2, channels=3, dtype=pb.DTYPE_UINT8)
+        ),
+    ]
+    allowed = {
+        grpc.StatusCode.FAILED_PRECONDITION,
+        grpc.StatusCode.INVALID_ARGUMENT,
+        grpc.StatusCode.NOT_FOUND,
+        grpc.StatusCode.ALREADY_EXISTS,
+    }
     with running_server(tiny_model) as srv:
         stub = pb_grpc.RewardServiceStub(grpc.insecure_channel(f"localhost:{srv.port}"))
         for _ in range(60):
@@ -78,9 +98,16 @@ def test_random_request_streams_against_a_live_server(tiny_model):
             for _ in range(int(rng.integers(1, 8))):
                 k = rng.integers(4)
                 if k == 0:
-                    reqs.append(pb.ScoreRequest(start=pb.EpisodeStart(
-                        task=["", "push", " "][rng.integers(3)], fps=float(rng.choice([0, 10, -1])),
-                        resume=bool(rng.integers(2)), session_id=["", "s1"][rng.integers(2)])))
+                    reqs.append(
+                        pb.ScoreRequest(
+                            start=pb.EpisodeStart(
+                                task=["", "push", " "][rng.integers(3)],
+                                fps=float(rng.choice([0, 10, -1])),
+                                resume=bool(rng.integers(2)),
+                                session_id=["", "s1"][rng.integers(2)],
+                            )
+                        )
+                    )
                 elif k == 1:
                     reqs.append(pb.ScoreRequest(end=pb.EpisodeEnd()))
                 elif k == 2:

@@ -5,8 +5,9 @@ groups:
         expr: histogram_quantile(0.99, sum by (le) (rate(d2r_frame_latency_seconds_bucket[5m])))
       - record: d2r:frames:rate5m
         expr: sum(rate(d2r_frames_total[5m]))
-      - record: d2r:task_mean_reward:1h
-        expr: sum by (task) (rate(d2r_raw_reward_sum[1h])) / sum by (task) (rate(d2r_raw_reward_count[1h]))
+      # the reward histogram's _sum is not a counter (rewards can be negative): use buckets
+      - record: d2r:task_median_reward:1h
+        expr: histogram_quantile(0.5, sum by (le, task) (rate(d2r_raw_reward_bucket[1h])))
       - alert: D2RFrameLatencyP99High
         expr: d2r:frame_latency_seconds:p99 > 0.25
         for: 5m
@@ -29,9 +30,9 @@ groups:
           summary: "session table above 90% full"
           description: "new episodes will get RESOURCE_EXHAUSTED; scale out or raise D2R_MAX_SESSIONS."
       - alert: D2RRewardDistributionShift
-        expr: abs(d2r:task_mean_reward:1h - (sum by (task) (rate(d2r_raw_reward_sum[1d])) / sum by (task) (rate(d2r_raw_reward_count[1d])))) > 0.2
+        expr: abs(d2r:task_median_reward:1h - histogram_quantile(0.5, sum by (le, task) (rate(d2r_raw_reward_bucket[1d])))) > 0.2
         for: 30m
         labels: {severity: info}
         annotations:
-          summary: "mean reward of task {{ $labels.task }} moved by more than 0.2 from its daily mean"
+          summary: "median reward of task {{ $labels.task }} moved by more than 0.2 from its daily median"
           description: "a policy may be exploiting the reward (reward hacking) or the camera/scene changed."

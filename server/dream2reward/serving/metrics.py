@@ -39,6 +39,24 @@ LATENCY_BUCKETS = (
 )
 REWARD_BUCKETS = tuple(round(-1 + 0.1 * i, 1) for i in range(21))
 BATCH_BUCKETS = (1, 2, 4, 8, 16, 32, 64, 128)
+ERROR_CODES = (
+    "INVALID_ARGUMENT",
+    "NOT_FOUND",
+    "FAILED_PRECONDITION",
+    "RESOURCE_EXHAUSTED",
+    "UNAUTHENTICATED",
+    "ALREADY_EXISTS",
+    "ABORTED",
+    "UNAVAILABLE",
+    "INTERNAL",
+    "UNDECODABLE",
+    "BAD_SHAPE",
+    "BAD_DTYPE",
+    "TOO_LARGE",
+    "NOT_FINITE",
+    "OUT_OF_ORDER",
+    "MISSING_IMAGE",
+)
 
 
 class ServerMetrics:
@@ -81,6 +99,8 @@ class ServerMetrics:
             self.evictions.labels(reason)
         for op in ("encode", "field"):
             self.batch_size.labels(op)
+        for code in ERROR_CODES:  # so error-rate queries have series before the first error
+            self.errors.labels(code)
 
     def task_label(self, task: str) -> str:
         """Bounded label cardinality: the first `max_task_labels` tasks, then 'other'."""
