@@ -138,7 +138,7 @@ def test_grpcurl_through_reflection(tiny_model):
 
 
 def _serve(ckpt, port, tmp_path, name):
-    log = open(tmp_path / f"{name}.log", "w")
+    log = open(tmp_path / f"{name}.log", "w")  # noqa: SIM115 - lives as long as the server
     proc = subprocess.Popen(
         [
             sys.executable,
