@@ -7,6 +7,7 @@
     d2r calibrate --model CKPT --data DIR      per-task (μ, σ) of the raw reward
     d2r label --model CKPT --data DIR --out D  per-step rewards for a whole dataset
     d2r eval --model CKPT --data DIR --out R   the paper's diagnostics, ablations, baselines
+    d2r bench                                  server vs in-process, batching, precompute
 
 Errors Dream2Reward raises on purpose are printed as one line (no traceback), exit code 2.
 """
@@ -17,10 +18,20 @@ import argparse
 import os
 import sys
 
-from dream2reward.cli import baseline, calibrate, data, evaluate, label, score, serve, train
+from dream2reward.cli import (
+    baseline,
+    bench,
+    calibrate,
+    data,
+    evaluate,
+    label,
+    score,
+    serve,
+    train,
+)
 from dream2reward.errors import D2RError
 
-COMMANDS = (serve, score, label, data, train, calibrate, baseline, evaluate)
+COMMANDS = (serve, score, label, data, train, calibrate, baseline, evaluate, bench)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,265 @@
+"""`d2r bench`: how fast the server is relative to the model's own cost, measured in one run.
+
+- one encoder pass on its own (a single frame), the unit latencies are stated in;
+- throughput and p50/p99 latency against concurrency, for the gRPC server (load from a
+  separate client process) and for the in-process scorer (the same ModelWorker, no gRPC);
+- micro-batching on vs off, predictive precompute on vs off;
+- a single stream paced at the model's frame rate (a robot camera): p50 vs one encoder pass;
+- where the time goes: the server's own per-stage means.
+
+Absolute times on a shared machine drift; the ratios within one run are what to read.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+
+from dream2reward.model.episode_state import EpisodeState
+from dream2reward.model.reward_model import RewardModel
+from dream2reward.serving.metrics import ServerMetrics
+from dream2reward.serving.model_worker import FrameJob, ModelWorker
+
+
+@dataclass(frozen=True)
+class BenchConfig:
+    concurrency: tuple[int, ...] = (1, 4, 16, 32, 64)
+    frames_per_stream: int = 24
+    frame_size: int = 128
+    # concurrency at which batching / precompute on-vs-off and the server ratio are compared
+    compare_at: int = 32
+    max_batch_size: int = 32
+
+
+def _summary(lat: list[float], frames: int, wall: float) -> dict:
+    a = np.asarray(lat) if lat else np.array([np.nan])
+    return {
+        "frames": frames,
+        "wall_s": wall,
+        "throughput_fps": frames / wall if wall else 0.0,
+        "p50_ms": float(np.percentile(a, 50)),
+        "p99_ms": float(np.percentile(a, 99)),
+    }
+
+
+def _frames(n: int, size: int) -> np.ndarray:
+    rng = np.random.default_rng(0)
+    base = rng.integers(0, 255, (size, size, 3), dtype=np.uint8)
+    return np.stack([np.roll(base, 3 * i, axis=1) for i in range(n)])
+
+
+def encoder_pass_ms(model: RewardModel, size: int, reps: int = 30) -> float:
+    frame = _frames(1, size)
+    model.engine.encode(list(frame))
+    ts = []
+    for _ in range(reps):
+        t = time.perf_counter()
+        model.engine.encode(list(frame))
+        ts.append((time.perf_counter() - t) * 1e3)
+    return float(np.median(ts))
+
+
+def in_process(
+    model: RewardModel,
+    streams: int,
+    frames: np.ndarray,
+    batching: bool = True,
+    precompute: bool = True,
+    max_batch: int = 32,
+    fps: float | None = None,
+) -> dict:
+    """The ModelWorker driven directly by `streams` threads (no gRPC, no decoding)."""
+    worker = ModelWorker(model.engine, ServerMetrics(), max_batch, 2.0, batching, precompute)
+    worker.start()
+    lat: list[float] = []
+    lock = threading.Lock()
+    barrier = threading.Barrier(streams + 1)
+
+    def run(i: int) -> None:
+        sess = SimpleNamespace(state=EpisodeState(model.config, model.engine.goal(f"task {i}")))
+        barrier.wait()
+        t_next = time.perf_counter()
+        for k, f in enumerate(frames):
+            if fps:
+                time.sleep(max(0.0, t_next - time.perf_counter()))
+                t_next += 1.0 / fps
+            t0 = time.perf_counter()
+            worker.submit(FrameJob(sess, f, k / model.config.fps, t0)).result()
+            with lock:
+                lat.append((time.perf_counter() - t0) * 1e3)
+
+    threads = [threading.Thread(target=run, args=(i,)) for i in range(streams)]
+    for t in threads:
+        t.start()
+    barrier.wait()
+    t0 = time.perf_counter()
+    for t in threads:
+        t.join()
+    wall = time.perf_counter() - t0
+    worker.stop()
+    return _summary(lat, streams * len(frames), wall)
+
+
+class _Server:
+    """A RewardServer on a free port, its event loop in a background thread."""
+
+    def __init__(self, model: RewardModel, **settings):
+        from dream2reward.serving import RewardServer, ServerSettings
+
+        self.loop = asyncio.new_event_loop()
+        self.server = RewardServer(ServerSettings(port=0, metrics_port=-1, **settings), model)
+        self.thread = threading.Thread(target=self.loop.run_forever, daemon=True)
+
+    def __enter__(self):
+        self.thread.start()
+        asyncio.run_coroutine_threadsafe(self.server.start(), self.loop).result(120)
+        return self.server
+
+    def __exit__(self, *exc):
+        asyncio.run_coroutine_threadsafe(self.server.stop(0.5), self.loop).result(60)
+        self.loop.call_soon_threadsafe(self.loop.stop)
+        self.thread.join(10)
+
+
+def through_server(
+    model: RewardModel, streams: int, cfg: BenchConfig, fps: float | None = None, **settings
+) -> dict:
+    with _Server(model, max_batch_size=cfg.max_batch_size, **settings) as srv:
+        cmd = [
+            sys.executable,
+            "-m",
+            "dream2reward.load_generator",
+            "--target",
+            f"localhost:{srv.port}",
+            "--streams",
+            str(streams),
+            "--frames",
+            str(cfg.frames_per_stream),
+            "--size",
+            str(cfg.frame_size),
+        ]
+        if fps:
+            cmd += ["--fps", str(fps)]
+        out = subprocess.run(cmd, capture_output=True, text=True, timeout=3600)
+        if out.returncode != 0:
+            raise RuntimeError(f"load generator failed: {out.stderr[-2000:]}")
+        r = json.loads(out.stdout)
+        stages = _stage_means(srv.metrics)
+    s = _summary(r["latency_ms"], r["frames"], r["wall_s"])
+    return {**s, "errors": len(r["errors"]), "stage_mean_ms": stages}
+
+
+def _stage_means(metrics: ServerMetrics) -> dict[str, float]:
+    out = {}
+    for fam in metrics.registry.collect():
+        if fam.name == "d2r_stage_latency_seconds":
+            sums = {s.labels["stage"]: s.value for s in fam.samples if s.name.endswith("_sum")}
+            cnts = {s.labels["stage"]: s.value for s in fam.samples if s.name.endswith("_count")}
+            out = {k: 1e3 * sums[k] / cnts[k] for k in sums if cnts.get(k)}
+    return out
+
+
+def run_bench(
+    model_path: str | Path | None,
+    out: str | Path,
+    cfg: BenchConfig = BenchConfig(),
+    progress: bool = True,
+) -> dict:
+    from tqdm import tqdm
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    model = RewardModel.load(model_path)
+    frames = _frames(cfg.frames_per_stream, cfg.frame_size)
+    steps = (
+        [("encoder", None)]
+        + [("in_process", c) for c in cfg.concurrency]
+        + [("server", c) for c in cfg.concurrency]
+        + [
+            ("server_no_batching", cfg.compare_at),
+            ("server_no_precompute", cfg.compare_at),
+            ("server_paced", 1),
+            ("server_paced_no_precompute", 1),
+            ("in_process_paced", 1),
+        ]
+    )
+    res: dict = {
+        "config": asdict(cfg),
+        "model": str(model.path),
+        "model_fps": model.config.fps,
+        "in_process": {},
+        "server": {},
+    }
+    for kind, c in tqdm(steps, desc="bench", disable=not progress):
+        fps = model.config.fps
+        if kind == "encoder":
+            res["encoder_pass_ms"] = encoder_pass_ms(model, cfg.frame_size)
+        elif kind == "in_process":
+            res["in_process"][c] = in_process(model, c, frames, max_batch=cfg.max_batch_size)
+        elif kind == "server":
+            res["server"][c] = through_server(model, c, cfg)
+        elif kind == "server_no_batching":
+            res[kind] = through_server(model, c, cfg, batching=False)
+        elif kind == "server_no_precompute":
+            res[kind] = through_server(model, c, cfg, precompute=False)
+        elif kind == "server_paced":
+            res[kind] = through_server(model, 1, cfg, fps=fps)
+        elif kind == "server_paced_no_precompute":
+            res[kind] = through_server(model, 1, cfg, fps=fps, precompute=False)
+        elif kind == "in_process_paced":
+            res[kind] = in_process(model, 1, frames, fps=fps)
+    c = cfg.compare_at
+    enc = res["encoder_pass_ms"]
+    res["ratios"] = {
+        f"server_vs_in_process_throughput_at_{c}": res["server"][c]["throughput_fps"]
+        / res["in_process"][c]["throughput_fps"],
+        f"batching_speedup_at_{c}": res["server"][c]["throughput_fps"]
+        / res["server_no_batching"]["throughput_fps"],
+        f"precompute_speedup_at_{c}": res["server"][c]["throughput_fps"]
+        / res["server_no_precompute"]["throughput_fps"],
+        "paced_single_stream_p50_over_encoder_pass": res["server_paced"]["p50_ms"] / enc,
+        "paced_single_stream_p50_over_encoder_pass_no_precompute": res[
+            "server_paced_no_precompute"
+        ]["p50_ms"]
+        / enc,
+    }
+    (out / "bench.json").write_text(json.dumps(res, indent=1, default=float))
+    _plot(res, out / "bench.png")
+    return res
+
+
+def _plot(res: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
+    for kind, style in (("server", "o-"), ("in_process", "s--")):
+        cs = sorted(res[kind])
+        a.plot(cs, [res[kind][c]["throughput_fps"] for c in cs], style, label=kind)
+        b.plot(cs, [res[kind][c]["p50_ms"] for c in cs], style, label=f"{kind} p50")
+        b.plot(cs, [res[kind][c]["p99_ms"] for c in cs], style, alpha=0.5, label=f"{kind} p99")
+    b.axhline(res["encoder_pass_ms"], color="grey", ls=":", label="one encoder pass")
+    a.set_xscale("log", base=2)
+    b.set_xscale("log", base=2)
+    b.set_yscale("log")
+    a.set_xlabel("concurrent streams")
+    b.set_xlabel("concurrent streams")
+    a.set_ylabel("frames / s")
+    b.set_ylabel("latency (ms)")
+    a.legend()
+    b.legend(fontsize=7)
+    fig.suptitle("d2r bench")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

@@ -1,0 +1,42 @@
+"""`d2r bench`: server vs in-process throughput and latency, batching and precompute on/off."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("bench", help="benchmark the server against the in-process scorer")
+    p.add_argument("--model", type=Path, default=None, help="checkpoint (default: embedded)")
+    p.add_argument("--out", type=Path, default=Path("bench"), help="writes bench.json, bench.png")
+    p.add_argument("--concurrency", default="1,4,16,32,64")
+    p.add_argument("--frames-per-stream", type=int, default=24)
+    p.add_argument("--compare-at", type=int, default=32)
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from dream2reward.bench import BenchConfig, run_bench
+
+    cfg = BenchConfig(
+        concurrency=tuple(int(c) for c in args.concurrency.split(",")),
+        frames_per_stream=args.frames_per_stream,
+        compare_at=args.compare_at,
+    )
+    r = run_bench(args.model, args.out, cfg)
+    print(f"one encoder pass: {r['encoder_pass_ms']:.1f} ms")
+    print(
+        f"{'streams':>8} {'server f/s':>11} {'p50 ms':>8} {'p99 ms':>8} {'in-proc f/s':>12} "
+        f"{'p50 ms':>8}"
+    )
+    for c in cfg.concurrency:
+        s, i = r["server"][c], r["in_process"][c]
+        print(
+            f"{c:>8} {s['throughput_fps']:>11.1f} {s['p50_ms']:>8.1f} {s['p99_ms']:>8.1f} "
+            f"{i['throughput_fps']:>12.1f} {i['p50_ms']:>8.1f}"
+        )
+    for k, v in r["ratios"].items():
+        print(f"{k}: {v:.2f}")
+    print(f"-> {args.out / 'bench.json'}, {args.out / 'bench.png'}")
+    return 0

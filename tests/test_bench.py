@@ -1,0 +1,24 @@
+"""`d2r bench` end to end on the tiny model (a smoke run: ratios exist, files are written)."""
+
+from __future__ import annotations
+
+import json
+
+from dream2reward.bench import BenchConfig, run_bench
+
+
+def test_bench_smoke(tiny_ckpt, tmp_path):
+    cfg = BenchConfig(
+        concurrency=(1, 2), frames_per_stream=5, frame_size=64, compare_at=2, max_batch_size=4
+    )
+    r = run_bench(tiny_ckpt, tmp_path, cfg, progress=False)
+    assert r["encoder_pass_ms"] > 0
+    for kind in ("server", "in_process"):
+        for c in (1, 2):
+            assert r[kind][c]["frames"] == 5 * c and r[kind][c]["p99_ms"] >= r[kind][c]["p50_ms"]
+    assert r["server"][2]["errors"] == 0
+    assert {"encode", "field", "readout", "queue", "decode"} <= set(r["server"][2]["stage_mean_ms"])
+    assert all(v > 0 for v in r["ratios"].values())
+    saved = json.loads((tmp_path / "bench.json").read_text())
+    assert saved["ratios"] == r["ratios"]
+    assert (tmp_path / "bench.png").read_bytes()[:4] == b"\x89PNG"
