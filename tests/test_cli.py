@@ -72,3 +72,39 @@ def test_console_script_is_installed():
         [sys.executable, "-m", "dream2reward.cli.main", "--help"], capture_output=True, text=True
     )
     assert out.returncode == 0 and "score" in out.stdout
+
+
+def test_calibrate_then_normalized_rewards(tmp_path):
+    from conftest import moving_square, write_tiny_checkpoint
+    from dream2reward import RewardModel
+    from dream2reward.data import DatasetWriter, Episode, uniform_timestamps
+
+    ckpt = write_tiny_checkpoint(tmp_path / "m")
+    w = DatasetWriter(tmp_path / "d")
+    for i in range(3):
+        w.add(
+            Episode(f"e{i}", "push", moving_square(10, seed=i), uniform_timestamps(10, 10)),
+            fps=10.0,
+        )
+    assert (
+        main(
+            [
+                "calibrate",
+                "--model",
+                str(ckpt),
+                "--data",
+                str(tmp_path / "d"),
+                "--max-per-task",
+                "2",
+            ]
+        )
+        == 0
+    )
+    cal = json.loads((ckpt / "calibration.json").read_text())
+    assert set(cal) == {"push", "*"} and cal["push"]["sigma"] > 0
+    model = RewardModel.load(ckpt)
+    s = model.score_episode(moving_square(10, seed=0), "push")
+    mu, sigma = cal["push"]["mu"], cal["push"]["sigma"]
+    assert np.allclose(s.normalized[s.valid], (s.raw[s.valid] - mu) / sigma)
+    other = model.score_episode(moving_square(10, seed=0), "a task never calibrated")
+    assert np.isfinite(other.normalized[other.valid]).all()  # pooled statistics

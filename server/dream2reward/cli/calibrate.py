@@ -16,6 +16,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         required=True,
         help="dataset(s) available before policy learning (repeatable)",
     )
+    p.add_argument("--max-per-task", type=int, default=None,
+                   help="use at most this many episodes of each task (default: all)")
     p.set_defaults(run=run)
 
 
@@ -30,7 +32,13 @@ def run(args: argparse.Namespace) -> int:
     by_task: dict[str, list] = {}
     for d in args.data:
         ds = Dataset(d)
-        for rec in tqdm(ds.records, desc=f"calibrate {ds.root.name}", unit="ep"):
+        seen: dict[str, int] = {}
+        recs = []
+        for rec in ds.records:
+            seen[rec.task] = seen.get(rec.task, 0) + 1
+            if args.max_per_task is None or seen[rec.task] <= args.max_per_task:
+                recs.append(rec)
+        for rec in tqdm(recs, desc=f"calibrate {ds.root.name}", unit="ep"):
             ep = ds.load(rec)
             s = model.score_episodes([EpisodeInput(ep.frames, ep.task, timestamps=ep.timestamps)])[
                 0
