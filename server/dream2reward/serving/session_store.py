@@ -36,7 +36,7 @@ class Session:
     inflight: dict = field(default_factory=dict)
     closed: bool = False
 
-    def remember(self, index: int, response: object, keep: int = 256) -> None:
+    def remember(self, index: int, response: object, keep: int = 64) -> None:
         self.results[index] = response
         while len(self.results) > keep:
             self.results.popitem(last=False)
