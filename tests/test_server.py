@@ -357,8 +357,12 @@ def test_health_and_graceful_shutdown(tiny_model):
         c = RewardClient(f"localhost:{srv.port}", retry=Retry(attempts=1, initial_backoff_s=0.01))
         s = c.stream(Episode(task="push")).__enter__()
         s.score(FRAMES[0])
-        asyncio.run_coroutine_threadsafe(srv.servicer.shutting_down.wait(), srv.loop)
-        srv.loop.call_soon_threadsafe(srv.servicer.shutting_down.set)
+
+        async def begin_shutdown():
+            srv.servicer.shutting_down.set()
+
+        asyncio.run_coroutine_threadsafe(begin_shutdown(), srv.loop).result(5)
+        time.sleep(0.3)  # the open stream's pending read sees the shutdown and ends the call
         with pytest.raises(RewardServerError) as e:
             s.score(FRAMES[1])
         assert e.value.code == grpc.StatusCode.UNAVAILABLE

@@ -19,8 +19,7 @@ import grpc.aio
 import numpy as np
 
 from dream2reward_client._proto.dream2reward.v1 import reward_pb2 as pb
-from dream2reward_client._proto.dream2reward.v1 import reward_pb2_grpc as pb_grpc
-from dream2reward_client.client import RETRYABLE, TLS, Retry, channel_options, credentials
+from dream2reward_client.client import RETRYABLE, ClientBase
 from dream2reward_client.convert import frame_result, model_info
 from dream2reward_client.image import ImageEncoding, to_proto
 from dream2reward_client.session import StreamCore
@@ -33,29 +32,8 @@ from dream2reward_client.types import (
 )
 
 
-class AsyncRewardClient:
-    def __init__(
-        self,
-        target: str,
-        token: str | None = None,
-        tls: TLS | None = None,
-        encoding: ImageEncoding = ImageEncoding(),
-        downscale: bool = False,
-        retry: Retry = Retry(),
-        max_message_bytes: int = 64 << 20,
-        timeout_s: float = 30.0,
-    ):
-        self.target, self.retry, self.timeout_s = target, retry, timeout_s
-        self._metadata = (("authorization", f"Bearer {token}"),) if token else ()
-        opts = channel_options(tls, max_message_bytes)
-        self._channel = (
-            grpc.aio.secure_channel(target, credentials(tls), opts)
-            if tls
-            else grpc.aio.insecure_channel(target, opts)
-        )
-        self._stub = pb_grpc.RewardServiceStub(self._channel)
-        self._info: ModelInfo | None = None
-        self._encoding, self._downscale = encoding, downscale
+class AsyncRewardClient(ClientBase):
+    _grpc = grpc.aio
 
     async def close(self) -> None:
         await self._channel.close()
@@ -78,11 +56,7 @@ class AsyncRewardClient:
         return self._info
 
     async def encoding(self) -> ImageEncoding:
-        if self._downscale and self._encoding.max_side is None:
-            from dataclasses import replace
-
-            return replace(self._encoding, max_side=(await self.info()).input_size)
-        return self._encoding
+        return self._encoding_for(await self.info() if self._downscale else None)
 
     def stream(self, episode: Episode) -> AsyncScoreStream:
         return AsyncScoreStream(self, episode)

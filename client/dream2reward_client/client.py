@@ -85,7 +85,11 @@ def credentials(tls: TLS) -> grpc.ChannelCredentials:
     )
 
 
-class RewardClient:
+class ClientBase:
+    """What the sync and async clients share: channel, credentials, metadata, encoding."""
+
+    _grpc = grpc  # grpc.aio for the async client
+
     def __init__(
         self,
         target: str,
@@ -101,14 +105,24 @@ class RewardClient:
         self._metadata = (("authorization", f"Bearer {token}"),) if token else ()
         opts = channel_options(tls, max_message_bytes)
         self._channel = (
-            grpc.secure_channel(target, credentials(tls), opts)
+            self._grpc.secure_channel(target, credentials(tls), opts)
             if tls
-            else grpc.insecure_channel(target, opts)
+            else self._grpc.insecure_channel(target, opts)
         )
         self._stub = pb_grpc.RewardServiceStub(self._channel)
         self._info: ModelInfo | None = None
         self._encoding, self._downscale = encoding, downscale
 
+    def _encoding_for(self, info: ModelInfo | None) -> ImageEncoding:
+        """The image encoding, with downscaling to the model's input size when asked for."""
+        if self._downscale and self._encoding.max_side is None and info is not None:
+            from dataclasses import replace
+
+            return replace(self._encoding, max_side=info.input_size)
+        return self._encoding
+
+
+class RewardClient(ClientBase):
     def close(self) -> None:
         self._channel.close()
 
@@ -125,11 +139,7 @@ class RewardClient:
 
     @property
     def encoding(self) -> ImageEncoding:
-        if self._downscale and self._encoding.max_side is None:
-            from dataclasses import replace
-
-            return replace(self._encoding, max_side=self.info().input_size)
-        return self._encoding
+        return self._encoding_for(self.info() if self._downscale else None)
 
     def stream(self, episode: Episode) -> ScoreStream:
         return ScoreStream(self, episode)

@@ -96,20 +96,7 @@ class BaselineScorer:
             on = steps >= 0
             raw = np.full(len(frames), np.nan)
             raw[on] = q[steps[on]]
-            nan = np.full(len(frames), np.nan)
-            out.append(
-                EpisodeScores(
-                    e.task,
-                    ts,
-                    steps,
-                    np.isfinite(raw),
-                    raw,
-                    nan.copy(),
-                    nan.copy(),
-                    nan.copy(),
-                    nan.copy(),
-                )
-            )
+            out.append(EpisodeScores.native(e.task, ts, steps, np.isfinite(raw), raw))
         return out
 
 

@@ -16,8 +16,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         required=True,
         help="dataset(s) available before policy learning (repeatable)",
     )
-    p.add_argument("--max-per-task", type=int, default=None,
-                   help="use at most this many episodes of each task (default: all)")
+    p.add_argument(
+        "--max-per-task",
+        type=int,
+        default=None,
+        help="use at most this many episodes of each task (default: all)",
+    )
     p.set_defaults(run=run)
 
 

@@ -49,18 +49,5 @@ def denoising_energy(
             energies.append(total / len(TAUS))
         if steps:
             raw[s.valid] = -torch.cat(energies).numpy()
-        nan = np.full(len(frames), np.nan)
-        out.append(
-            EpisodeScores(
-                e.task,
-                s.timestamps,
-                s.grid_step,
-                s.valid.copy(),
-                raw,
-                nan.copy(),
-                nan.copy(),
-                nan.copy(),
-                nan.copy(),
-            )
-        )
+        out.append(EpisodeScores.native(e.task, s.timestamps, s.grid_step, s.valid.copy(), raw))
     return out

@@ -30,6 +30,20 @@ class EpisodeScores:
     def __len__(self) -> int:
         return len(self.valid)
 
+    @classmethod
+    def native(
+        cls,
+        task: str,
+        timestamps: np.ndarray,
+        grid_step: np.ndarray,
+        valid: np.ndarray,
+        raw: np.ndarray,
+    ) -> EpisodeScores:
+        """Scores of a method with only a native reward (baselines, controls): the alignment
+        components do not exist and stay NaN."""
+        nan = np.full(len(raw), np.nan)
+        return cls(task, timestamps, grid_step, valid, raw, nan, nan.copy(), nan.copy(), nan.copy())
+
     @property
     def mean_raw(self) -> float:
         """Episode-mean raw reward over valid steps (the failure-detection score)."""
