@@ -1,18 +1,28 @@
-# Dream2Reward reward server. CPU by default; the same install steps as the README.
+# Dream2Reward reward server. CPU by default; a CUDA base image by build argument:
 #   docker build -t dream2reward .
+#   docker build -t dream2reward:cuda --build-arg BASE=nvidia/cuda:12.4.1-runtime-ubuntu22.04 \
+#                --build-arg CONSTRAINTS=constraints-cuda.txt .
 #   docker run -p 50051:50051 -p 9090:9090 dream2reward
+# The install step is the README's install command (tests/test_deploy.py keeps them equal).
 ARG BASE=python:3.11-slim
 FROM ${BASE}
+ARG CONSTRAINTS=constraints.txt
 
+RUN (command -v python3 >/dev/null && python3 -m venv --help >/dev/null) || \
+    (apt-get update && apt-get install -y --no-install-recommends python3 python3-venv \
+     && rm -rf /var/lib/apt/lists/*)
 RUN useradd --create-home --uid 1000 d2r
 WORKDIR /app
-COPY constraints.txt pyproject.toml README.md ./
+COPY constraints.txt constraints-cuda.txt pyproject.toml README.md ./
 COPY client ./client
 COPY server ./server
-RUN python3 -m venv /app/.venv \
- && /app/.venv/bin/pip install --no-cache-dir -q -c constraints.txt ./client . \
+RUN python3 -m venv .venv && .venv/bin/pip install -q -c ${CONSTRAINTS} -e ./client -e . \
  && chown -R d2r /app
 USER d2r
-ENV PATH=/app/.venv/bin:$PATH HF_HUB_OFFLINE=1 TRANSFORMERS_OFFLINE=1
+ENV PATH=/app/.venv/bin:$PATH HF_HUB_OFFLINE=1 TRANSFORMERS_OFFLINE=1 \
+    D2R_HOST=0.0.0.0 D2R_PORT=50051 D2R_METRICS_PORT=9090
+EXPOSE 50051 9090
+HEALTHCHECK --interval=10s --timeout=5s --start-period=60s --retries=3 \
+  CMD python -m dream2reward.healthcheck || exit 1
 ENTRYPOINT ["d2r"]
-CMD ["score"]
+CMD ["serve"]

@@ -425,3 +425,18 @@ def test_gymnasium_wrapper(server, tiny_model):
     assert rewards[1:] == [5.0 + 2.0 * x for x in off.raw[2:10]]
     assert infos[-1]["d2r"]["raw"] == off.raw[9] and infos[-1]["env_reward"] == 5.0
     env.close()
+
+
+def test_client_downscales_to_the_model_input_size(server, tiny_model):
+    from dream2reward_client.image import area_resize
+
+    big = np.repeat(np.repeat(FRAMES, 2, axis=1), 2, axis=2)  # 128 px; the model reads 64
+    small = area_resize(big[0], 64)
+    assert small.shape == (64, 64, 3)
+    assert np.abs(small.astype(int) - FRAMES[0]).max() <= 1  # 2x2 box average of repeats
+    c = RewardClient(f"localhost:{server.port}", downscale=True)
+    assert c.encoding.max_side == 64
+    with c.stream(Episode(task="push the square")) as s:
+        raws = [s.score(f).raw for f in big]
+    smalls = np.stack([area_resize(f, 64) for f in big])
+    assert same(raws, tiny_model.score_episode(smalls, "push the square").raw)
