@@ -5,8 +5,10 @@ latent grid. Input: x_τ and the H context latents stacked on channels, (N, (H+1
 mixed by a 1×1 conv into `width` channels plus a learned positional embedding. `depth`
 residual blocks (GroupNorm → FiLM → SiLU → 3×3 conv, twice) are modulated by a
 conditioning vector built from the goal embedding g, sinusoidal τ and sinusoidal κ.
-A zero-initialised 1×1 conv maps back to C channels (the velocity). With C=112, 8×8,
-width 128, depth 4: about 1.6 M parameters.
+A zero-initialised 1×1 conv maps back to C channels (the velocity). Sizes with C=112, 8×8,
+H=4: width 64 / depth 4 (the embedded default) 0.87 M parameters; width 128 / depth 4 2.1 M.
+The default trains at ~9 steps/s (batch 64) on one CPU core and integrates 10 Euler steps
+for a pair of contexts in ~15-30 ms.
 
 Numerics: at inference the field is always called on fixed-shape chunks
 (dream2reward.numerics), so a sample's output never depends on its batch-mates; `RowLinear`
