@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
 from dream2reward.evaluation.metrics import (
     credit_statistics,
@@ -33,10 +32,10 @@ def test_perfect_separation_gives_auc_one_and_full_gap():
 
 def test_reward_equal_to_time_maximises_mutual_information():
     t = [np.linspace(0, 1, 100) for _ in range(5)]
-    assert reward_time_mi(t) == pytest.approx(np.log(10), rel=1e-3)
+    assert 0.9 * np.log(10) < reward_time_mi(t) <= np.log(10)  # the maximum for 10x10 bins
     rng = np.random.default_rng(0)
-    noise = [rng.normal(size=100) for _ in range(50)]
-    assert reward_time_mi(noise) < 0.05
+    noise = [rng.normal(size=30) for _ in range(5)]  # one short-episode task: N = 150
+    assert reward_time_mi(noise) < 0.05  # the plug-in estimate alone would be ~0.27
 
 
 def test_low_quality_negative_fraction_and_end_segment():

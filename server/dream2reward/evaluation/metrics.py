@@ -99,9 +99,11 @@ def signal_quality(streams, success, task) -> dict[str, float]:
     }
 
 
-def reward_time_mi(streams: list[np.ndarray], bins: int = 10) -> float:
+def reward_time_mi(streams: list[np.ndarray], bins: int = 10, shuffles: int = 20) -> float:
     """I(R;T) with `bins` equal-frequency reward bins and `bins` uniform bins of normalised
-    elapsed time, in nats."""
+    elapsed time, in nats, shuffle-corrected: the plug-in estimate on N samples is biased
+    upwards (about 0.27 nats for one short-episode task with N ≈ 150 and 100 cells), so the
+    mean estimate over `shuffles` random pairings of R with T (fixed seed) is subtracted."""
     r = np.concatenate(streams)
     t = np.concatenate(
         [np.linspace(0, 1, len(s), endpoint=True) if len(s) > 1 else np.zeros(1) for s in streams]
@@ -111,6 +113,12 @@ def reward_time_mi(streams: list[np.ndarray], bins: int = 10) -> float:
     ranks = np.argsort(np.argsort(r, kind="stable"), kind="stable")
     rb = np.minimum(ranks * bins // len(r), bins - 1)
     tb = np.minimum((t * bins).astype(int), bins - 1)
+    rng = np.random.default_rng(0)
+    null = np.mean([_plug_in_mi(rng.permutation(rb), tb, bins) for _ in range(shuffles)])
+    return max(0.0, _plug_in_mi(rb, tb, bins) - float(null))
+
+
+def _plug_in_mi(rb: np.ndarray, tb: np.ndarray, bins: int) -> float:
     joint = np.zeros((bins, bins))
     np.add.at(joint, (rb, tb), 1)
     p = joint / joint.sum()

@@ -51,6 +51,12 @@ def write_report(
     out: Path, results: dict, streams: dict, success: np.ndarray, comp: dict, wrong: dict
 ) -> None:
     (out / "metrics.json").write_text(json.dumps(results, indent=1, default=float))
+    # every method's per-episode valid streams, to recompute or plot anything later
+    np.savez_compressed(
+        out / "streams.npz",
+        success=success,
+        **{f"{name}/{i}": s for name, st in streams.items() for i, s in enumerate(st)},
+    )
     figs = [
         _roc(out, streams, success),
         _traces(out, streams, results["examples"]),
