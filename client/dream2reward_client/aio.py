@@ -21,8 +21,8 @@ import numpy as np
 from dream2reward_client._proto.dream2reward.v1 import reward_pb2 as pb
 from dream2reward_client.client import RETRYABLE, ClientBase
 from dream2reward_client.convert import frame_result, model_info
-from dream2reward_client.image import ImageEncoding, to_proto
-from dream2reward_client.session import StreamCore
+from dream2reward_client.image import ImageEncoding
+from dream2reward_client.session import StreamCore, episode_requests
 from dream2reward_client.types import (
     Episode,
     EpisodeResult,
@@ -69,18 +69,9 @@ class AsyncRewardClient(ClientBase):
         timestamps: Iterable[float] | None = None,
         normalized: bool = False,
     ) -> EpisodeResult:
-        enc = await self.encoding()
-        ts = list(timestamps) if timestamps is not None else None
-        reqs = [
-            pb.ScoreEpisodeRequest(
-                header=pb.EpisodeHeader(task=task, fps=fps or 0.0, return_normalized=normalized)
-            )
-        ]
-        for i, f in enumerate(frames):
-            fr = pb.Frame(index=i, image=to_proto(f, enc))
-            if ts is not None:
-                fr.timestamp = ts[i]
-            reqs.append(pb.ScoreEpisodeRequest(frame=fr))
+        reqs = list(
+            episode_requests(frames, task, fps, timestamps, normalized, await self.encoding())
+        )
         try:
             resp = await self._stub.ScoreEpisode(iter(reqs), metadata=self._metadata)
         except grpc.aio.AioRpcError as e:

@@ -28,8 +28,8 @@ import numpy as np
 from dream2reward_client._proto.dream2reward.v1 import reward_pb2 as pb
 from dream2reward_client._proto.dream2reward.v1 import reward_pb2_grpc as pb_grpc
 from dream2reward_client.convert import frame_result, model_info
-from dream2reward_client.image import ImageEncoding, to_proto
-from dream2reward_client.session import StreamCore
+from dream2reward_client.image import ImageEncoding
+from dream2reward_client.session import StreamCore, episode_requests
 from dream2reward_client.types import (
     Episode,
     EpisodeResult,
@@ -153,20 +153,8 @@ class RewardClient(ClientBase):
         normalized: bool = False,
     ) -> EpisodeResult:
         """Score a whole episode in one client-streaming call (offline labelling)."""
-        enc = self.encoding
-        ts = list(timestamps) if timestamps is not None else None
-
-        def requests() -> Iterator[pb.ScoreEpisodeRequest]:
-            yield pb.ScoreEpisodeRequest(
-                header=pb.EpisodeHeader(task=task, fps=fps or 0.0, return_normalized=normalized)
-            )
-            for i, f in enumerate(frames):
-                fr = pb.Frame(index=i, image=to_proto(f, enc))
-                if ts is not None:
-                    fr.timestamp = ts[i]
-                yield pb.ScoreEpisodeRequest(frame=fr)
-
-        resp = self._call(self._stub.ScoreEpisode, requests(), timeout=None)
+        requests = episode_requests(frames, task, fps, timestamps, normalized, self.encoding)
+        resp = self._call(self._stub.ScoreEpisode, requests, timeout=None)
         return EpisodeResult([frame_result(s) for s in resp.scores], resp.mean_raw)
 
     def _call(self, method, request, timeout: float | None = -1.0):

@@ -127,3 +127,18 @@ def _request(sent: _Sent) -> pb.ScoreRequest:
     return pb.ScoreRequest(
         frame=pb.Frame(index=sent.index, timestamp=sent.timestamp, image=sent.image)
     )
+
+
+def episode_requests(
+    frames, task: str, fps: float | None, timestamps, normalized: bool, encoding: ImageEncoding
+):
+    """The ScoreEpisode request stream: a header, then every frame (lazily encoded)."""
+    ts = list(timestamps) if timestamps is not None else None
+    yield pb.ScoreEpisodeRequest(
+        header=pb.EpisodeHeader(task=task, fps=fps or 0.0, return_normalized=normalized)
+    )
+    for i, f in enumerate(frames):
+        fr = pb.Frame(index=i, image=to_proto(f, encoding))
+        if ts is not None:
+            fr.timestamp = ts[i]
+        yield pb.ScoreEpisodeRequest(frame=fr)
