@@ -139,10 +139,10 @@ def test_bad_task_and_timestamps(tiny_model, clip):
 @pytest.mark.parametrize("threads", [1, 2])
 def test_engine_is_batch_invariant_at_any_thread_count(tiny_model, threads):
     """Whatever a frame is batched with, its latent and prediction are bitwise the same."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(threads)
+    eng = tiny_model.engine
+    before = eng.threads
+    eng.threads = threads
     try:
-        eng = tiny_model.engine
         frames = moving_square(19)
         full = eng.encode(list(frames))
         for n in (1, 2, 3, 7, 16, 19):
@@ -161,4 +161,4 @@ def test_engine_is_batch_invariant_at_any_thread_count(tiny_model, threads):
         ]
         assert torch.equal(eng.readout(z[:, 0], z[:, 1] * 0.5, z[:, 2] * 2).raw, torch.cat(one))
     finally:
-        torch.set_num_threads(before)
+        eng.threads = before

@@ -8,6 +8,7 @@ it was batched with (determinism is an API).
 
 from __future__ import annotations
 
+import contextlib
 from collections import OrderedDict
 from collections.abc import Sequence
 
@@ -35,8 +36,12 @@ class RewardEngine:
         language: LanguageEncoder,
         calibration: Calibration | None = None,
         goal_cache_size: int = 1024,
+        threads: int = 1,
     ):
         self.config = config
+        # Intra-op threads for every model call (see `pinned`): rewards are bitwise
+        # reproducible for a given count, so offline scoring and the server share a default.
+        self.threads = threads
         self.field = field.eval()
         for p in self.field.parameters():
             p.requires_grad_(False)
@@ -48,6 +53,22 @@ class RewardEngine:
         self._goals: OrderedDict[str, torch.Tensor] = OrderedDict()
         self._goal_cache_size = goal_cache_size
 
+    @contextlib.contextmanager
+    def pinned(self):
+        """Run torch with `threads` intra-op threads, restoring the caller's count after.
+
+        CPU kernels split their reductions by thread count, so the count is part of the
+        numerics. One thread is also the fast choice on small CPUs, where intra-op threads
+        compete with the server's gRPC and decoding threads (3x throughput on 2 cores)."""
+        before = torch.get_num_threads()
+        if before != self.threads:
+            torch.set_num_threads(self.threads)
+        try:
+            yield
+        finally:
+            if before != self.threads:
+                torch.set_num_threads(before)
+
     @torch.no_grad()
     def goal(self, text: str) -> torch.Tensor:
         """Goal embedding g (D_g,), cached by text (LRU). Zeros when language is disabled."""
@@ -55,7 +76,8 @@ class RewardEngine:
             return torch.zeros(self.config.text_dim)
         g = self._goals.get(text)
         if g is None:
-            g = self.language.embed_one(text)
+            with self.pinned():
+                g = self.language.embed_one(text)
             self._goals[text] = g
             if len(self._goals) > self._goal_cache_size:
                 self._goals.popitem(last=False)
@@ -66,7 +88,8 @@ class RewardEngine:
     @torch.no_grad()
     def encode(self, frames: Sequence[np.ndarray]) -> torch.Tensor:
         """N uint8 RGB frames (any sizes) -> normalised latents n(z) (N, C, h, w)."""
-        return self.normalizer(self.vision.encode(frames))
+        with self.pinned():
+            return self.normalizer(self.vision.encode(frames))
 
     @torch.no_grad()
     def predict(self, history: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
@@ -82,11 +105,22 @@ class RewardEngine:
             x0 = self.noise.expand(m, *self.noise.shape).contiguous()
             return euler_sample(self.field, x0, history[idx], kappa[idx], goal[idx], cfg.ode_steps)
 
-        return fixed_chunks(run, torch.arange(n))
+        with self.pinned():
+            return fixed_chunks(run, torch.arange(n))
 
     @torch.no_grad()
     def readout(self, z_t: torch.Tensor, z_start: torch.Tensor, x1: torch.Tensor) -> RewardTerms:
-        """Reward terms for candidates u = z_t - z_{t-h} against v = x_1 - z_{t-h}."""
-        return alignment_reward(
-            z_t - z_start, x1 - z_start, self.config.reward, self.config.readout
+        """Reward terms for candidates u = z_t - z_{t-h} against v = x_1 - z_{t-h}, on
+        fixed-shape chunks (the row reductions are shape-sensitive too)."""
+        cfg = self.config
+        rows = torch.stack([z_t, z_start, x1], dim=1)  # (N, 3, C, h, w)
+
+        def run(r: torch.Tensor) -> torch.Tensor:
+            t = alignment_reward(r[:, 0] - r[:, 1], r[:, 2] - r[:, 1], cfg.reward, cfg.readout)
+            return torch.stack([t.raw, t.angular, t.magnitude, t.log_ratio], dim=1)
+
+        with self.pinned():
+            out = fixed_chunks(run, rows)
+        return RewardTerms(
+            raw=out[:, 0], angular=out[:, 1], magnitude=out[:, 2], log_ratio=out[:, 3]
         )

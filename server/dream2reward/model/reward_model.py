@@ -60,11 +60,14 @@ class RewardModel:
         path: str | Path | None = None,
         vision: EncoderSpec | None = None,
         language: EncoderSpec | None = None,
+        threads: int = 1,
     ) -> RewardModel:
         """Load a checkpoint directory (default: the embedded default model).
 
         `vision` / `language` may point a plug-in encoder at a local directory on this
         machine; its id and options must match the checkpoint's or EncoderMismatchError.
+        `threads`: torch intra-op threads for every model call (the server's default too);
+        rewards are bitwise reproducible for a given count.
         """
         path = Path(path) if path is not None else default_model_path()
         if not path.exists():
@@ -88,7 +91,9 @@ class RewardModel:
                 f"language encoder gives {lenc.dim}-d embeddings, checkpoint expects "
                 f"{cfg.text_dim}; load it with the encoder it was trained with"
             )
-        engine = RewardEngine(cfg, w.field, w.normalizer, w.noise, venc, lenc, w.calibration)
+        engine = RewardEngine(
+            cfg, w.field, w.normalizer, w.noise, venc, lenc, w.calibration, threads=threads
+        )
         return cls(engine, path, w.meta)
 
     def score_episode(

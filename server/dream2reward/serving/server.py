@@ -86,12 +86,13 @@ class RewardServer:
                 s.metrics_port, addr=s.host, registry=self.metrics.registry
             )
             self.metrics_port = self._http.server_port
-        if s.torch_threads:  # process-wide; reported in ModelInfo (determinism holds per count)
-            torch.set_num_threads(s.torch_threads)
         # loading and warm-up happen off the event loop, before SERVING
         loop = asyncio.get_running_loop()
         if self.model is None:
             self.model = await loop.run_in_executor(None, RewardModel.load, s.model)
+        # reported in ModelInfo: rewards are bitwise reproducible for a given thread count
+        self.model.engine.threads = s.torch_threads
+        torch.set_num_threads(s.torch_threads)
         self.worker = ModelWorker(
             self.model.engine,
             self.metrics,

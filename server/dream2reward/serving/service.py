@@ -13,7 +13,6 @@ import time
 
 import grpc
 import numpy as np
-import torch
 
 from dream2reward import __version__
 from dream2reward.model.episode_state import EpisodeState
@@ -74,7 +73,7 @@ class RewardServicer(pb_grpc.RewardServiceServicer):
             readout=cfg.readout.value,
             precompute=s.precompute,
             batching=s.batching,
-            threads=torch.get_num_threads(),
+            threads=self.model.engine.threads,
             limits=pb.Limits(
                 max_frame_bytes=s.max_frame_bytes,
                 max_pixels=s.max_pixels,

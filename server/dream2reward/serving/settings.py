@@ -51,7 +51,13 @@ class ServerSettings(BaseSettings):
     auth_tokens: Annotated[list[str], NoDecode] = Field(
         default_factory=list, description="accepted bearer tokens (empty: no auth)"
     )
-    torch_threads: int = Field(0, description="intra-op threads for the model (0: torch default)")
+    torch_threads: int = Field(
+        1,
+        description="torch intra-op threads for model calls; rewards "
+        "are bitwise equal to offline scoring with the same count "
+        "(RewardModel.load(threads=...), default 1)",
+        ge=1,
+    )
     reward_metric_tasks: int = Field(
         64,
         description="distinct task labels on the reward "
