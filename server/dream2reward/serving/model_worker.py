@@ -7,13 +7,16 @@ gathers more until `max_batch_size` or `max_queue_delay_ms`, then for the whole 
 2. encodes every on-grid frame in one encoder batch
 3. pushes latents into each session's ring buffer and captures the contexts it now needs
 4. reads out every frame whose prediction already exists and answers it at once
-5. integrates the field for all captured contexts in shared batches: with `precompute`, the
-   context of target t+h is complete when frame t arrives, so Δẑ⁺_{t+h} is ready before frame
-   t+h does, and that frame then costs one encoder pass plus the readout
-6. reads out and answers the frames that had to wait for step 5
+5. integrates the field for contexts needed right now (the first steps of an episode, or
+   everything when precompute is off) and answers those frames
+6. with `precompute`, hands the contexts of future targets to a second thread, the field lane:
+   the context of target t+h is complete when frame t arrives, so Δẑ⁺_{t+h} is integrated (on
+   the other core) while frame t+h is on its way, and that frame then costs one encoder pass
+   plus the readout. A frame whose prediction is still being integrated is answered by the
+   field lane as soon as it is ready.
 
 Every engine operation is batch-invariant, so rewards do not depend on the batching.
-The event loop never runs model code; it awaits futures resolved from this thread.
+The event loop never runs model code; it awaits futures resolved from these threads.
 """
 
 from __future__ import annotations
@@ -80,14 +83,22 @@ class ModelWorker:
         self.queue: queue.Queue = queue.Queue()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="d2r-model", daemon=True)
+        # the field lane: precomputed predictions, integrated beside the encoder lane
+        self._field_queue: queue.Queue = queue.Queue()
+        self._field_thread = threading.Thread(target=self._run_field, name="d2r-field", daemon=True)
+        self._pending: dict[tuple[int, int], Future] = {}  # (session, target) -> x_1
+        self._lock = threading.Lock()  # guards `_pending` and sessions' prediction dicts
 
     def start(self) -> None:
         self._thread.start()
+        self._field_thread.start()
 
     def stop(self) -> None:
         self._stop.set()
         self.queue.put(None)
+        self._field_queue.put(None)
         self._thread.join(timeout=10)
+        self._field_thread.join(timeout=10)
 
     def submit(self, job: FrameJob | CallJob) -> Future:
         self.queue.put(job)
@@ -159,60 +170,118 @@ class ModelWorker:
             m.batch_size.labels("encode").observe(len(on_grid))
             latents = {id(j): z[i] for i, j in enumerate(on_grid)}
         # 3. push and capture contexts / readout inputs
-        requests: list[tuple[object, int, torch.Tensor]] = []
+        now_req: list[tuple[object, int, torch.Tensor]] = []  # needed by a frame of this batch
+        ahead_req: list[tuple[object, int, torch.Tensor]] = []  # for frames still to come
         waiting: list[tuple[FrameJob, int, torch.Tensor, torch.Tensor]] = []
         ready: list[tuple[FrameJob, int, torch.Tensor, torch.Tensor, torch.Tensor]] = []
+        in_lane: list[tuple[FrameJob, int, torch.Tensor, torch.Tensor, Future]] = []
         for j, p in zip(batch, placed, strict=True):
             if p is None or j.future.done():
                 continue
             if p.step is None:
                 self._answer(j, FrameOutcome(-1, False), t0)
                 continue
-            st = j.session.state
-            new = st.push(p, latents[id(j)])
-            targets = st.targets_ready(new, self.precompute)
+            sess, st = j.session, j.session.state
+            with self._lock:
+                new = st.push(p, latents[id(j)])
+                have = st.predictions.get(p.step)
+                lane = self._pending.get((id(sess), p.step))
             scorable = st.scorable(p.step)
-            if (
-                scorable
-                and p.step not in st.predictions
-                and p.step not in targets
-                and st.has_context(p.step)
-            ):
-                targets.append(p.step)  # first steps after (re)start: nothing was precomputed
-            for target in targets:
-                requests.append((j.session, target, st.history(target)))
-            if not scorable or (p.step not in st.predictions and p.step not in targets):
+            for target in st.targets_ready(new, self.precompute):
+                if target == p.step:
+                    continue  # precompute off: handled below as needed now
+                ahead_req.append((sess, target, st.history(target)))
+            need_now = scorable and have is None and lane is None and st.has_context(p.step)
+            if need_now:  # first steps after (re)start, or precompute off
+                now_req.append((sess, p.step, st.history(p.step)))
+            if not scorable or (have is None and lane is None and not need_now):
                 # warm-up steps, or (in a session rebuilt by replay) steps whose transition
                 # reaches before the replayed frames
                 self._answer(j, FrameOutcome(p.step, False), t0)
                 continue
             z_t, z_s = st.latents[p.step], st.latents[p.step - cfg.horizon]
-            if p.step in st.predictions:
-                ready.append((j, p.step, z_t, z_s, st.predictions[p.step]))
+            if have is not None:
+                ready.append((j, p.step, z_t, z_s, have))
+            elif lane is not None:
+                in_lane.append((j, p.step, z_t, z_s, lane))
             else:
                 waiting.append((j, p.step, z_t, z_s))
         # 4. answer what can be answered now
         self._readout(ready, t0)
-        # 5. integrate the field for every captured context
-        computed: dict[tuple[int, int], torch.Tensor] = {}
-        if requests:
-            tf = time.perf_counter()
-            for b in range(0, len(requests), max(self.max_batch, 1)):
-                chunk = requests[b : b + self.max_batch]
-                x1 = eng.predict(
-                    torch.stack([r[2] for r in chunk]),
-                    torch.stack([r[0].state.goal for r in chunk]),
-                )
-                m.batch_size.labels("field").observe(len(chunk))
-                for (sess, target, _), x in zip(chunk, x1, strict=True):
-                    computed[(id(sess), target)] = x
-                    if target > sess.state.last_step or not self.precompute:
-                        sess.state.predictions[target] = x
-            m.stage_latency.labels("field").observe(time.perf_counter() - tf)
-        # 6. answer the frames that waited for their prediction
+        # 5. integrate what is needed now, here
+        computed = self._integrate(now_req, store=not self.precompute)
         self._readout(
-            [(j, s, zt, zs, computed[(id(j.session), s)]) for j, s, zt, zs in waiting], t0
+            [(j, s_, zt, zs, computed[(id(j.session), s_)]) for j, s_, zt, zs in waiting], t0
         )
+        # 6. hand future targets to the field lane; frames waiting on it are answered there
+        for sess, target, hist in ahead_req:
+            fut: Future = Future()
+            with self._lock:
+                self._pending[(id(sess), target)] = fut
+            self._field_queue.put((sess, target, hist, fut))
+        for j, s_, zt, zs, fut in in_lane:
+            fut.add_done_callback(lambda f, item=(j, s_, zt, zs): self._late(item, f, t0))
+
+    def _late(self, item: tuple, fut: Future, t0: float) -> None:
+        """Answer a frame whose prediction the field lane just finished."""
+        job = item[0]
+        try:
+            self._readout([(*item, fut.result())], t0)
+        except Exception as e:
+            if not job.future.done():
+                job.future.set_exception(e)
+
+    def _integrate(self, requests: list, store: bool) -> dict[tuple[int, int], torch.Tensor]:
+        """x_1 for (session, target, history) requests, in shared fixed-shape batches."""
+        out: dict[tuple[int, int], torch.Tensor] = {}
+        if not requests:
+            return out
+        eng, m = self.engine, self.metrics
+        tf = time.perf_counter()
+        for b in range(0, len(requests), self.max_batch):
+            chunk = requests[b : b + self.max_batch]
+            x1 = eng.predict(
+                torch.stack([r[2] for r in chunk]), torch.stack([r[0].state.goal for r in chunk])
+            )
+            m.batch_size.labels("field").observe(len(chunk))
+            for (sess, target, _), x in zip(chunk, x1, strict=True):
+                out[(id(sess), target)] = x
+                if store:
+                    with self._lock:
+                        sess.state.predictions[target] = x
+        m.stage_latency.labels("field").observe(time.perf_counter() - tf)
+        return out
+
+    def _run_field(self) -> None:
+        """The field lane: integrate queued future targets, in batches of what is waiting."""
+        while True:
+            item = self._field_queue.get()
+            if item is None:
+                return
+            items = [item]
+            while len(items) < self.max_batch:
+                try:
+                    nxt = self._field_queue.get_nowait()
+                except queue.Empty:
+                    break
+                if nxt is None:
+                    self._field_queue.put(None)
+                    break
+                items.append(nxt)
+            try:
+                with torch.no_grad():
+                    x1 = self._integrate([(s_, t, h) for s_, t, h, _ in items], store=False)
+                for sess, target, _, fut in items:
+                    x = x1[(id(sess), target)]
+                    with self._lock:
+                        if target > sess.state.last_step:  # not yet needed: keep it for its frame
+                            sess.state.predictions[target] = x
+                        self._pending.pop((id(sess), target), None)
+                    fut.set_result(x)
+            except Exception as e:  # never leave a waiting frame hanging
+                for *_rest, fut in items:
+                    if not fut.done():
+                        fut.set_exception(e)
 
     def _readout(self, items: list, t0: float) -> None:
         if not items:
