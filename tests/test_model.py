@@ -162,3 +162,27 @@ def test_engine_is_batch_invariant_at_any_thread_count(tiny_model, threads):
         assert torch.equal(eng.readout(z[:, 0], z[:, 1] * 0.5, z[:, 2] * 2).raw, torch.cat(one))
     finally:
         eng.threads = before
+
+
+def test_traced_networks_equal_eager_bitwise(tiny_model, tiny_ckpt):
+    """The engine runs its networks as TorchScript traces; the numbers are eager's, bit for bit
+    (so training latents, offline scoring and the server agree whichever path they took)."""
+    from dream2reward import RewardModel
+
+    eager = RewardModel.load(tiny_ckpt, graphs=False).engine
+    eng = tiny_model.engine
+    frames = list(moving_square(5))
+    g = torch.Generator().manual_seed(1)
+    hist = torch.randn(3, 4, *tiny_model.config.latent_shape, generator=g)
+    goal = torch.stack([eng.goal("push"), eng.goal("pull"), eng.goal("push")])
+    for _ in range(4):  # the JIT profiles the first calls and optimises later ones
+        assert torch.equal(eng.encode(frames), eager.encode(frames))
+        assert torch.equal(eng.predict(hist, goal), eager.predict(hist, goal))
+    assert eng._features.enabled and eng._features._graphs, "the encoder was not traced"
+    assert eng._trunk.enabled and eng._trunk._graphs, "the field was not traced"
+    assert not eager._trunk._graphs
+    # the per-goal FiLM schedule is what the field computes from (τ, κ, g) inside a batch
+    taus = torch.tensor([0.0, 0.5])
+    kappa = torch.full((2,), tiny_model.config.horizon)
+    film = eng.field.modulation(taus, kappa, goal[:1].expand(2, -1))
+    assert torch.equal(eng.schedule(goal[0])[[0, len(eng.schedule(goal[0])) // 2]], film)

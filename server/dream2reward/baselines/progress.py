@@ -41,7 +41,7 @@ class ProgressNet(nn.Module):
         y = self.inp(history.flatten(1, 2)) + self.pos
         cond = F.silu(self.goal(goal))
         for b in self.blocks:
-            y = b(y, cond)
+            y = b(y, b.film(cond))
         return self.head(y.mean(dim=(2, 3)))[:, 0]
 
 

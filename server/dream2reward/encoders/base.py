@@ -59,6 +59,9 @@ class VisualEncoder(FrozenModule):
     spec: EncoderSpec
     # (C, h, w) of one latent.
     latent_shape: tuple[int, int, int]
+    # `features` may run as a TorchScript trace (no data-dependent control flow; checked
+    # bitwise against eager in the tests). Plug-ins stay eager unless they say so.
+    traceable: bool = False
 
     def preprocess(self, frames: Sequence[np.ndarray]) -> torch.Tensor:
         """N frames (H, W, 3) uint8, sizes may differ -> model input (resize + normalisation)."""

@@ -9,8 +9,9 @@ it was batched with (determinism is an API).
 from __future__ import annotations
 
 import contextlib
+import threading
 from collections import OrderedDict
-from collections.abc import Sequence
+from collections.abc import Callable, Hashable, Sequence
 
 import numpy as np
 import torch
@@ -19,10 +20,31 @@ from dream2reward.encoders import LanguageEncoder, VisualEncoder
 from dream2reward.model.calibration import Calibration
 from dream2reward.model.config import ModelConfig
 from dream2reward.model.field import VelocityField
-from dream2reward.model.flow import euler_sample
+from dream2reward.model.flow import euler_integrate, euler_times
 from dream2reward.model.normalizer import LatentNormalizer
 from dream2reward.model.reward import RewardTerms, alignment_reward
-from dream2reward.numerics import fixed_chunks
+from dream2reward.numerics import ShapeGraphs, fixed_chunks
+
+
+class LRUCache:
+    """A small thread-safe least-recently-used map (the model lanes share the engine)."""
+
+    def __init__(self, size: int):
+        self.size = size
+        self._items: OrderedDict = OrderedDict()
+        self._lock = threading.Lock()
+
+    def get(self, key: Hashable, make: Callable[[], torch.Tensor]) -> torch.Tensor:
+        with self._lock:
+            if key in self._items:
+                self._items.move_to_end(key)
+                return self._items[key]
+        value = make()  # outside the lock: a concurrent miss computes the same value
+        with self._lock:
+            self._items[key] = value
+            while len(self._items) > self.size:
+                self._items.popitem(last=False)
+        return value
 
 
 class RewardEngine:
@@ -37,6 +59,7 @@ class RewardEngine:
         calibration: Calibration | None = None,
         goal_cache_size: int = 1024,
         threads: int = 1,
+        graphs: bool = True,
     ):
         self.config = config
         # Intra-op threads for every model call (see `pinned`): rewards are bitwise
@@ -50,8 +73,11 @@ class RewardEngine:
         self.vision = vision
         self.language = language
         self.calibration = calibration or Calibration()
-        self._goals: OrderedDict[str, torch.Tensor] = OrderedDict()
-        self._goal_cache_size = goal_cache_size
+        # traced (GIL-free) network calls, bitwise equal to eager (see numerics.ShapeGraphs)
+        self._features = ShapeGraphs(vision, "features", graphs and vision.traceable)
+        self._trunk = ShapeGraphs(self.field, "trunk", graphs)
+        self._goals = LRUCache(goal_cache_size)  # text -> g
+        self._schedules = LRUCache(goal_cache_size)  # g bytes -> FiLM rows of every Euler step
 
     @contextlib.contextmanager
     def pinned(self):
@@ -74,22 +100,20 @@ class RewardEngine:
         """Goal embedding g (D_g,), cached by text (LRU). Zeros when language is disabled."""
         if not self.config.use_language:
             return torch.zeros(self.config.text_dim)
-        g = self._goals.get(text)
-        if g is None:
+
+        def embed() -> torch.Tensor:
             with self.pinned():
-                g = self.language.embed_one(text)
-            self._goals[text] = g
-            if len(self._goals) > self._goal_cache_size:
-                self._goals.popitem(last=False)
-        else:
-            self._goals.move_to_end(text)
-        return g
+                return self.language.embed_one(text)
+
+        return self._goals.get(text, embed)
 
     @torch.no_grad()
     def encode(self, frames: Sequence[np.ndarray]) -> torch.Tensor:
         """N uint8 RGB frames (any sizes) -> normalised latents n(z) (N, C, h, w)."""
+        if len(frames) == 0:
+            return torch.empty(0, *self.config.latent_shape)
         with self.pinned():
-            return self.normalizer(self.vision.encode(frames))
+            return self.normalizer(fixed_chunks(self._features, self.vision.preprocess(frames)))
 
     @torch.no_grad()
     def predict(self, history: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
@@ -98,15 +122,33 @@ class RewardEngine:
         n = len(history)
         if n == 0:
             return torch.empty(0, *cfg.latent_shape)
-        kappa = torch.full((n,), cfg.horizon, dtype=torch.long)
-
-        def run(idx: torch.Tensor) -> torch.Tensor:
-            m = len(idx)
-            x0 = self.noise.expand(m, *self.noise.shape).contiguous()
-            return euler_sample(self.field, x0, history[idx], kappa[idx], goal[idx], cfg.ode_steps)
-
         with self.pinned():
+            film = torch.stack([self.schedule(g) for g in goal])  # (N, steps, depth, 4W)
+
+            def run(idx: torch.Tensor) -> torch.Tensor:
+                m, hist, f = len(idx), history[idx], film[idx]
+                x0 = self.noise.expand(m, *self.noise.shape).contiguous()
+                return euler_integrate(
+                    lambda x, k: self._trunk(x, hist, f[:, k]), x0, cfg.ode_steps
+                )
+
             return fixed_chunks(run, torch.arange(n))
+
+    @torch.no_grad()
+    def schedule(self, goal: torch.Tensor) -> torch.Tensor:
+        """FiLM rows (steps, depth, 4W) of goal g (D_g,) at κ = h for every Euler time τ_k.
+
+        They depend on (τ_k, κ, g) only, so each goal's schedule is computed once; the field's
+        modulation is row-wise, so this is bitwise what the field computes inside a batch."""
+        cfg = self.config
+
+        def make() -> torch.Tensor:
+            taus = torch.tensor(euler_times(cfg.ode_steps))
+            kappa = torch.full((cfg.ode_steps,), cfg.horizon, dtype=torch.long)
+            with self.pinned():
+                return self.field.modulation(taus, kappa, goal.expand(cfg.ode_steps, -1))
+
+        return self._schedules.get(goal.numpy().tobytes(), make)
 
     @torch.no_grad()
     def readout(self, z_t: torch.Tensor, z_start: torch.Tensor, x1: torch.Tensor) -> RewardTerms:

@@ -59,8 +59,9 @@ class FiLMBlock(nn.Module):
         nn.init.zeros_(self.film.weight)
         nn.init.zeros_(self.film.bias)
 
-    def forward(self, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
-        s1, b1, s2, b2 = self.film(cond)[:, :, None, None].chunk(4, dim=1)  # (N, W, 1, 1) each
+    def forward(self, x: torch.Tensor, film: torch.Tensor) -> torch.Tensor:
+        """x: (N, W, h, w); film: (N, 4W) = self.film(cond), the FiLM scales and shifts."""
+        s1, b1, s2, b2 = film[:, :, None, None].chunk(4, dim=1)  # (N, W, 1, 1) each
         y = self.conv1(F.silu(self.norm1(x) * (1 + s1) + b1))
         y = self.conv2(F.silu(self.norm2(y) * (1 + s2) + b2))
         return x + y
@@ -103,6 +104,24 @@ class VelocityField(nn.Module):
         )
         return self.cond2(F.silu(self.cond1(feats)))
 
+    def modulation(
+        self, tau: torch.Tensor, kappa: torch.Tensor, goal: torch.Tensor
+    ) -> torch.Tensor:
+        """FiLM parameters of every block, (N, depth, 4W): all that depends on (τ, κ, g).
+
+        Row-wise (RowLinear in eval mode), so one goal's schedule over the Euler steps can be
+        computed once and reused bitwise (RewardEngine caches it per goal)."""
+        cond = self.condition(tau, kappa, goal)
+        return torch.stack([block.film(cond) for block in self.blocks], dim=1)
+
+    def trunk(self, x: torch.Tensor, history: torch.Tensor, film: torch.Tensor) -> torch.Tensor:
+        """The conv net given precomputed `modulation` rows: (N, C, h, w) -> velocity."""
+        n = len(x)
+        y = self.inp(torch.cat([x, history.reshape(n, -1, *x.shape[2:])], dim=1)) + self.pos
+        for i, block in enumerate(self.blocks):
+            y = block(y, film[:, i])
+        return self.out(F.silu(self.out_norm(y)))
+
     def forward(
         self,
         x: torch.Tensor,
@@ -113,9 +132,4 @@ class VelocityField(nn.Module):
     ) -> torch.Tensor:
         """x: (N, C, h, w), tau: (N,), history: (N, H, C, h, w), kappa: (N,), goal: (N, D_g)
         -> velocity (N, C, h, w)."""
-        n = len(x)
-        y = self.inp(torch.cat([x, history.reshape(n, -1, *x.shape[2:])], dim=1)) + self.pos
-        cond = self.condition(tau, kappa, goal)
-        for block in self.blocks:
-            y = block(y, cond)
-        return self.out(F.silu(self.out_norm(y)))
+        return self.trunk(x, history, self.modulation(tau, kappa, goal))

@@ -13,6 +13,8 @@ explicit Euler steps x ← x + Δτ · v_θ(x, τ | c), τ = k/steps, k = 0 .. s
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 
 from dream2reward.model.field import VelocityField
@@ -44,6 +46,24 @@ def flow_matching_loss(
     return torch.mean((pred - velocity_target(eps, z1)) ** 2)
 
 
+def euler_times(steps: int) -> list[float]:
+    """The Euler grid τ_k = k · Δτ, k = 0 .. steps-1 (Δτ = 1/steps)."""
+    dt = 1.0 / steps
+    return [k * dt for k in range(steps)]
+
+
+@torch.no_grad()
+def euler_integrate(
+    velocity: Callable[[torch.Tensor, int], torch.Tensor], x0: torch.Tensor, steps: int
+) -> torch.Tensor:
+    """x ← x + Δτ · velocity(x, k) for k = 0 .. steps-1, from x0 -> x_1 (velocity at τ_k)."""
+    x = x0
+    dt = 1.0 / steps
+    for k in range(steps):
+        x = x + dt * velocity(x, k)
+    return x
+
+
 @torch.no_grad()
 def euler_sample(
     field: VelocityField,
@@ -54,9 +74,9 @@ def euler_sample(
     steps: int,
 ) -> torch.Tensor:
     """Integrate dx/dτ = v_θ(x, τ | c) from x0 (N, C, h, w) at τ=0 to τ=1 -> x_1."""
-    x = x0
-    dt = 1.0 / steps
-    for k in range(steps):
-        tau = torch.full((len(x),), k * dt)
-        x = x + dt * field(x, tau, history, kappa, goal)
-    return x
+    taus = euler_times(steps)
+
+    def velocity(x: torch.Tensor, k: int) -> torch.Tensor:
+        return field(x, torch.full((len(x),), taus[k]), history, kappa, goal)
+
+    return euler_integrate(velocity, x0, steps)

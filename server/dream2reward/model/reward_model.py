@@ -61,13 +61,15 @@ class RewardModel:
         vision: EncoderSpec | None = None,
         language: EncoderSpec | None = None,
         threads: int = 1,
+        graphs: bool = True,
     ) -> RewardModel:
         """Load a checkpoint directory (default: the embedded default model).
 
         `vision` / `language` may point a plug-in encoder at a local directory on this
         machine; its id and options must match the checkpoint's or EncoderMismatchError.
         `threads`: torch intra-op threads for every model call (the server's default too);
-        rewards are bitwise reproducible for a given count.
+        rewards are bitwise reproducible for a given count. `graphs`: run the networks as
+        TorchScript traces (same numbers as eager, faster; see numerics.ShapeGraphs).
         """
         path = Path(path) if path is not None else default_model_path()
         if not path.exists():
@@ -92,7 +94,15 @@ class RewardModel:
                 f"{cfg.text_dim}; load it with the encoder it was trained with"
             )
         engine = RewardEngine(
-            cfg, w.field, w.normalizer, w.noise, venc, lenc, w.calibration, threads=threads
+            cfg,
+            w.field,
+            w.normalizer,
+            w.noise,
+            venc,
+            lenc,
+            w.calibration,
+            threads=threads,
+            graphs=graphs,
         )
         return cls(engine, path, w.meta)
 
