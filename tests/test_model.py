@@ -69,7 +69,7 @@ def _predictions(model, frames, task):
     out = {}
     for i, f in enumerate(frames):
         new = state.push(state.place(i / model.config.fps), eng.encode(f[None])[0])
-        for target in state.targets_ready(new, precompute=True):
+        for target in state.ahead_targets(new):
             x1 = eng.predict(state.history(target)[None], state.goal[None])[0]
             out[target] = x1 - state.latents[target - model.config.horizon]
     return out

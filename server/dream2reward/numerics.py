@@ -23,10 +23,13 @@ import torch
 
 log = logging.getLogger(__name__)
 
-# Rows per network call. 2 keeps single-stream latency low (a lone frame costs two rows)
-# while on CPUs larger batches buy little: measured per-frame cost of the encoder is lower
-# in pairs than in batches of 32 on this project's 2-core reference machine.
+# Rows per network call. Encoder and readout: 2 keeps a lone frame cheap (it costs two rows;
+# the encoder's per-frame cost barely falls beyond pairs on CPUs). Field: 4, because a row of
+# 10 Euler steps costs ~8 ms in pairs but ~6 ms in fours on the 2-core reference machine; with
+# predictive precompute a lone stream's field work is off its critical path anyway. Both
+# values are part of the numerics (changing them changes rewards in the last bits).
 CHUNK = 2
+FIELD_CHUNK = 4
 
 
 def fixed_chunks(

@@ -23,7 +23,7 @@ from dream2reward.model.field import VelocityField
 from dream2reward.model.flow import euler_integrate, euler_times
 from dream2reward.model.normalizer import LatentNormalizer
 from dream2reward.model.reward import RewardTerms, alignment_reward
-from dream2reward.numerics import ShapeGraphs, fixed_chunks
+from dream2reward.numerics import FIELD_CHUNK, ShapeGraphs, fixed_chunks
 
 
 class LRUCache:
@@ -132,7 +132,7 @@ class RewardEngine:
                     lambda x, k: self._trunk(x, hist, f[:, k]), x0, cfg.ode_steps
                 )
 
-            return fixed_chunks(run, torch.arange(n))
+            return fixed_chunks(run, torch.arange(n), FIELD_CHUNK)
 
     @torch.no_grad()
     def schedule(self, goal: torch.Tensor) -> torch.Tensor:

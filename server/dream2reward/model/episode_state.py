@@ -7,7 +7,7 @@ batches across episodes) and hand the results back.
 Ring buffer: the last H + h grid latents (enough for every future context and start
 latent; padding with step 0 only happens while step 0 is still in the ring).
 Predictive precompute: when step s is filled, the context of target s + h is complete, so
-its prediction can be computed before frame s + h arrives (`targets_ready`).
+its prediction can be computed before frame s + h arrives (`ahead_targets`).
 """
 
 from __future__ import annotations
@@ -55,15 +55,20 @@ class EpisodeState:
         idx = context_steps(target, self.cfg.horizon, self.cfg.history)
         return torch.stack([self.latents[int(i)] for i in idx])
 
-    def targets_ready(self, new_steps: list[int], precompute: bool) -> list[int]:
-        """Targets whose prediction can (precompute) or must (otherwise) be computed now."""
+    def ahead_targets(self, new_steps: list[int]) -> list[int]:
+        """Predictive precompute: targets s + h of newly filled steps that lie ahead of the
+        newest step, are not predicted yet and whose context is now complete."""
         h = self.cfg.horizon
-        if precompute:
-            out = [s + h for s in new_steps if s + h not in self.predictions]
-        else:
-            last = new_steps[-1]  # only the on-grid step gets a reward; gap steps are context
-            out = [last] if last >= h and last not in self.predictions else []
-        return [t for t in out if self.has_context(t)]
+        return [
+            s + h
+            for s in new_steps
+            if s + h > self.last_step and s + h not in self.predictions and self.has_context(s + h)
+        ]
+
+    def needs_prediction(self, step: int) -> bool:
+        """The transition ending at `step` is scorable but its prediction is not there yet (the
+        first steps of an episode, precompute off, or a session rebuilt by replay)."""
+        return self.scorable(step) and step not in self.predictions and self.has_context(step)
 
     def has_context(self, target: int) -> bool:
         """False only in a session rebuilt by replay, for targets reaching before the replay."""

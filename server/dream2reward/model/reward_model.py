@@ -135,8 +135,9 @@ class RewardModel:
         for i, p in enumerate(preps):
             state = EpisodeState(cfg, eng.goal(p.task))
             for j, placement in zip(p.on_grid, p.placements_on_grid, strict=True):
-                new = state.push(placement, latents[(i, j)])
-                for target in state.targets_ready(new, precompute=False):
+                state.push(placement, latents[(i, j)])
+                if state.needs_prediction(placement.step):
+                    target = placement.step
                     requests.append((i, target, state.history(target), state.goal))
                 if state.scorable(placement.step):
                     z_t = state.latents[placement.step]

@@ -22,6 +22,12 @@ class FrameRejected(Exception):
         super().__init__(message)
 
 
+def decodes_cheaply(img: pb.Image) -> bool:
+    """Raw uint8 pixels: a bounds check and a copy, cheap enough for the event loop (PNG/JPEG
+    and float32 conversion go to a thread)."""
+    return img.WhichOneof("data") == "raw" and img.raw.dtype == pb.DTYPE_UINT8
+
+
 def decode_image(img: pb.Image, max_bytes: int, max_pixels: int) -> np.ndarray:
     kind = img.WhichOneof("data")
     if kind is None:

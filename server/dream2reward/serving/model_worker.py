@@ -1,7 +1,9 @@
-"""The model worker: one thread that owns all model work, micro-batched across sessions.
+"""The model worker: owns all model work, micro-batched across sessions, on two lanes.
 
-Frames from every open stream land in one queue. The worker takes the first waiting frame,
-gathers more until `max_batch_size` or `max_queue_delay_ms`, then for the whole batch:
+Frames from every open stream land in one queue. The encoder lane takes the first waiting
+frame, gathers more until `max_batch_size`, or `max_queue_delay_ms`, or as many frames as
+there are recently active sessions (a lone stream never waits for batch-mates), then for the
+whole batch:
 
 1. places frames on each session's grid (in arrival order, so a session's frames stay ordered)
 2. encodes every on-grid frame in one encoder batch
@@ -9,11 +11,10 @@ gathers more until `max_batch_size` or `max_queue_delay_ms`, then for the whole 
 4. reads out every frame whose prediction already exists and answers it at once
 5. integrates the field for contexts needed right now (the first steps of an episode, or
    everything when precompute is off) and answers those frames
-6. with `precompute`, hands the contexts of future targets to a second thread, the field lane:
-   the context of target t+h is complete when frame t arrives, so Δẑ⁺_{t+h} is integrated (on
-   the other core) while frame t+h is on its way, and that frame then costs one encoder pass
-   plus the readout. A frame whose prediction is still being integrated is answered by the
-   field lane as soon as it is ready.
+6. with `precompute`, hands the contexts of future targets to the field lane
+   (serving.field_lane); a frame whose prediction is still being integrated there is
+   answered as soon as it lands. When no frame is waiting, the encoder lane integrates a
+   chunk of the field lane's backlog itself.
 
 Every engine operation is batch-invariant, so rewards do not depend on the batching.
 The event loop never runs model code; it awaits futures resolved from these threads.
@@ -25,7 +26,7 @@ import queue
 import threading
 import time
 from concurrent.futures import Future
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import torch
@@ -33,6 +34,11 @@ import torch
 from dream2reward.errors import InputError
 from dream2reward.model.engine import RewardEngine
 from dream2reward.model.reward import RewardTerms
+from dream2reward.numerics import FIELD_CHUNK
+from dream2reward.serving.field_lane import FieldLane, FieldRequest
+
+# a session that sent a frame this recently is expected to send again (batching window)
+ACTIVE_S = 1.0
 
 
 @dataclass
@@ -83,24 +89,22 @@ class ModelWorker:
         self.queue: queue.Queue = queue.Queue()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="d2r-model", daemon=True)
-        # the field lane: precomputed predictions, integrated beside the encoder lane
-        self._field_queue: queue.Queue = queue.Queue()
-        self._field_thread = threading.Thread(target=self._run_field, name="d2r-field", daemon=True)
-        self._pending: dict[tuple[int, int], Future] = {}  # (session, target) -> x_1
-        self._lock = threading.Lock()  # guards `_pending` and sessions' prediction dicts
+        self.field = FieldLane(engine, metrics, self.max_batch)
+        self._seen: dict[int, float] = {}  # session -> last submit (perf_counter)
 
     def start(self) -> None:
         self._thread.start()
-        self._field_thread.start()
+        self.field.start()
 
     def stop(self) -> None:
         self._stop.set()
         self.queue.put(None)
-        self._field_queue.put(None)
+        self.field.stop()
         self._thread.join(timeout=10)
-        self._field_thread.join(timeout=10)
 
     def submit(self, job: FrameJob | CallJob) -> Future:
+        if isinstance(job, FrameJob):
+            self._seen[id(job.session)] = job.submitted
         self.queue.put(job)
         self.metrics.queue_depth.set(self.queue.qsize())
         return job.future
@@ -109,26 +113,22 @@ class ModelWorker:
     def depth(self) -> int:
         return self.queue.qsize()
 
-    # -- the worker thread ----------------------------------------------------------------
+    # -- the encoder lane ---------------------------------------------------------------
     def _run(self) -> None:
         while not self._stop.is_set():
-            job = self.queue.get()
+            try:
+                job = self.queue.get_nowait()
+            except queue.Empty:
+                # nothing to encode: take a chunk of the field lane's backlog, if any
+                if self.max_batch > 1 and self.field.run_once(block=False, limit=FIELD_CHUNK):
+                    continue
+                job = self.queue.get()
             if job is None:
                 break
             if isinstance(job, CallJob):
                 self._call(job)
                 continue
-            batch = [job]
-            deadline = time.perf_counter() + self.max_delay
-            while len(batch) < self.max_batch:
-                try:
-                    nxt = self.queue.get(timeout=max(0.0, deadline - time.perf_counter()))
-                except queue.Empty:
-                    break
-                if nxt is None or isinstance(nxt, CallJob):
-                    self.queue.put(nxt)  # handle after this batch, in order
-                    break
-                batch.append(nxt)
+            batch = self._gather(job)
             self.metrics.queue_depth.set(self.queue.qsize())
             try:
                 self._process(batch)
@@ -136,6 +136,31 @@ class ModelWorker:
                 for j in batch:
                     if not j.future.done():
                         j.future.set_exception(e)
+
+    def _gather(self, first: FrameJob) -> list[FrameJob]:
+        """`first` plus frames arriving within the batching window, while more sessions are
+        active than frames taken."""
+        batch = [first]
+        deadline = time.perf_counter() + self.max_delay
+        expected = min(self.max_batch, self._active(first.submitted))
+        while len(batch) < self.max_batch:
+            wait = deadline - time.perf_counter() if len(batch) < expected else 0.0
+            try:
+                nxt = self.queue.get(timeout=wait) if wait > 0 else self.queue.get_nowait()
+            except queue.Empty:
+                break
+            if nxt is None or isinstance(nxt, CallJob):
+                self.queue.put(nxt)  # handle after this batch, in order
+                break
+            batch.append(nxt)
+        return batch
+
+    def _active(self, now: float) -> int:
+        """Sessions that sent a frame in the last ACTIVE_S seconds (forgetting older ones)."""
+        stale = [k for k, t in list(self._seen.items()) if now - t > ACTIVE_S]
+        for k in stale:
+            self._seen.pop(k, None)
+        return len(self._seen)
 
     def _call(self, job: CallJob) -> None:
         try:
@@ -145,7 +170,7 @@ class ModelWorker:
 
     @torch.no_grad()
     def _process(self, batch: list[FrameJob]) -> None:
-        eng, cfg, m = self.engine, self.engine.config, self.metrics
+        eng, m, lane = self.engine, self.metrics, self.field
         t0 = time.perf_counter()
         for j in batch:
             m.stage_latency.labels("queue").observe(t0 - j.submitted)
@@ -170,7 +195,7 @@ class ModelWorker:
             m.batch_size.labels("encode").observe(len(on_grid))
             latents = {id(j): z[i] for i, j in enumerate(on_grid)}
         # 3. push and capture contexts / readout inputs
-        now_req: list[tuple[object, int, torch.Tensor]] = []  # needed by a frame of this batch
+        now_req: list[FieldRequest] = []  # needed by a frame of this batch
         ahead_req: list[tuple[object, int, torch.Tensor]] = []  # for frames still to come
         waiting: list[tuple[FrameJob, int, torch.Tensor, torch.Tensor]] = []
         ready: list[tuple[FrameJob, int, torch.Tensor, torch.Tensor, torch.Tensor]] = []
@@ -182,45 +207,38 @@ class ModelWorker:
                 self._answer(j, FrameOutcome(-1, False), t0)
                 continue
             sess, st = j.session, j.session.state
-            with self._lock:
+            with lane.lock:
                 new = st.push(p, latents[id(j)])
                 have = st.predictions.get(p.step)
-                lane = self._pending.get((id(sess), p.step))
-            scorable = st.scorable(p.step)
-            for target in st.targets_ready(new, self.precompute):
-                if target == p.step:
-                    continue  # precompute off: handled below as needed now
-                ahead_req.append((sess, target, st.history(target)))
-            need_now = scorable and have is None and lane is None and st.has_context(p.step)
-            if need_now:  # first steps after (re)start, or precompute off
-                now_req.append((sess, p.step, st.history(p.step)))
-            if not scorable or (have is None and lane is None and not need_now):
+                pending = lane.pending(sess, p.step)
+            if self.precompute:
+                ahead_req += [(sess, t, st.history(t)) for t in st.ahead_targets(new)]
+            if have is None and pending is None and st.needs_prediction(p.step):
+                now_req.append(FieldRequest(sess, p.step, st.history(p.step)))
+                waiting.append((j, p.step, *self._ends(st, p.step)))
+            elif have is not None:
+                ready.append((j, p.step, *self._ends(st, p.step), have))
+            elif pending is not None:
+                in_lane.append((j, p.step, *self._ends(st, p.step), pending))
+            else:
                 # warm-up steps, or (in a session rebuilt by replay) steps whose transition
                 # reaches before the replayed frames
                 self._answer(j, FrameOutcome(p.step, False), t0)
-                continue
-            z_t, z_s = st.latents[p.step], st.latents[p.step - cfg.horizon]
-            if have is not None:
-                ready.append((j, p.step, z_t, z_s, have))
-            elif lane is not None:
-                in_lane.append((j, p.step, z_t, z_s, lane))
-            else:
-                waiting.append((j, p.step, z_t, z_s))
         # 4. answer what can be answered now
         self._readout(ready, t0)
         # 5. integrate what is needed now, here
-        computed = self._integrate(now_req, store=not self.precompute)
-        self._readout(
-            [(j, s_, zt, zs, computed[(id(j.session), s_)]) for j, s_, zt, zs in waiting], t0
-        )
+        if now_req:
+            x1 = lane.integrate(now_req)
+            self._readout([(*w, x) for w, x in zip(waiting, x1, strict=True)], t0)
         # 6. hand future targets to the field lane; frames waiting on it are answered there
         for sess, target, hist in ahead_req:
-            fut: Future = Future()
-            with self._lock:
-                self._pending[(id(sess), target)] = fut
-            self._field_queue.put((sess, target, hist, fut))
+            lane.submit(sess, target, hist)
         for j, s_, zt, zs, fut in in_lane:
             fut.add_done_callback(lambda f, item=(j, s_, zt, zs): self._late(item, f, t0))
+
+    def _ends(self, st, step: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """(z_t, z_{t-h}) of the transition ending at `step`."""
+        return st.latents[step], st.latents[step - self.engine.config.horizon]
 
     def _late(self, item: tuple, fut: Future, t0: float) -> None:
         """Answer a frame whose prediction the field lane just finished."""
@@ -230,58 +248,6 @@ class ModelWorker:
         except Exception as e:
             if not job.future.done():
                 job.future.set_exception(e)
-
-    def _integrate(self, requests: list, store: bool) -> dict[tuple[int, int], torch.Tensor]:
-        """x_1 for (session, target, history) requests, in shared fixed-shape batches."""
-        out: dict[tuple[int, int], torch.Tensor] = {}
-        if not requests:
-            return out
-        eng, m = self.engine, self.metrics
-        tf = time.perf_counter()
-        for b in range(0, len(requests), self.max_batch):
-            chunk = requests[b : b + self.max_batch]
-            x1 = eng.predict(
-                torch.stack([r[2] for r in chunk]), torch.stack([r[0].state.goal for r in chunk])
-            )
-            m.batch_size.labels("field").observe(len(chunk))
-            for (sess, target, _), x in zip(chunk, x1, strict=True):
-                out[(id(sess), target)] = x
-                if store:
-                    with self._lock:
-                        sess.state.predictions[target] = x
-        m.stage_latency.labels("field").observe(time.perf_counter() - tf)
-        return out
-
-    def _run_field(self) -> None:
-        """The field lane: integrate queued future targets, in batches of what is waiting."""
-        while True:
-            item = self._field_queue.get()
-            if item is None:
-                return
-            items = [item]
-            while len(items) < self.max_batch:
-                try:
-                    nxt = self._field_queue.get_nowait()
-                except queue.Empty:
-                    break
-                if nxt is None:
-                    self._field_queue.put(None)
-                    break
-                items.append(nxt)
-            try:
-                with torch.no_grad():
-                    x1 = self._integrate([(s_, t, h) for s_, t, h, _ in items], store=False)
-                for sess, target, _, fut in items:
-                    x = x1[(id(sess), target)]
-                    with self._lock:
-                        if target > sess.state.last_step:  # not yet needed: keep it for its frame
-                            sess.state.predictions[target] = x
-                        self._pending.pop((id(sess), target), None)
-                    fut.set_result(x)
-            except Exception as e:  # never leave a waiting frame hanging
-                for *_rest, fut in items:
-                    if not fut.done():
-                        fut.set_exception(e)
 
     def _readout(self, items: list, t0: float) -> None:
         if not items:
@@ -309,11 +275,5 @@ class ModelWorker:
 
     def _answer(self, job: FrameJob, out: FrameOutcome, t0: float) -> None:
         now = time.perf_counter()
-        out = FrameOutcome(
-            **{
-                **out.__dict__,
-                "queue_ms": (t0 - job.submitted) * 1e3,
-                "compute_ms": (now - t0) * 1e3,
-            }
-        )
+        out = replace(out, queue_ms=(t0 - job.submitted) * 1e3, compute_ms=(now - t0) * 1e3)
         job.future.set_result(out)

@@ -17,7 +17,7 @@ import numpy as np
 from dream2reward import __version__
 from dream2reward.model.episode_state import EpisodeState
 from dream2reward.model.reward_model import EpisodeInput, RewardModel
-from dream2reward.serving.codec import FrameRejected, decode_image
+from dream2reward.serving.codec import FrameRejected, decode_image, decodes_cheaply
 from dream2reward.serving.errors import ServingError, status_for
 from dream2reward.serving.model_worker import CallJob, FrameJob, FrameOutcome, ModelWorker
 from dream2reward.serving.session_store import Session, SessionStore
@@ -241,10 +241,12 @@ class RewardServicer(pb_grpc.RewardServiceServicer):
         ts = frame.timestamp if frame.HasField("timestamp") else frame.index / session.fps
         if not math.isfinite(ts):
             return self._reject(frame.index, Code.OUT_OF_ORDER, "timestamp is not finite", received)
+        limits = (self.settings.max_frame_bytes, self.settings.max_pixels)
         try:
-            pixels = await asyncio.to_thread(
-                decode_image, frame.image, self.settings.max_frame_bytes, self.settings.max_pixels
-            )
+            if decodes_cheaply(frame.image):
+                pixels = decode_image(frame.image, *limits)
+            else:
+                pixels = await asyncio.to_thread(decode_image, frame.image, *limits)
         except FrameRejected as e:
             return self._reject(frame.index, e.code, e.message, received)
         decoded = time.perf_counter()
