@@ -1,6 +1,7 @@
 """`d2r bench`: how fast the server is relative to the model's own cost, measured in one run.
 
-- one encoder pass on its own (a single frame), the unit latencies are stated in;
+- one encoder pass on its own (a single frame), the unit latencies are stated in (measured
+  at the start and again next to the paced runs, averaged);
 - throughput and p50/p99 latency against concurrency, for the gRPC server (load from a
   separate client process) and for the in-process scorer (the same ModelWorker, no gRPC);
 - micro-batching on vs off, predictive precompute on vs off;
@@ -187,6 +188,7 @@ def run_bench(
         + [
             ("server_no_batching", cfg.compare_at),
             ("server_no_precompute", cfg.compare_at),
+            ("encoder", None),  # again, next to the paced runs it is the unit of
             ("server_paced", 1),
             ("server_paced_no_precompute", 1),
             ("in_process_paced", 1),
@@ -202,7 +204,9 @@ def run_bench(
     for kind, c in tqdm(steps, desc="bench", disable=not progress):
         fps = model.config.fps
         if kind == "encoder":
-            res["encoder_pass_ms"] = encoder_pass_ms(model, cfg.frame_size)
+            res.setdefault("encoder_pass_samples_ms", []).append(
+                encoder_pass_ms(model, cfg.frame_size)
+            )
         elif kind == "in_process":
             res["in_process"][c] = in_process(model, c, frames, max_batch=cfg.max_batch_size)
         elif kind == "server":
@@ -218,7 +222,9 @@ def run_bench(
         elif kind == "in_process_paced":
             res[kind] = in_process(model, 1, frames, fps=fps)
     c = cfg.compare_at
-    enc = res["encoder_pass_ms"]
+    # the machine drifts: the unit is the mean of a pass measured first and one measured
+    # right before the paced runs
+    enc = res["encoder_pass_ms"] = float(np.mean(res["encoder_pass_samples_ms"]))
     res["ratios"] = {
         f"server_vs_in_process_throughput_at_{c}": res["server"][c]["throughput_fps"]
         / res["in_process"][c]["throughput_fps"],

@@ -2,9 +2,10 @@
 
 With predictive precompute, the context of target t + h is complete as soon as frame t is in,
 so Δẑ⁺_{t+h} can be integrated while frame t + h is on its way; that frame then costs one
-encoder pass plus the readout. The lane has a thread of its own (the second core), and the
-encoder lane takes a chunk of its work whenever no frame is waiting (`run_once(block=False)`),
-so neither core idles while the other has a backlog.
+encoder pass plus the readout. The lane has a thread of its own (the second core). When it
+is busy and has a backlog, the encoder lane takes a chunk of that backlog whenever no frame
+is waiting (`steal`), so neither core idles while the other has work; a lone stream's
+predictions stay on the lane's own thread, off the encoder lane.
 
 `lock` guards the pending futures and every session's prediction dict: both lanes read and
 write them.
@@ -38,6 +39,7 @@ class FieldLane:
         self._queue: queue.Queue[FieldRequest | None] = queue.Queue()
         self._pending: dict[tuple[int, int], Future] = {}  # (session, target) -> x_1
         self._thread = threading.Thread(target=self._run, name="d2r-field", daemon=True)
+        self._busy = False  # the lane's own thread is integrating
 
     def start(self) -> None:
         self._thread.start()
@@ -73,6 +75,11 @@ class FieldLane:
         m.stage_latency.labels("field").observe(time.perf_counter() - tf)
         return out
 
+    def steal(self, limit: int) -> bool:
+        """From another thread: integrate up to `limit` queued requests if the lane's own
+        thread is busy with others; False when there was nothing to take."""
+        return self._busy and self.run_once(block=False, limit=limit)
+
     def run_once(self, block: bool, limit: int) -> bool:
         """Take up to `limit` queued requests and integrate them; False when there was nothing
         to take (block=False) or the lane is stopping."""
@@ -80,6 +87,15 @@ class FieldLane:
             first = self._queue.get() if block else self._queue.get_nowait()
         except queue.Empty:
             return False
+        if block:  # the lane's own thread (the only one that blocks) is working
+            self._busy = True
+        try:
+            return self._take_and_finish(first, limit)
+        finally:
+            if block:
+                self._busy = False
+
+    def _take_and_finish(self, first: FieldRequest | None, limit: int) -> bool:
         items = [first]
         while items[-1] is not None and len(items) < limit:
             try:

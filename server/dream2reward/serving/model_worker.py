@@ -120,7 +120,7 @@ class ModelWorker:
                 job = self.queue.get_nowait()
             except queue.Empty:
                 # nothing to encode: take a chunk of the field lane's backlog, if any
-                if self.max_batch > 1 and self.field.run_once(block=False, limit=FIELD_CHUNK):
+                if self.max_batch > 1 and self.field.steal(FIELD_CHUNK):
                     continue
                 job = self.queue.get()
             if job is None:
