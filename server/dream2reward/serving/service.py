@@ -7,18 +7,18 @@ errors into statuses. All model work goes through the ModelWorker.
 from __future__ import annotations
 
 import asyncio
-import hashlib
 import math
 import time
 
 import grpc
 import numpy as np
 
-from dream2reward import __version__
 from dream2reward.model.episode_state import EpisodeState
-from dream2reward.model.reward_model import EpisodeInput, RewardModel
+from dream2reward.model.reward_model import RewardModel
 from dream2reward.serving.codec import FrameRejected, decode_image, decodes_cheaply
+from dream2reward.serving.episode_request import episode_response, read_episode
 from dream2reward.serving.errors import ServingError, status_for
+from dream2reward.serving.model_info import model_info
 from dream2reward.serving.model_worker import CallJob, FrameJob, FrameOutcome, ModelWorker
 from dream2reward.serving.session_store import Session, SessionStore
 from dream2reward.serving.settings import ServerSettings
@@ -41,56 +41,19 @@ class RewardServicer(pb_grpc.RewardServiceServicer):
         self.model, self.worker, self.store = model, worker, store
         self.settings, self.metrics = settings, metrics
         self.shutting_down = asyncio.Event()
-        self.info = self._model_info()
+        self.info = model_info(model, settings)
 
     # -- GetModelInfo ---------------------------------------------------------------------
     async def GetModelInfo(self, request, context):
         return self.info
 
-    def _model_info(self) -> pb.ModelInfo:
-        cfg, s = self.model.config, self.settings
-        path = self.model.path
-        digest = (
-            hashlib.sha256((path / "model.safetensors").read_bytes()).hexdigest()[:12]
-            if path
-            else "unknown"
-        )
-        venc = self.model.engine.vision
-        return pb.ModelInfo(
-            model_version=f"{self.model.meta.get('name') or (path.name if path else 'model')}"
-            f"@{digest}",
-            server_version=__version__,
-            vision_encoder=cfg.vision.id,
-            language_encoder=cfg.language.id,
-            latent_shape=list(cfg.latent_shape),
-            history=cfg.history,
-            horizon=cfg.horizon,
-            offsets=list(cfg.offsets),
-            fps=cfg.fps,
-            ode_steps=cfg.ode_steps,
-            input_size=int(getattr(venc, "image_size", 0)),
-            calibrated=bool(self.model.engine.calibration.stats),
-            readout=cfg.readout.value,
-            precompute=s.precompute,
-            batching=s.batching,
-            threads=self.model.engine.threads,
-            limits=pb.Limits(
-                max_frame_bytes=s.max_frame_bytes,
-                max_pixels=s.max_pixels,
-                max_sessions=s.max_sessions,
-                session_ttl_s=s.session_ttl_s,
-                max_batch_size=s.max_batch_size,
-                max_message_bytes=s.max_message_bytes,
-                max_episode_frames=s.max_episode_frames,
-            ),
-        )
-
     # -- Score ----------------------------------------------------------------------------
     async def Score(self, request_iterator, context):
         requests = request_iterator.__aiter__()
         session: Session | None = None
+        stop = asyncio.ensure_future(self.shutting_down.wait())  # one waiter per stream
         try:
-            first = await self._next(requests)
+            first = await self._next(requests, stop)
             if first is None:
                 return
             session, resumed = self._open(first)
@@ -104,7 +67,7 @@ class RewardServicer(pb_grpc.RewardServiceServicer):
                 )
             )
             while True:
-                req = await self._next(requests)
+                req = await self._next(requests, stop)
                 if req is None:
                     return  # client went away: the session stays for resume until its TTL
                 kind = req.WhichOneof("kind")
@@ -127,17 +90,17 @@ class RewardServicer(pb_grpc.RewardServiceServicer):
         except ServingError as e:
             self.metrics.errors.labels(e.code.name).inc()
             await context.abort(e.code, e.message)
-        except asyncio.CancelledError:
-            raise
-        except Exception as e:  # never a traceback over the wire
+        except Exception as e:  # never a traceback over the wire (cancellation passes)
             code, msg = status_for(e)
             self.metrics.errors.labels(code.name).inc()
             await context.abort(code, msg)
+        finally:
+            stop.cancel()
 
-    async def _next(self, requests):
-        """The next request, or None when the client is done; ends the call on shutdown."""
+    async def _next(self, requests, stop: asyncio.Future):
+        """The next request, or None when the client is done; ends the call on shutdown
+        (`stop`: the stream's waiter on the shutdown event)."""
         nxt = asyncio.ensure_future(requests.__anext__())
-        stop = asyncio.ensure_future(self.shutting_down.wait())
         done, _ = await asyncio.wait({nxt, stop}, return_when=asyncio.FIRST_COMPLETED)
         if nxt not in done:
             nxt.cancel()
@@ -146,7 +109,6 @@ class RewardServicer(pb_grpc.RewardServiceServicer):
                 "server is shutting down; reconnect and resume this session "
                 "(the client library replays it onto another server)",
             )
-        stop.cancel()
         try:
             return nxt.result()
         except StopAsyncIteration:
@@ -241,12 +203,8 @@ class RewardServicer(pb_grpc.RewardServiceServicer):
         ts = frame.timestamp if frame.HasField("timestamp") else frame.index / session.fps
         if not math.isfinite(ts):
             return self._reject(frame.index, Code.OUT_OF_ORDER, "timestamp is not finite", received)
-        limits = (self.settings.max_frame_bytes, self.settings.max_pixels)
         try:
-            if decodes_cheaply(frame.image):
-                pixels = decode_image(frame.image, *limits)
-            else:
-                pixels = await asyncio.to_thread(decode_image, frame.image, *limits)
+            pixels = await self._decode(frame.image)
         except FrameRejected as e:
             return self._reject(frame.index, e.code, e.message, received)
         decoded = time.perf_counter()
@@ -312,59 +270,7 @@ class RewardServicer(pb_grpc.RewardServiceServicer):
     # -- ScoreEpisode ---------------------------------------------------------------------
     async def ScoreEpisode(self, request_iterator, context):
         try:
-            header, frames, stamps = None, [], []
-            async for req in request_iterator:
-                kind = req.WhichOneof("kind")
-                if header is None:
-                    if kind != "header":
-                        raise ServingError(
-                            grpc.StatusCode.FAILED_PRECONDITION,
-                            "the first ScoreEpisode message must be an EpisodeHeader (task, fps)",
-                        )
-                    header = req.header
-                    continue
-                if kind != "frame":
-                    raise ServingError(
-                        grpc.StatusCode.INVALID_ARGUMENT, "after the header, send only frames"
-                    )
-                if len(frames) >= self.settings.max_episode_frames:
-                    raise ServingError(
-                        grpc.StatusCode.RESOURCE_EXHAUSTED,
-                        f"episode exceeds {self.settings.max_episode_frames} "
-                        "frames; split it or use the Score stream",
-                    )
-                try:
-                    frames.append(
-                        await asyncio.to_thread(
-                            decode_image,
-                            req.frame.image,
-                            self.settings.max_frame_bytes,
-                            self.settings.max_pixels,
-                        )
-                    )
-                except FrameRejected as e:
-                    raise ServingError(
-                        grpc.StatusCode.INVALID_ARGUMENT, f"frame {req.frame.index}: {e.message}"
-                    ) from None
-                stamps.append(req.frame.timestamp if req.frame.HasField("timestamp") else None)
-            if header is None or not header.task.strip():
-                raise ServingError(
-                    grpc.StatusCode.INVALID_ARGUMENT,
-                    "send an EpisodeHeader with a non-empty task, then frames",
-                )
-            if not frames:
-                raise ServingError(grpc.StatusCode.INVALID_ARGUMENT, "the episode has no frames")
-            if any(t is None for t in stamps) and not all(t is None for t in stamps):
-                raise ServingError(
-                    grpc.StatusCode.INVALID_ARGUMENT, "give a timestamp on every frame or on none"
-                )
-            if len({f.shape for f in frames}) > 1:
-                raise ServingError(
-                    grpc.StatusCode.INVALID_ARGUMENT,
-                    "all frames of an episode must have the same size",
-                )
-            ts = None if stamps[0] is None else np.array(stamps)
-            ep = EpisodeInput(np.stack(frames), header.task, header.fps or None, ts)
+            ep, normalized = await read_episode(request_iterator, self.settings, self._decode)
             scores = await asyncio.wrap_future(
                 self.worker.submit(
                     CallJob(
@@ -372,22 +278,15 @@ class RewardServicer(pb_grpc.RewardServiceServicer):
                     )
                 )
             )
-            out = []
-            for i, ok in enumerate(scores.valid):
-                out.append(
-                    pb.FrameScore(
-                        index=i,
-                        ready=bool(ok),
-                        raw=scores.raw[i],
-                        angular=scores.angular[i],
-                        magnitude=scores.magnitude[i],
-                        log_ratio=scores.log_ratio[i],
-                        normalized=scores.normalized[i] if header.return_normalized else NAN,
-                        grid_step=int(scores.grid_step[i]),
-                    )
-                )
-            return pb.ScoreEpisodeResponse(scores=out, mean_raw=scores.mean_raw)
+            return episode_response(scores, normalized)
         except Exception as e:
             code, msg = status_for(e)
             self.metrics.errors.labels(code.name).inc()
             await context.abort(code, msg)
+
+    async def _decode(self, image: pb.Image) -> np.ndarray:
+        """Pixels of a frame (FrameRejected if invalid); off the event loop unless cheap."""
+        limits = (self.settings.max_frame_bytes, self.settings.max_pixels)
+        if decodes_cheaply(image):
+            return decode_image(image, *limits)
+        return await asyncio.to_thread(decode_image, image, *limits)

@@ -1,0 +1,47 @@
+"""The ModelInfo message: what a client needs to know about the served model and limits."""
+
+from __future__ import annotations
+
+import hashlib
+
+from dream2reward import __version__
+from dream2reward.model.reward_model import RewardModel
+from dream2reward.serving.settings import ServerSettings
+from dream2reward_client._proto.dream2reward.v1 import reward_pb2 as pb
+
+
+def model_info(model: RewardModel, s: ServerSettings) -> pb.ModelInfo:
+    cfg, path = model.config, model.path
+    digest = (
+        hashlib.sha256((path / "model.safetensors").read_bytes()).hexdigest()[:12]
+        if path
+        else "unknown"
+    )
+    venc = model.engine.vision
+    return pb.ModelInfo(
+        model_version=f"{model.meta.get('name') or (path.name if path else 'model')}@{digest}",
+        server_version=__version__,
+        vision_encoder=cfg.vision.id,
+        language_encoder=cfg.language.id,
+        latent_shape=list(cfg.latent_shape),
+        history=cfg.history,
+        horizon=cfg.horizon,
+        offsets=list(cfg.offsets),
+        fps=cfg.fps,
+        ode_steps=cfg.ode_steps,
+        input_size=int(getattr(venc, "image_size", 0)),
+        calibrated=bool(model.engine.calibration.stats),
+        readout=cfg.readout.value,
+        precompute=s.precompute,
+        batching=s.batching,
+        threads=model.engine.threads,
+        limits=pb.Limits(
+            max_frame_bytes=s.max_frame_bytes,
+            max_pixels=s.max_pixels,
+            max_sessions=s.max_sessions,
+            session_ttl_s=s.session_ttl_s,
+            max_batch_size=s.max_batch_size,
+            max_message_bytes=s.max_message_bytes,
+            max_episode_frames=s.max_episode_frames,
+        ),
+    )
