@@ -2,10 +2,8 @@
 
 from __future__ import annotations
 
-import asyncio
 import contextlib
 import os
-import threading
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")  # tests never reach for a model hub
 os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
@@ -77,18 +75,9 @@ def clip():
 @contextlib.contextmanager
 def running_server(model, **settings):
     """A real RewardServer on a free localhost port, its event loop in a background thread."""
-    from dream2reward.serving import RewardServer, ServerSettings
+    from dream2reward.serving import ServerSettings, background_server
 
-    s = ServerSettings(**{"port": 0, "metrics_port": 0, **settings})
-    loop = asyncio.new_event_loop()
-    server = RewardServer(s, model)
-    thread = threading.Thread(target=loop.run_forever, daemon=True)
-    thread.start()
-    asyncio.run_coroutine_threadsafe(server.start(), loop).result(60)
-    server.loop = loop
-    try:
-        yield server
-    finally:
-        asyncio.run_coroutine_threadsafe(server.stop(0.5), loop).result(30)
-        loop.call_soon_threadsafe(loop.stop)
-        thread.join(10)
+    with background_server(
+        model, ServerSettings(**{"port": 0, "metrics_port": 0, **settings})
+    ) as srv:
+        yield srv

@@ -9,7 +9,12 @@ from dream2reward.bench import BenchConfig, run_bench
 
 def test_bench_smoke(tiny_ckpt, tmp_path):
     cfg = BenchConfig(
-        concurrency=(1, 2), frames_per_stream=5, frame_size=64, compare_at=2, max_batch_size=4
+        concurrency=(1, 2),
+        frames_per_stream=5,
+        frame_size=64,
+        compare_at=2,
+        max_batch_size=4,
+        ratio_pairs=1,
     )
     r = run_bench(tiny_ckpt, tmp_path, cfg, progress=False)
     assert r["encoder_pass_ms"] > 0
@@ -19,6 +24,7 @@ def test_bench_smoke(tiny_ckpt, tmp_path):
     assert r["server"][2]["errors"] == 0
     assert {"encode", "field", "readout", "queue", "decode"} <= set(r["server"][2]["stage_mean_ms"])
     assert all(v > 0 for v in r["ratios"].values())
+    assert len(r["ratio_pair_samples"]) == 1 and len(r["encoder_pass_samples_ms"]) == 2
     saved = json.loads((tmp_path / "bench.json").read_text())
     assert saved["ratios"] == r["ratios"]
     assert (tmp_path / "bench.png").read_bytes()[:4] == b"\x89PNG"

@@ -4,6 +4,8 @@
   at the start and again next to the paced runs, averaged);
 - throughput and p50/p99 latency against concurrency, for the gRPC server (load from a
   separate client process) and for the in-process scorer (the same ModelWorker, no gRPC);
+  their ratio at `compare_at` is the median over the sweep's pair and `ratio_pairs`
+  interleaved pairs;
 - micro-batching on vs off, predictive precompute on vs off;
 - a single stream paced at the model's frame rate (a robot camera): p50 vs one encoder pass;
 - where the time goes: the server's own per-stage means.
@@ -13,7 +15,6 @@ Absolute times on a shared machine drift; the ratios within one run are what to 
 
 from __future__ import annotations
 
-import asyncio
 import json
 import subprocess
 import sys
@@ -39,6 +40,9 @@ class BenchConfig:
     # concurrency at which batching / precompute on-vs-off and the server ratio are compared
     compare_at: int = 32
     max_batch_size: int = 32
+    # extra interleaved server / in-process pairs at `compare_at`: the ratio is their median,
+    # so drift of the shared machine between the two sweeps does not decide it
+    ratio_pairs: int = 3
 
 
 def _summary(lat: list[float], frames: int, wall: float) -> dict:
@@ -110,31 +114,13 @@ def in_process(
     return _summary(lat, streams * len(frames), wall)
 
 
-class _Server:
-    """A RewardServer on a free port, its event loop in a background thread."""
-
-    def __init__(self, model: RewardModel, **settings):
-        from dream2reward.serving import RewardServer, ServerSettings
-
-        self.loop = asyncio.new_event_loop()
-        self.server = RewardServer(ServerSettings(port=0, metrics_port=-1, **settings), model)
-        self.thread = threading.Thread(target=self.loop.run_forever, daemon=True)
-
-    def __enter__(self):
-        self.thread.start()
-        asyncio.run_coroutine_threadsafe(self.server.start(), self.loop).result(120)
-        return self.server
-
-    def __exit__(self, *exc):
-        asyncio.run_coroutine_threadsafe(self.server.stop(0.5), self.loop).result(60)
-        self.loop.call_soon_threadsafe(self.loop.stop)
-        self.thread.join(10)
-
-
 def through_server(
     model: RewardModel, streams: int, cfg: BenchConfig, fps: float | None = None, **settings
 ) -> dict:
-    with _Server(model, max_batch_size=cfg.max_batch_size, **settings) as srv:
+    from dream2reward.serving import ServerSettings, background_server
+
+    s = ServerSettings(port=0, metrics_port=-1, max_batch_size=cfg.max_batch_size, **settings)
+    with background_server(model, s) as srv:
         cmd = [
             sys.executable,
             "-m",
@@ -186,6 +172,7 @@ def run_bench(
         + [("in_process", c) for c in cfg.concurrency]
         + [("server", c) for c in cfg.concurrency]
         + [
+            *[("ratio_pair", cfg.compare_at)] * cfg.ratio_pairs,
             ("server_no_batching", cfg.compare_at),
             ("server_no_precompute", cfg.compare_at),
             ("encoder", None),  # again, next to the paced runs it is the unit of
@@ -211,6 +198,10 @@ def run_bench(
             res["in_process"][c] = in_process(model, c, frames, max_batch=cfg.max_batch_size)
         elif kind == "server":
             res["server"][c] = through_server(model, c, cfg)
+        elif kind == "ratio_pair":
+            srv = through_server(model, c, cfg)["throughput_fps"]
+            inp = in_process(model, c, frames, max_batch=cfg.max_batch_size)["throughput_fps"]
+            res.setdefault("ratio_pair_samples", []).append(srv / inp)
         elif kind == "server_no_batching":
             res[kind] = through_server(model, c, cfg, batching=False)
         elif kind == "server_no_precompute":
@@ -222,12 +213,14 @@ def run_bench(
         elif kind == "in_process_paced":
             res[kind] = in_process(model, 1, frames, fps=fps)
     c = cfg.compare_at
+    sweep_ratio = res["server"][c]["throughput_fps"] / res["in_process"][c]["throughput_fps"]
     # the machine drifts: the unit is the mean of a pass measured first and one measured
     # right before the paced runs
     enc = res["encoder_pass_ms"] = float(np.mean(res["encoder_pass_samples_ms"]))
     res["ratios"] = {
-        f"server_vs_in_process_throughput_at_{c}": res["server"][c]["throughput_fps"]
-        / res["in_process"][c]["throughput_fps"],
+        f"server_vs_in_process_throughput_at_{c}": float(
+            np.median([sweep_ratio, *res.get("ratio_pair_samples", [])])
+        ),
         f"batching_speedup_at_{c}": res["server"][c]["throughput_fps"]
         / res["server_no_batching"]["throughput_fps"],
         f"precompute_speedup_at_{c}": res["server"][c]["throughput_fps"]

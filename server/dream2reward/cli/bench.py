@@ -13,6 +13,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--concurrency", default="1,4,16,32,64")
     p.add_argument("--frames-per-stream", type=int, default=24)
     p.add_argument("--compare-at", type=int, default=32)
+    p.add_argument("--ratio-pairs", type=int, default=3, help="interleaved server/in-process pairs")
     p.set_defaults(run=run)
 
 
@@ -23,6 +24,7 @@ def run(args: argparse.Namespace) -> int:
         concurrency=tuple(int(c) for c in args.concurrency.split(",")),
         frames_per_stream=args.frames_per_stream,
         compare_at=args.compare_at,
+        ratio_pairs=args.ratio_pairs,
     )
     r = run_bench(args.model, args.out, cfg)
     print(f"one encoder pass: {r['encoder_pass_ms']:.1f} ms")

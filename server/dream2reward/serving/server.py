@@ -13,6 +13,7 @@ import asyncio
 import contextlib
 import logging
 import signal
+import threading
 
 import grpc
 import grpc.aio
@@ -175,3 +176,21 @@ async def serve(settings: ServerSettings) -> None:
     await stop.wait()
     print("d2r serve: shutting down (draining open streams)", flush=True)
     await server.stop()
+
+
+@contextlib.contextmanager
+def background_server(model: RewardModel, settings: ServerSettings, start_timeout_s: float = 120):
+    """A started RewardServer whose event loop runs on a background thread (benchmarks,
+    tests, notebooks); `server.loop` is that loop. Stops the server on exit."""
+    loop = asyncio.new_event_loop()
+    server = RewardServer(settings, model)
+    thread = threading.Thread(target=loop.run_forever, name="d2r-loop", daemon=True)
+    thread.start()
+    try:
+        asyncio.run_coroutine_threadsafe(server.start(), loop).result(start_timeout_s)
+        server.loop = loop
+        yield server
+        asyncio.run_coroutine_threadsafe(server.stop(0.5), loop).result(60)
+    finally:
+        loop.call_soon_threadsafe(loop.stop)
+        thread.join(10)
