@@ -6,6 +6,7 @@ import csv
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -68,9 +69,10 @@ def test_unreadable_files_are_one_line_errors(tiny_ckpt, tmp_path, capsys):
 
 
 def test_console_script_is_installed():
-    out = subprocess.run(
-        [sys.executable, "-m", "dream2reward.cli.main", "--help"], capture_output=True, text=True
-    )
+    """The `d2r` entry point the install puts next to this interpreter (what users type)."""
+    d2r = Path(sys.executable).parent / "d2r"
+    assert d2r.exists(), f"no d2r console script next to {sys.executable}"
+    out = subprocess.run([str(d2r), "--help"], capture_output=True, text=True)
     assert out.returncode == 0 and "score" in out.stdout
 
 

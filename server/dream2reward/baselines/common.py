@@ -60,20 +60,6 @@ class BaselineScorer:
             raise CheckpointError(f"{path}: unknown baseline kind {meta.get('kind')!r}")
         return kinds[meta["kind"]](meta, tensors)
 
-    def save(self, path: str | Path, tensors: dict[str, torch.Tensor]) -> Path:
-        path = Path(path)
-        path.mkdir(parents=True, exist_ok=True)
-        tensors = {
-            **tensors,
-            "normalizer.mean": self.normalizer.mean,
-            "normalizer.std": self.normalizer.std,
-        }
-        save_file(
-            {k: v.contiguous() for k, v in tensors.items()}, str(path / "weights.safetensors")
-        )
-        (path / BASELINE_FILE).write_text(json.dumps(self.meta, indent=1))
-        return path
-
     def grid_scores(self, latents: torch.Tensor, task: str) -> np.ndarray:
         raise NotImplementedError
 
@@ -98,6 +84,18 @@ class BaselineScorer:
             raw[on] = q[steps[on]]
             out.append(EpisodeScores.native(e.task, ts, steps, np.isfinite(raw), raw))
         return out
+
+
+def save_baseline(
+    path: str | Path, meta: dict, normalizer: LatentNormalizer, tensors: dict[str, torch.Tensor]
+) -> Path:
+    """Write a baseline checkpoint (BASELINE_FILE + weights) that BaselineScorer.load reads."""
+    path = Path(path)
+    path.mkdir(parents=True, exist_ok=True)
+    tensors = {**tensors, "normalizer.mean": normalizer.mean, "normalizer.std": normalizer.std}
+    save_file({k: v.contiguous() for k, v in tensors.items()}, str(path / "weights.safetensors"))
+    (path / BASELINE_FILE).write_text(json.dumps(meta, indent=1))
+    return path
 
 
 def encoders_meta(vision, language, fps: float) -> dict:

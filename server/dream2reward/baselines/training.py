@@ -9,14 +9,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from dream2reward.baselines.common import encoders_meta
-from dream2reward.baselines.goal_similarity import GoalSimilarity
-from dream2reward.baselines.progress import ProgressNet, ProgressRegression, rewind_batch
+from dream2reward.baselines.common import encoders_meta, save_baseline
+from dream2reward.baselines.progress import ProgressNet, rewind_batch
 from dream2reward.encoders import EncoderSpec, build_language, build_visual
 from dream2reward.errors import D2RError
 from dream2reward.model.normalizer import LatentNormalizer
 from dream2reward.training.latent_cache import LatentCache
-from dream2reward.training.trainer import _positives
+from dream2reward.training.trainer import positive_episodes
 
 
 def train_baseline(
@@ -43,7 +42,7 @@ def train_baseline(
     with contextlib.redirect_stdout(io.StringIO()):
         venc = build_visual(vision)
     lenc = build_language(language)
-    records = _positives(data)
+    records = positive_episodes(data)
     cache = LatentCache(cache_dir or out.parent / "latent-cache", venc, fps)
     lat = [
         torch.from_numpy(cache.get(ds, r).astype(np.float32))
@@ -68,9 +67,7 @@ def train_baseline(
                 for t in tasks
             ]
         )
-        scorer = GoalSimilarity.__new__(GoalSimilarity)
-        scorer.meta, scorer.normalizer = {**meta, "name": "goal-similarity"}, norm
-        return scorer.save(out, {"goals": goals})
+        return save_baseline(out, {**meta, "name": "goal-similarity"}, norm, {"goals": goals})
 
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
@@ -94,13 +91,11 @@ def train_baseline(
         loss.backward()
         torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
         opt.step()
-    scorer = ProgressRegression.__new__(ProgressRegression)
-    scorer.meta = {
+    meta = {
         **meta,
         "name": "progress-regression",
         "history": history,
         "rewind_p": rewind_p,
         "steps": steps,
     }
-    scorer.normalizer = norm
-    return scorer.save(out, {f"net.{k}": v for k, v in net.state_dict().items()})
+    return save_baseline(out, meta, norm, {f"net.{k}": v for k, v in net.state_dict().items()})

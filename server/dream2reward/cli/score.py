@@ -61,7 +61,8 @@ def run(args: argparse.Namespace) -> int:
     if task is None:
         if args.clip is not None:
             raise InputError("--task is required: the goal text the clip should accomplish")
-        task = str(np.load(clip)["task"]) if "task" in np.load(clip).files else "open the door"
+        with np.load(clip) as z:
+            task = str(z["task"]) if "task" in z.files else "open the door"
     frames, ts, fps = read_frames(clip)
     model = RewardModel.load(args.model)
     scores = model.score_episode(frames, task, fps=args.fps or fps, timestamps=ts)

@@ -14,6 +14,7 @@ from dream2reward.model.context import context_steps
 from dream2reward.model.flow import interpolate, velocity_target
 from dream2reward.model.reward_model import EpisodeInput, RewardModel
 from dream2reward.model.scores import EpisodeScores
+from dream2reward.training.latent_cache import grid_latents
 
 TAUS = (0.2, 0.4, 0.6, 0.8)
 
@@ -24,12 +25,12 @@ def denoising_energy(
 ) -> list[EpisodeScores]:
     eng, cfg = model.engine, model.config
     out = []
-    for e, s in zip(episodes, model.score_episodes(episodes, batch_size), strict=True):
+    for e in episodes:
         frames = np.asarray(e.frames)
-        from dream2reward.training.latent_cache import grid_latents
-
+        s = model.placement(e)
+        valid = s.grid_step >= cfg.horizon
         z = eng.normalizer(grid_latents(eng.vision, frames, s.timestamps, cfg.fps, batch_size))
-        steps = [int(k) for k in s.grid_step[s.valid]]
+        steps = [int(k) for k in s.grid_step[valid]]
         raw = np.full(len(frames), np.nan)
         goal = eng.goal(e.task)
         energies = []
@@ -48,6 +49,6 @@ def denoising_energy(
                 total += ((v - velocity_target(eps, z1)) ** 2).flatten(1).mean(1).double()
             energies.append(total / len(TAUS))
         if steps:
-            raw[s.valid] = -torch.cat(energies).numpy()
-        out.append(EpisodeScores.native(e.task, s.timestamps, s.grid_step, s.valid.copy(), raw))
+            raw[valid] = -torch.cat(energies).numpy()
+        out.append(EpisodeScores.native(e.task, s.timestamps, s.grid_step, valid, raw))
     return out

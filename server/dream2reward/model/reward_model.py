@@ -172,6 +172,11 @@ class RewardModel:
             s.normalized[:] = np.where(s.valid, eng.calibration.apply(p.task, s.raw), np.nan)
         return out
 
+    def placement(self, e: EpisodeInput) -> EpisodeScores:
+        """The episode's timestamps and grid steps, validated, with no rewards computed
+        (a frame is scorable offline iff grid_step >= h)."""
+        return self._prepare(e).empty_scores()
+
     def _prepare(self, e: EpisodeInput) -> _Prepared:
         frames = np.asarray(e.frames) if not isinstance(e.frames, np.ndarray) else e.frames
         check_frames(frames)

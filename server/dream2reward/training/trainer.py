@@ -104,7 +104,7 @@ def train(
                 "(or delete it) to start over"
             )
 
-    records = _positives(data)
+    records = positive_episodes(data)
     train_recs, val_recs = _split(records, cfg)
     cache = LatentCache(cfg.cache_dir or out.parent / "latent-cache", vision, model_cfg.fps)
     to_encode = [(ds, r) for ds, r in train_recs + val_recs]
@@ -214,7 +214,7 @@ def train(
     return out / "model"
 
 
-def _positives(data: list[str | Path]) -> list[tuple[Dataset, EpisodeRecord]]:
+def positive_episodes(data: list[str | Path]) -> list[tuple[Dataset, EpisodeRecord]]:
     """Every episode of the datasets; refuses any episode labelled as a failure."""
     out = []
     for d in data:
