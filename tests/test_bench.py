@@ -15,13 +15,14 @@ def test_bench_smoke(tiny_ckpt, tmp_path):
         compare_at=2,
         max_batch_size=4,
         ratio_pairs=1,
+        paced_frames=6,
     )
     r = run_bench(tiny_ckpt, tmp_path, cfg, progress=False)
     assert r["encoder_pass_ms"] > 0
     for kind in ("server", "in_process"):
         for c in (1, 2):
             assert r[kind][c]["frames"] == 5 * c and r[kind][c]["p99_ms"] >= r[kind][c]["p50_ms"]
-    assert r["server"][2]["errors"] == 0
+    assert r["server"][2]["errors"] == 0 and r["server_paced"]["frames"] == 6
     assert {"encode", "field", "readout", "queue", "decode"} <= set(r["server"][2]["stage_mean_ms"])
     assert all(v > 0 for v in r["ratios"].values())
     assert len(r["ratio_pair_samples"]) == 1 and len(r["encoder_pass_samples_ms"]) == 2

@@ -36,6 +36,8 @@ from dream2reward.serving.model_worker import FrameJob, ModelWorker
 class BenchConfig:
     concurrency: tuple[int, ...] = (1, 4, 16, 32, 64)
     frames_per_stream: int = 24
+    # the paced single-stream runs are short otherwise (24 frames = 0.9 s at 26.7 fps)
+    paced_frames: int = 96
     frame_size: int = 128
     # concurrency at which batching / precompute on-vs-off and the server ratio are compared
     compare_at: int = 32
@@ -115,7 +117,12 @@ def in_process(
 
 
 def through_server(
-    model: RewardModel, streams: int, cfg: BenchConfig, fps: float | None = None, **settings
+    model: RewardModel,
+    streams: int,
+    cfg: BenchConfig,
+    fps: float | None = None,
+    frames: int | None = None,
+    **settings,
 ) -> dict:
     from dream2reward.serving import ServerSettings, background_server
 
@@ -130,7 +137,7 @@ def through_server(
             "--streams",
             str(streams),
             "--frames",
-            str(cfg.frames_per_stream),
+            str(frames or cfg.frames_per_stream),
             "--size",
             str(cfg.frame_size),
         ]
@@ -207,11 +214,13 @@ def run_bench(
         elif kind == "server_no_precompute":
             res[kind] = through_server(model, c, cfg, precompute=False)
         elif kind == "server_paced":
-            res[kind] = through_server(model, 1, cfg, fps=fps)
+            res[kind] = through_server(model, 1, cfg, fps=fps, frames=cfg.paced_frames)
         elif kind == "server_paced_no_precompute":
-            res[kind] = through_server(model, 1, cfg, fps=fps, precompute=False)
+            res[kind] = through_server(
+                model, 1, cfg, fps=fps, frames=cfg.paced_frames, precompute=False
+            )
         elif kind == "in_process_paced":
-            res[kind] = in_process(model, 1, frames, fps=fps)
+            res[kind] = in_process(model, 1, _frames(cfg.paced_frames, cfg.frame_size), fps=fps)
     c = cfg.compare_at
     sweep_ratio = res["server"][c]["throughput_fps"] / res["in_process"][c]["throughput_fps"]
     # the machine drifts: the unit is the mean of a pass measured first and one measured
