@@ -1,0 +1,79 @@
+"""The model worker without gRPC: the batching window, the field lane and work stealing."""
+
+from __future__ import annotations
+
+import threading
+import time
+from types import SimpleNamespace
+
+import numpy as np
+
+from conftest import moving_square
+from dream2reward.model.episode_state import EpisodeState
+from dream2reward.serving.metrics import ServerMetrics
+from dream2reward.serving.model_worker import FrameJob, ModelWorker
+
+
+def _session(model, task: str):
+    return SimpleNamespace(state=EpisodeState(model.config, model.engine.goal(task)))
+
+
+def _score(worker, model, sess, frame, k):
+    return worker.submit(FrameJob(sess, frame, k / model.config.fps, time.perf_counter())).result(
+        30
+    )
+
+
+def test_a_lone_stream_does_not_wait_for_batch_mates(tiny_model):
+    worker = ModelWorker(tiny_model.engine, ServerMetrics(), max_queue_delay_ms=400)
+    worker.start()
+    try:
+        sess = _session(tiny_model, "push")
+        outs = [_score(worker, tiny_model, sess, f, k) for k, f in enumerate(moving_square(5))]
+        assert max(o.queue_ms for o in outs) < 200  # never the 400 ms window
+        # a second active session: now a frame waits for its batch-mate, up to the window
+        other = _session(tiny_model, "pull")
+        _score(worker, tiny_model, other, moving_square(1)[0], 0)
+        late = _score(worker, tiny_model, sess, moving_square(6)[5], 5)
+        assert late.queue_ms >= 300
+    finally:
+        worker.stop()
+
+
+def test_the_encoder_lane_takes_field_backlog_and_rewards_stay_exact(tiny_model):
+    worker = ModelWorker(tiny_model.engine, ServerMetrics(), max_batch_size=4)
+    lane = worker.field
+    steals, integrate = [], lane.integrate
+
+    def slow_integrate(reqs):  # a slow lane thread builds a backlog
+        if threading.current_thread().name == "d2r-field":
+            time.sleep(0.02)
+        return integrate(reqs)
+
+    def counted_steal(limit):
+        took = steal(limit)
+        steals.append(took)
+        return took
+
+    steal = lane.steal
+    lane.integrate, lane.steal = slow_integrate, counted_steal
+    worker.start()
+    clips = {i: moving_square(12, seed=i) for i in range(6)}
+    out: dict[int, list[float]] = {}
+
+    def stream(i):
+        sess = _session(tiny_model, f"task {i % 2}")
+        out[i] = [_score(worker, tiny_model, sess, f, k).raw for k, f in enumerate(clips[i])]
+
+    try:
+        threads = [threading.Thread(target=stream, args=(i,)) for i in clips]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(60)
+    finally:
+        worker.stop()
+    assert any(steals), "the encoder lane never took field work"
+    for i, clip in clips.items():
+        ref = tiny_model.score_episode(clip, f"task {i % 2}").raw
+        assert np.array_equal(out[i], ref, equal_nan=True), i
