@@ -53,6 +53,7 @@ class FieldLane:
         with self.lock:
             self._pending[(id(session), target)] = req.future
         self._queue.put(req)
+        self.metrics.field_backlog.set(self._queue.qsize())
 
     def pending(self, session: object, target: int) -> Future | None:
         """The future of a prediction being integrated (call with `lock` held)."""
@@ -102,6 +103,7 @@ class FieldLane:
                 items.append(self._queue.get_nowait())
             except queue.Empty:
                 break
+        self.metrics.field_backlog.set(self._queue.qsize())
         if items[-1] is None:  # the stop sentinel: leave it for the lane's own thread
             items.pop()
             self._queue.put(None)

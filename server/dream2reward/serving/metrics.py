@@ -89,6 +89,9 @@ class ServerMetrics:
             "d2r_raw_reward", "Raw reward per task", ["task"], buckets=REWARD_BUCKETS, registry=r
         )
         self.queue_depth = Gauge("d2r_queue_depth", "Frames waiting for the model", registry=r)
+        self.field_backlog = Gauge(
+            "d2r_field_backlog", "Precomputed predictions waiting for the field lane", registry=r
+        )
         self._tasks: set[str] = set()
         self._max_tasks = max_task_labels
         for stage in ("decode", "queue", "encode", "field", "readout"):
