@@ -1,89 +1,110 @@
-"""Batch invariance: why every network call runs on fixed-shape chunks.
+"""Batch invariance: which call sizes a network may be run at without changing any row.
 
 CPU kernels (oneDNN convolutions, BLAS GEMMs, vectorised reductions) choose their algorithm
 and summation order from the tensor shapes and the thread count. The same frame encoded in
 a batch of 1, 3 or 17 can therefore differ in the last bits, and a reward would depend on
 which other sessions it happened to share a micro-batch with.
 
-Dream2Reward calls every network on chunks of exactly `CHUNK` rows (the last chunk padded by
-repeating its final row). A row's result then depends only on its own input: offline scoring
-of whole episodes and the streaming server, however it batches, produce bitwise-identical
-rewards on the same machine, torch build and thread count (tests check this at 1 and 2
-threads; the server reports its thread count in ModelInfo).
+Two ways to make a row's result depend only on its own input:
+
+- fixed chunks: every call has exactly `chunk` rows (the last padded by repeating its final
+  row). Invariant by construction; a lone row pays for `chunk` rows. The encoders and the
+  readout run this way, in pairs (`CHUNK`).
+- verified sizes: `probe_row_sizes` runs a network at every size 1..max on a probe batch
+  (two offsets) and finds the range [lo, hi] of sizes whose rows agree bitwise; calls are
+  then split into pieces within that range (`split_rows`), padded only below `lo`. The field
+  runs this way: on the reference machine oneDNN's 3×3 convolution differs only for a lone
+  row and its 1×1 GEMMs from 16 rows on, so field calls take 2..15 rows, and a lone stream
+  integrates two rows instead of a fixed chunk of four. The probe runs once per thread count
+  on the machine itself; if no range of at least two sizes exists, fixed chunks are used.
+
+Either way offline scoring of whole episodes and the streaming server, however they batch,
+produce bitwise-identical rewards on the same machine, torch build and thread count (tests
+check this at 1 and 2 threads; the server reports its thread count in ModelInfo).
 """
 
 from __future__ import annotations
 
-import logging
-import threading
-import warnings
-from collections.abc import Callable
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 
 import torch
 
-log = logging.getLogger(__name__)
-
-# Rows per network call. Encoder and readout: 2 keeps a lone frame cheap (it costs two rows;
-# the encoder's per-frame cost barely falls beyond pairs on CPUs). Field: 4, because a row of
-# 10 Euler steps costs ~8 ms in pairs but ~6 ms in fours on the 2-core reference machine; with
-# predictive precompute a lone stream's field work is off its critical path anyway. Both
-# values are part of the numerics (changing them changes rewards in the last bits).
+# Rows per encoder / readout call: a lone frame costs two rows, and the encoder's per-frame
+# cost barely falls beyond pairs on CPUs. Part of the numerics (changing it changes rewards
+# in the last bits).
 CHUNK = 2
-FIELD_CHUNK = 4
+
+
+@dataclass(frozen=True)
+class RowSizes:
+    """Call sizes lo..hi (inclusive) that give bitwise the same rows."""
+
+    lo: int
+    hi: int
+
+    def pieces(self, n: int) -> list[int]:
+        """Sizes of the calls for n rows: within [lo, hi], balanced; below lo, one padded call."""
+        if n <= self.hi:
+            return [max(n, self.lo)]
+        k = math.ceil(n / self.hi)
+        base, extra = divmod(n, k)
+        if base < self.lo:  # a narrow range: full calls, the last one padded
+            return [self.hi] * (n // self.hi) + ([max(n % self.hi, self.lo)] if n % self.hi else [])
+        return [base + 1] * extra + [base] * (k - extra)
+
+
+def split_rows(
+    fn: Callable[[torch.Tensor], torch.Tensor], x: torch.Tensor, sizes: RowSizes
+) -> torch.Tensor:
+    """fn applied to x (N, ...) in calls of `sizes.pieces(N)` rows; returns (N, ...)."""
+    n = len(x)
+    if n == 0:
+        raise ValueError("split_rows needs at least one row")
+    out, start = [], 0
+    for size in sizes.pieces(n):
+        part = x[start : start + size]
+        if len(part) < size:  # pad by repeating the final row
+            part = torch.cat([part, part[-1:].expand(size - len(part), *part.shape[1:])])
+        out.append(fn(part))
+        start += size
+    return torch.cat(out)[:n]
 
 
 def fixed_chunks(
     fn: Callable[[torch.Tensor], torch.Tensor], x: torch.Tensor, chunk: int = CHUNK
 ) -> torch.Tensor:
     """fn applied to x (N, ...) in calls of exactly `chunk` rows; returns (N, ...)."""
-    n = len(x)
-    if n == 0:
-        raise ValueError("fixed_chunks needs at least one row")
-    pad = (-n) % chunk
-    if pad:
-        x = torch.cat([x, x[-1:].expand(pad, *x.shape[1:])])
-    out = torch.cat([fn(x[i : i + chunk]) for i in range(0, len(x), chunk)])
-    return out[:n]
+    return split_rows(fn, x, RowSizes(chunk, chunk))
 
 
-class ShapeGraphs:
-    """A pure tensor function run as TorchScript traces, one per input shape, built on first use.
-
-    Why: the networks are many small ops, and between eager ops Python takes the GIL, so two
-    model lanes (and the server's gRPC threads) stall each other; a traced call runs the
-    whole network without it (EfficientNet chunk: 17 -> 12 ms alone, 22 -> 13 ms beside the
-    field lane on the reference machine). A trace records the same aten kernels as eager,
-    and the fixed-shape chunks above mean each shape is traced once; tests check traced ==
-    eager bitwise. `torch.jit.trace` is deprecated in torch 2.13: if it is unavailable or
-    fails, the function runs eagerly (same numbers, slower), and `enabled=False` forces that.
-    """
-
-    def __init__(self, module: torch.nn.Module, method: str, enabled: bool = True):
-        self.module, self.method, self.enabled = module, method, enabled
-        self.fn: Callable[..., torch.Tensor] = getattr(module, method)
-        self._graphs: dict[tuple, Callable[..., torch.Tensor]] = {}
-        self._lock = threading.Lock()
-
-    def __call__(self, *xs: torch.Tensor) -> torch.Tensor:
-        if not self.enabled:
-            return self.fn(*xs)
-        key = tuple((tuple(x.shape), x.dtype) for x in xs)
-        graph = self._graphs.get(key)
-        if graph is None:
-            with self._lock:
-                graph = self._graphs.get(key) or self._trace(key, xs)
-        return graph(*xs)
-
-    def _trace(self, key: tuple, xs: tuple[torch.Tensor, ...]) -> Callable[..., torch.Tensor]:
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")  # the deprecation notice and tracer hints
-                traced = torch.jit.trace_module(self.module, {self.method: xs}, check_trace=False)
-            graph = getattr(traced, self.method)
-        except Exception as e:  # an untraceable encoder plug-in: run it eagerly
-            name = f"{type(self.module).__name__}.{self.method}"
-            log.warning("running %s eagerly (tracing failed: %s)", name, e)
-            self.enabled = False
-            return self.fn
-        self._graphs[key] = graph
-        return graph
+def probe_row_sizes(
+    fn: Callable[..., torch.Tensor], inputs: Sequence[torch.Tensor], max_rows: int
+) -> RowSizes:
+    """The widest range of call sizes [lo, hi] ⊆ [1, max_rows], lo ≤ 3, in which `fn`'s rows
+    do not depend on the call size or on their position in the call (`inputs` hold at least
+    max_rows + 1 probe rows). RowSizes(CHUNK, CHUNK) when no range of two sizes exists."""
+    with torch.no_grad():
+        runs = {
+            (off, n): fn(*(t[off : off + n] for t in inputs))
+            for off in (0, 1)
+            for n in range(1, max_rows + 1)
+        }
+    for lo in (1, 2, 3):  # the smallest lo with a usable range: least padding for a lone row
+        if lo >= max_rows:
+            break
+        ref = {r: runs[(0, max(lo, r + 1))][r] for r in range(max_rows)}
+        hi = lo - 1
+        for n in range(lo, max_rows + 1):
+            if not all(
+                torch.equal(runs[(off, n)][j], ref[off + j])
+                for off in (0, 1)
+                for j in range(n)
+                if max(lo, off + j + 1) <= n  # against references from calls of <= n rows
+            ):
+                break
+            hi = n
+        if hi > lo:
+            return RowSizes(lo, hi)
+    return RowSizes(CHUNK, CHUNK)

@@ -9,6 +9,7 @@ it was batched with (determinism is an API).
 from __future__ import annotations
 
 import contextlib
+import logging
 import threading
 from collections import OrderedDict
 from collections.abc import Callable, Hashable, Sequence
@@ -17,13 +18,19 @@ import numpy as np
 import torch
 
 from dream2reward.encoders import LanguageEncoder, VisualEncoder
+from dream2reward.graphs import ShapeGraphs
 from dream2reward.model.calibration import Calibration
 from dream2reward.model.config import ModelConfig
 from dream2reward.model.field import VelocityField
 from dream2reward.model.flow import euler_integrate, euler_times
 from dream2reward.model.normalizer import LatentNormalizer
 from dream2reward.model.reward import RewardTerms, alignment_reward
-from dream2reward.numerics import FIELD_CHUNK, ShapeGraphs, fixed_chunks
+from dream2reward.numerics import RowSizes, fixed_chunks, probe_row_sizes, split_rows
+
+log = logging.getLogger(__name__)
+
+# call sizes the field's batch invariance is probed at (the worker's default max batch)
+PROBE_ROWS = 32
 
 
 class LRUCache:
@@ -73,9 +80,11 @@ class RewardEngine:
         self.vision = vision
         self.language = language
         self.calibration = calibration or Calibration()
-        # traced (GIL-free) network calls, bitwise equal to eager (see numerics.ShapeGraphs)
+        # traced (GIL-free) network calls, bitwise equal to eager (see graphs.ShapeGraphs)
         self._features = ShapeGraphs(vision, "features", graphs and vision.traceable)
         self._trunk = ShapeGraphs(self.field, "trunk", graphs)
+        self._field_sizes: dict[int, RowSizes] = {}  # intra-op threads -> verified call sizes
+        self._probe_lock = threading.Lock()
         self._goals = LRUCache(goal_cache_size)  # text -> g
         self._schedules = LRUCache(goal_cache_size)  # g bytes -> FiLM rows of every Euler step
 
@@ -132,7 +141,26 @@ class RewardEngine:
                     lambda x, k: self._trunk(x, hist, f[:, k]), x0, cfg.ode_steps
                 )
 
-            return fixed_chunks(run, torch.arange(n), FIELD_CHUNK)
+            return split_rows(run, torch.arange(n), self.field_sizes())
+
+    def field_sizes(self) -> RowSizes:
+        """The field call sizes whose rows are bitwise independent of the call size on this
+        machine at this thread count (probed once, one Euler step; see dream2reward.numerics)."""
+        with self._probe_lock:
+            if self.threads not in self._field_sizes:
+                cfg, f = self.config, self.field
+                g = torch.Generator().manual_seed(0)
+                n = PROBE_ROWS + 1
+                probe = (
+                    torch.randn(n, *cfg.latent_shape, generator=g),
+                    torch.randn(n, cfg.history, *cfg.latent_shape, generator=g),
+                    torch.randn(n, len(f.blocks), 4 * f.cfg.width, generator=g),
+                )
+                with self.pinned():
+                    sizes = probe_row_sizes(f.trunk, probe, PROBE_ROWS)
+                log.info("field calls of %d..%d rows are batch-invariant here", sizes.lo, sizes.hi)
+                self._field_sizes[self.threads] = sizes
+            return self._field_sizes[self.threads]
 
     @torch.no_grad()
     def schedule(self, goal: torch.Tensor) -> torch.Tensor:

@@ -116,8 +116,7 @@ class VelocityField(nn.Module):
 
     def trunk(self, x: torch.Tensor, history: torch.Tensor, film: torch.Tensor) -> torch.Tensor:
         """The conv net given precomputed `modulation` rows: (N, C, h, w) -> velocity."""
-        n = len(x)
-        y = self.inp(torch.cat([x, history.reshape(n, -1, *x.shape[2:])], dim=1)) + self.pos
+        y = self.inp(torch.cat([x, history.flatten(1, 2)], dim=1)) + self.pos
         for i, block in enumerate(self.blocks):
             y = block(y, film[:, i])
         return self.out(F.silu(self.out_norm(y)))

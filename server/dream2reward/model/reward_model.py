@@ -69,7 +69,7 @@ class RewardModel:
         machine; its id and options must match the checkpoint's or EncoderMismatchError.
         `threads`: torch intra-op threads for every model call (the server's default too);
         rewards are bitwise reproducible for a given count. `graphs`: run the networks as
-        TorchScript traces (same numbers as eager, faster; see numerics.ShapeGraphs).
+        TorchScript traces (same numbers as eager, faster; see graphs.ShapeGraphs).
         """
         path = Path(path) if path is not None else default_model_path()
         if not path.exists():

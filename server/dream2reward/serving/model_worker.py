@@ -34,11 +34,12 @@ import torch
 from dream2reward.errors import InputError
 from dream2reward.model.engine import RewardEngine
 from dream2reward.model.reward import RewardTerms
-from dream2reward.numerics import FIELD_CHUNK
 from dream2reward.serving.field_lane import FieldLane, FieldRequest
 
 # a session that sent a frame this recently is expected to send again (batching window)
 ACTIVE_S = 1.0
+# predictions the encoder lane integrates at a time when it helps the field lane
+STEAL_LIMIT = 4
 
 
 @dataclass
@@ -120,7 +121,7 @@ class ModelWorker:
                 job = self.queue.get_nowait()
             except queue.Empty:
                 # nothing to encode: take a chunk of the field lane's backlog, if any
-                if self.max_batch > 1 and self.field.steal(FIELD_CHUNK):
+                if self.max_batch > 1 and self.field.steal(STEAL_LIMIT):
                     continue
                 job = self.queue.get()
             if job is None:

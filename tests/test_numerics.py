@@ -1,0 +1,65 @@
+"""Batch invariance machinery: call-size splitting and the probe of invariant sizes."""
+
+from __future__ import annotations
+
+import torch
+from hypothesis import given
+from hypothesis import strategies as st
+
+from dream2reward.numerics import CHUNK, RowSizes, fixed_chunks, probe_row_sizes, split_rows
+
+
+@given(n=st.integers(1, 200), lo=st.integers(1, 4), width=st.integers(0, 40))
+def test_pieces_cover_every_row_within_the_verified_sizes(n, lo, width):
+    sizes = RowSizes(lo, lo + width)
+    pieces = sizes.pieces(n)
+    assert all(sizes.lo <= p <= sizes.hi for p in pieces)
+    assert sum(pieces) >= n and sum(pieces) - n < sizes.lo  # padding only below lo
+
+
+def test_split_rows_pads_by_repeating_the_last_row_and_trims():
+    calls = []
+
+    def fn(x):
+        calls.append(len(x))
+        return x * 2
+
+    x = torch.arange(7.0)[:, None]
+    assert torch.equal(split_rows(fn, x, RowSizes(2, 3)), x * 2)
+    assert calls == [3, 2, 2]
+    calls.clear()
+    assert torch.equal(fixed_chunks(fn, x[:1]), x[:1] * 2) and calls == [CHUNK]
+
+
+def test_probe_finds_the_sizes_a_rowwise_function_allows():
+    rows = torch.randn(17, 3)
+    assert probe_row_sizes(lambda x: x.exp() * 3, (rows,), 16) == RowSizes(1, 16)
+
+
+def test_probe_excludes_sizes_whose_rows_change():
+    def lone_row_differs(x):  # like oneDNN's 3x3 convolution: another path for one row
+        return x * 3 if len(x) > 1 else x * 3 + 1e-3
+
+    def big_calls_differ(x):  # like a GEMM that re-blocks from 6 rows on
+        return x * 3 + (1e-3 if len(x) >= 6 else 0.0)
+
+    rows = torch.randn(17, 3) + 1
+    assert probe_row_sizes(lone_row_differs, (rows,), 16) == RowSizes(2, 16)
+    assert probe_row_sizes(big_calls_differ, (rows,), 16) == RowSizes(1, 5)
+
+
+def test_probe_falls_back_to_fixed_chunks_when_every_size_differs():
+    rows = torch.randn(9, 3) + 1
+    assert probe_row_sizes(lambda x: x + 1e-3 * len(x), (rows,), 8) == RowSizes(CHUNK, CHUNK)
+
+
+def test_probe_sees_rows_that_depend_on_their_position():
+    rows = torch.randn(9, 3) + 1
+    position = torch.arange(20.0)[:, None] * 1e-3
+    # no usable range: the fallback (which cannot help such a function either)
+    assert probe_row_sizes(lambda x: x + position[: len(x)], (rows,), 8) == RowSizes(CHUNK, CHUNK)
+
+
+def test_the_engine_uses_the_probed_field_sizes(tiny_model):
+    sizes = tiny_model.engine.field_sizes()
+    assert 1 <= sizes.lo < sizes.hi
