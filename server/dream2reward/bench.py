@@ -44,7 +44,7 @@ class BenchConfig:
     max_batch_size: int = 32
     # extra interleaved server / in-process pairs at `compare_at`: the ratio is their median,
     # so drift of the shared machine between the two sweeps does not decide it
-    ratio_pairs: int = 3
+    ratio_pairs: int = 5
 
 
 def _summary(lat: list[float], frames: int, wall: float) -> dict:

@@ -8,15 +8,16 @@ which other sessions it happened to share a micro-batch with.
 Two ways to make a row's result depend only on its own input:
 
 - fixed chunks: every call has exactly `chunk` rows (the last padded by repeating its final
-  row). Invariant by construction; a lone row pays for `chunk` rows. The encoders and the
-  readout run this way, in pairs (`CHUNK`).
+  row). Invariant by construction; a lone row pays for `chunk` rows. The readout and encoder
+  plug-ins too large to probe at load run this way, in pairs (`CHUNK`).
 - verified sizes: `probe_row_sizes` runs a network at every size 1..max on a probe batch
   (two offsets) and finds the range [lo, hi] of sizes whose rows agree bitwise; calls are
   then split into pieces within that range (`split_rows`), padded only below `lo`. The field
-  runs this way: on the reference machine oneDNN's 3×3 convolution differs only for a lone
-  row and its 1×1 GEMMs from 16 rows on, so field calls take 2..15 rows, and a lone stream
-  integrates two rows instead of a fixed chunk of four. The probe runs once per thread count
-  on the machine itself; if no range of at least two sizes exists, fixed chunks are used.
+  and the embedded encoder run this way: on the reference machine oneDNN's 3×3 convolution
+  differs only for a lone row and its 1×1 GEMMs from 16 rows on, so field calls take 2..15
+  rows (a lone stream integrates two rows instead of a fixed chunk of four), and
+  EfficientNet calls any of 1..8 frames. The probe runs once per network and thread count
+  on the machine itself (~1 s at load); if no range of two sizes exists, fixed chunks.
 
 Either way offline scoring of whole episodes and the streaming server, however they batch,
 produce bitwise-identical rewards on the same machine, torch build and thread count (tests
@@ -31,9 +32,8 @@ from dataclasses import dataclass
 
 import torch
 
-# Rows per encoder / readout call: a lone frame costs two rows, and the encoder's per-frame
-# cost barely falls beyond pairs on CPUs. Part of the numerics (changing it changes rewards
-# in the last bits).
+# Rows per fixed-chunk call (readout, unprobed encoders, the probe's fallback). Part of the
+# numerics: changing it changes rewards in the last bits.
 CHUNK = 2
 
 

@@ -13,7 +13,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--concurrency", default="1,4,16,32,64")
     p.add_argument("--frames-per-stream", type=int, default=24)
     p.add_argument("--compare-at", type=int, default=32)
-    p.add_argument("--ratio-pairs", type=int, default=3, help="interleaved server/in-process pairs")
+    p.add_argument("--ratio-pairs", type=int, default=5, help="interleaved server/in-process pairs")
     p.set_defaults(run=run)
 
 

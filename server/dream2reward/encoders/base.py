@@ -62,6 +62,9 @@ class VisualEncoder(FrozenModule):
     # `features` may run as a TorchScript trace (no data-dependent control flow; checked
     # bitwise against eager in the tests). Plug-ins stay eager unless they say so.
     traceable: bool = False
+    # Cheap enough to probe for batch-invariant call sizes at load (dream2reward.numerics);
+    # otherwise the engine encodes in fixed pairs.
+    probe_sizes: bool = False
 
     def preprocess(self, frames: Sequence[np.ndarray]) -> torch.Tensor:
         """N frames (H, W, 3) uint8, sizes may differ -> model input (resize + normalisation)."""

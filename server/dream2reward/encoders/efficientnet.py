@@ -46,6 +46,7 @@ IMAGENET_STD = np.array([0.229, 0.224, 0.225], dtype=np.float32)
 
 class EfficientNetLite0Encoder(VisualEncoder):
     traceable = True
+    probe_sizes = True  # ~0.6 s at load for sizes 1..8 at 128 px
 
     def __init__(self, spec: EncoderSpec):
         super().__init__()

@@ -25,12 +25,14 @@ from dream2reward.model.field import VelocityField
 from dream2reward.model.flow import euler_integrate, euler_times
 from dream2reward.model.normalizer import LatentNormalizer
 from dream2reward.model.reward import RewardTerms, alignment_reward
-from dream2reward.numerics import RowSizes, fixed_chunks, probe_row_sizes, split_rows
+from dream2reward.numerics import CHUNK, RowSizes, fixed_chunks, probe_row_sizes, split_rows
 
 log = logging.getLogger(__name__)
 
-# call sizes the field's batch invariance is probed at (the worker's default max batch)
-PROBE_ROWS = 32
+# call sizes batch invariance is probed at: the field up to the worker's default max batch;
+# the encoder (dearer to probe, ~6 ms a row) up to 8, where its per-frame cost has levelled
+FIELD_PROBE_ROWS = 32
+ENCODER_PROBE_ROWS = 8
 
 
 class LRUCache:
@@ -83,7 +85,7 @@ class RewardEngine:
         # traced (GIL-free) network calls, bitwise equal to eager (see graphs.ShapeGraphs)
         self._features = ShapeGraphs(vision, "features", graphs and vision.traceable)
         self._trunk = ShapeGraphs(self.field, "trunk", graphs)
-        self._field_sizes: dict[int, RowSizes] = {}  # intra-op threads -> verified call sizes
+        self._sizes: dict[tuple[str, int], RowSizes] = {}  # (network, threads) -> call sizes
         self._probe_lock = threading.Lock()
         self._goals = LRUCache(goal_cache_size)  # text -> g
         self._schedules = LRUCache(goal_cache_size)  # g bytes -> FiLM rows of every Euler step
@@ -122,7 +124,8 @@ class RewardEngine:
         if len(frames) == 0:
             return torch.empty(0, *self.config.latent_shape)
         with self.pinned():
-            return self.normalizer(fixed_chunks(self._features, self.vision.preprocess(frames)))
+            pixels = self.vision.preprocess(frames)
+            return self.normalizer(split_rows(self._features, pixels, self.encoder_sizes()))
 
     @torch.no_grad()
     def predict(self, history: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
@@ -144,23 +147,44 @@ class RewardEngine:
             return split_rows(run, torch.arange(n), self.field_sizes())
 
     def field_sizes(self) -> RowSizes:
-        """The field call sizes whose rows are bitwise independent of the call size on this
-        machine at this thread count (probed once, one Euler step; see dream2reward.numerics)."""
+        """Field call sizes whose rows are bitwise independent of the call size on this
+        machine at this thread count (probed once on one Euler step; dream2reward.numerics)."""
+        cfg, f = self.config, self.field
+
+        def probe(n: int, g: torch.Generator) -> tuple[torch.Tensor, ...]:
+            return (
+                torch.randn(n, *cfg.latent_shape, generator=g),
+                torch.randn(n, cfg.history, *cfg.latent_shape, generator=g),
+                torch.randn(n, len(f.blocks), 4 * f.cfg.width, generator=g),
+            )
+
+        return self._verified_sizes("field", f.trunk, probe, FIELD_PROBE_ROWS)
+
+    def encoder_sizes(self) -> RowSizes:
+        """Encoder call sizes verified the same way (on random pixels of the input shape);
+        fixed pairs for encoders too large to probe at load (`VisualEncoder.probe_sizes`)."""
+        if not self.vision.probe_sizes:
+            return RowSizes(CHUNK, CHUNK)
+        shape = self.vision.preprocess([np.zeros((8, 8, 3), np.uint8)]).shape[1:]
+
+        def probe(n: int, g: torch.Generator) -> tuple[torch.Tensor, ...]:
+            return (torch.randn(n, *shape, generator=g),)
+
+        return self._verified_sizes("encoder", self.vision.features, probe, ENCODER_PROBE_ROWS)
+
+    def _verified_sizes(self, name: str, fn, probe, max_rows: int) -> RowSizes:
+        key = (name, self.threads)
         with self._probe_lock:
-            if self.threads not in self._field_sizes:
-                cfg, f = self.config, self.field
-                g = torch.Generator().manual_seed(0)
-                n = PROBE_ROWS + 1
-                probe = (
-                    torch.randn(n, *cfg.latent_shape, generator=g),
-                    torch.randn(n, cfg.history, *cfg.latent_shape, generator=g),
-                    torch.randn(n, len(f.blocks), 4 * f.cfg.width, generator=g),
-                )
+            if key not in self._sizes:
                 with self.pinned():
-                    sizes = probe_row_sizes(f.trunk, probe, PROBE_ROWS)
-                log.info("field calls of %d..%d rows are batch-invariant here", sizes.lo, sizes.hi)
-                self._field_sizes[self.threads] = sizes
-            return self._field_sizes[self.threads]
+                    sizes = probe_row_sizes(
+                        fn, probe(max_rows + 1, torch.Generator().manual_seed(0)), max_rows
+                    )
+                log.info(
+                    "%s calls of %d..%d rows are batch-invariant here", name, sizes.lo, sizes.hi
+                )
+                self._sizes[key] = sizes
+            return self._sizes[key]
 
     @torch.no_grad()
     def schedule(self, goal: torch.Tensor) -> torch.Tensor:
