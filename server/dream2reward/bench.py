@@ -7,7 +7,8 @@
   their ratio at `compare_at` is the median over the sweep's pair and `ratio_pairs`
   interleaved pairs;
 - micro-batching on vs off, predictive precompute on vs off;
-- a single stream paced at the model's frame rate (a robot camera): p50 vs one encoder pass;
+- a single stream paced at the model's frame rate (a robot camera): p50 vs one encoder pass,
+  both a hot one (back to back) and one paced like the stream;
 - where the time goes: the server's own per-stage means.
 
 Absolute times on a shared machine drift; the ratios within one run are what to read.
@@ -64,11 +65,17 @@ def _frames(n: int, size: int) -> np.ndarray:
     return np.stack([np.roll(base, 3 * i, axis=1) for i in range(n)])
 
 
-def encoder_pass_ms(model: RewardModel, size: int, reps: int = 30) -> float:
+def encoder_pass_ms(
+    model: RewardModel, size: int, reps: int = 30, fps: float | None = None
+) -> float:
+    """Median time of one lone frame through the encoder: back to back (hot), or one every
+    1/fps seconds like a camera (caches and clocks cool between frames on a shared host)."""
     frame = _frames(1, size)
     model.engine.encode(list(frame))
     ts = []
     for _ in range(reps):
+        if fps:
+            time.sleep(1.0 / fps)
         t = time.perf_counter()
         model.engine.encode(list(frame))
         ts.append((time.perf_counter() - t) * 1e3)
@@ -201,6 +208,9 @@ def run_bench(
             res.setdefault("encoder_pass_samples_ms", []).append(
                 encoder_pass_ms(model, cfg.frame_size)
             )
+            res.setdefault("encoder_pass_paced_samples_ms", []).append(
+                encoder_pass_ms(model, cfg.frame_size, fps=fps)
+            )
         elif kind == "in_process":
             res["in_process"][c] = in_process(model, c, frames, max_batch=cfg.max_batch_size)
         elif kind == "server":
@@ -226,6 +236,7 @@ def run_bench(
     # the machine drifts: the unit is the mean of a pass measured first and one measured
     # right before the paced runs
     enc = res["encoder_pass_ms"] = float(np.mean(res["encoder_pass_samples_ms"]))
+    enc_paced = res["encoder_pass_paced_ms"] = float(np.mean(res["encoder_pass_paced_samples_ms"]))
     res["ratios"] = {
         f"server_vs_in_process_throughput_at_{c}": float(
             np.median([sweep_ratio, *res.get("ratio_pair_samples", [])])
@@ -235,6 +246,8 @@ def run_bench(
         f"precompute_speedup_at_{c}": res["server"][c]["throughput_fps"]
         / res["server_no_precompute"]["throughput_fps"],
         "paced_single_stream_p50_over_encoder_pass": res["server_paced"]["p50_ms"] / enc,
+        "paced_single_stream_p50_over_paced_encoder_pass": res["server_paced"]["p50_ms"]
+        / enc_paced,
         "paced_single_stream_p50_over_encoder_pass_no_precompute": res[
             "server_paced_no_precompute"
         ]["p50_ms"]

@@ -27,7 +27,10 @@ def run(args: argparse.Namespace) -> int:
         ratio_pairs=args.ratio_pairs,
     )
     r = run_bench(args.model, args.out, cfg)
-    print(f"one encoder pass: {r['encoder_pass_ms']:.1f} ms")
+    print(
+        f"one encoder pass: {r['encoder_pass_ms']:.1f} ms back to back, "
+        f"{r['encoder_pass_paced_ms']:.1f} ms at {r['model_fps']:.1f} fps"
+    )
     print(
         f"{'streams':>8} {'server f/s':>11} {'p50 ms':>8} {'p99 ms':>8} {'in-proc f/s':>12} "
         f"{'p50 ms':>8}"
