@@ -180,6 +180,7 @@ def run_bench(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     model = RewardModel.load(model_path)
+    model.engine.warm_up()  # as a server does before SERVING: no run pays for probes or traces
     frames = _frames(cfg.frames_per_stream, cfg.frame_size)
     steps = (
         [("encoder", None)]

@@ -35,6 +35,10 @@ FIELD_PROBE_ROWS = 32
 ENCODER_PROBE_ROWS = 8
 
 
+def _sizes_used(sizes: RowSizes) -> range:
+    return range(sizes.lo, sizes.hi + 1)
+
+
 class LRUCache:
     """A small thread-safe least-recently-used map (the model lanes share the engine)."""
 
@@ -145,6 +149,21 @@ class RewardEngine:
                 )
 
             return split_rows(run, torch.arange(n), self.field_sizes())
+
+    @torch.no_grad()
+    def warm_up(self) -> None:
+        """Probe the call sizes and trace every network at each size it will be called at, so
+        no request pays for it (a server does this before it reports SERVING)."""
+        cfg = self.config
+        frame = np.zeros((64, 64, 3), np.uint8)
+        for n in _sizes_used(self.encoder_sizes()):
+            self.encode([frame] * n)
+        hist = torch.zeros(1, cfg.history, *cfg.latent_shape)
+        goal = self.goal("warm up")[None]
+        for n in _sizes_used(self.field_sizes()):
+            self.predict(hist.expand(n, *hist.shape[1:]), goal.expand(n, -1))
+        z = torch.zeros(1, *cfg.latent_shape)
+        self.readout(z, z, z)
 
     def field_sizes(self) -> RowSizes:
         """Field call sizes whose rows are bitwise independent of the call size on this

@@ -118,6 +118,7 @@ class RewardServer:
         )
 
     def _warm_up(self) -> None:
+        self.model.engine.warm_up()  # probes and traces every call size
         h = self.model.config.horizon
         frames = np.zeros((h + 2, 64, 64, 3), np.uint8)
         self.model.score_episodes([EpisodeInput(frames, "warm up")])
