@@ -131,5 +131,8 @@ class FieldLane:
             r.future.set_result(x)
 
     def _run(self) -> None:
-        while self.run_once(block=True, limit=self.max_batch):
+        # one verified call's worth at a time (no less efficient than more, as larger takes
+        # are split anyway), so the rest of a backlog stays free for the encoder lane to steal
+        take = min(self.max_batch, self.engine.field_sizes().hi)
+        while self.run_once(block=True, limit=take):
             pass
