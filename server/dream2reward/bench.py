@@ -266,11 +266,27 @@ def _plot(res: dict, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
-    for kind, style in (("server", "o-"), ("in_process", "s--")):
+    for kind, style, color in (("server", "o-", "C0"), ("in_process", "s--", "C1")):
         cs = sorted(res[kind])
-        a.plot(cs, [res[kind][c]["throughput_fps"] for c in cs], style, label=kind)
-        b.plot(cs, [res[kind][c]["p50_ms"] for c in cs], style, label=f"{kind} p50")
-        b.plot(cs, [res[kind][c]["p99_ms"] for c in cs], style, alpha=0.5, label=f"{kind} p99")
+        a.plot(cs, [res[kind][c]["throughput_fps"] for c in cs], style, color=color, label=kind)
+        b.plot(cs, [res[kind][c]["p50_ms"] for c in cs], style, color=color, label=f"{kind} p50")
+        b.plot(
+            cs,
+            [res[kind][c]["p99_ms"] for c in cs],
+            style,
+            color=color,
+            alpha=0.4,
+            label=f"{kind} p99",
+        )
+    if "server_paced" in res:
+        b.plot(
+            [1],
+            [res["server_paced"]["p50_ms"]],
+            "*",
+            color="C2",
+            ms=10,
+            label="server p50, 1 stream at camera pace",
+        )
     b.axhline(res["encoder_pass_ms"], color="grey", ls=":", label="one encoder pass")
     a.set_xscale("log", base=2)
     b.set_xscale("log", base=2)
