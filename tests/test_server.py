@@ -12,6 +12,7 @@ import urllib.request
 import grpc
 import numpy as np
 import pytest
+import torch
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
 from conftest import moving_square, running_server
@@ -56,6 +57,10 @@ def test_model_info_handshake(client, tiny_model):
     assert info.history == 4 and info.horizon == 2 and info.fps == tiny_model.config.fps
     assert info.latent_shape == (112, 4, 4) and info.input_size == 64
     assert info.limits["max_sessions"] == 1024 and info.precompute and info.batching
+    eng = tiny_model.engine  # what determinism depends on, over the wire
+    assert info.field_call_sizes == (eng.field_sizes().lo, eng.field_sizes().hi)
+    assert info.encoder_call_sizes == (eng.encoder_sizes().lo, eng.encoder_sizes().hi)
+    assert info.torch_version == torch.__version__ and info.threads == eng.threads
 
 
 @pytest.mark.parametrize("fmt", ["png", "raw"])

@@ -46,5 +46,8 @@ def model_info(m: pb.ModelInfo) -> ModelInfo:
         precompute=m.precompute,
         batching=m.batching,
         threads=m.threads,
+        field_call_sizes=(m.field_call_sizes.lo, m.field_call_sizes.hi),
+        encoder_call_sizes=(m.encoder_call_sizes.lo, m.encoder_call_sizes.hi),
+        torch_version=m.torch_version,
         limits={f.name: getattr(lim, f.name) for f in lim.DESCRIPTOR.fields},
     )

@@ -70,6 +70,10 @@ class ModelInfo:
     batching: bool
     threads: int = 0
     limits: dict = field(default_factory=dict)
+    # batch sizes (lo, hi) verified bitwise batch-invariant on the server's machine
+    field_call_sizes: tuple[int, int] = (0, 0)
+    encoder_call_sizes: tuple[int, int] = (0, 0)
+    torch_version: str = ""
 
 
 class RewardServerError(Exception):

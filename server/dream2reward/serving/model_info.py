@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import hashlib
 
+import torch
+
 from dream2reward import __version__
 from dream2reward.model.reward_model import RewardModel
 from dream2reward.serving.settings import ServerSettings
@@ -35,6 +37,9 @@ def model_info(model: RewardModel, s: ServerSettings) -> pb.ModelInfo:
         precompute=s.precompute,
         batching=s.batching,
         threads=model.engine.threads,
+        field_call_sizes=_sizes(model.engine.field_sizes()),
+        encoder_call_sizes=_sizes(model.engine.encoder_sizes()),
+        torch_version=torch.__version__,
         limits=pb.Limits(
             max_frame_bytes=s.max_frame_bytes,
             max_pixels=s.max_pixels,
@@ -45,3 +50,7 @@ def model_info(model: RewardModel, s: ServerSettings) -> pb.ModelInfo:
             max_episode_frames=s.max_episode_frames,
         ),
     )
+
+
+def _sizes(sizes) -> pb.CallSizes:
+    return pb.CallSizes(lo=sizes.lo, hi=sizes.hi)

@@ -103,6 +103,9 @@ class RewardServer:
             s.precompute,
         )
         self.store = SessionStore(s.max_sessions, s.session_ttl_s, self.metrics)
+        # probe the batch-invariant call sizes off the event loop (ModelInfo reports them)
+        await loop.run_in_executor(None, self.model.engine.field_sizes)
+        await loop.run_in_executor(None, self.model.engine.encoder_sizes)
         self.servicer = RewardServicer(self.model, self.worker, self.store, s, self.metrics)
         pb_grpc.add_RewardServiceServicer_to_server(self.servicer, self._server)
         await self._server.start()

@@ -211,7 +211,7 @@ class Limits(_message.Message):
     def __init__(self, max_frame_bytes: _Optional[int] = ..., max_pixels: _Optional[int] = ..., max_sessions: _Optional[int] = ..., session_ttl_s: _Optional[float] = ..., max_batch_size: _Optional[int] = ..., max_message_bytes: _Optional[int] = ..., max_episode_frames: _Optional[int] = ...) -> None: ...
 
 class ModelInfo(_message.Message):
-    __slots__ = ("model_version", "server_version", "vision_encoder", "language_encoder", "latent_shape", "history", "horizon", "offsets", "fps", "ode_steps", "input_size", "calibrated", "readout", "limits", "precompute", "batching", "threads")
+    __slots__ = ("model_version", "server_version", "vision_encoder", "language_encoder", "latent_shape", "history", "horizon", "offsets", "fps", "ode_steps", "input_size", "calibrated", "readout", "limits", "precompute", "batching", "threads", "field_call_sizes", "encoder_call_sizes", "torch_version")
     MODEL_VERSION_FIELD_NUMBER: _ClassVar[int]
     SERVER_VERSION_FIELD_NUMBER: _ClassVar[int]
     VISION_ENCODER_FIELD_NUMBER: _ClassVar[int]
@@ -229,6 +229,9 @@ class ModelInfo(_message.Message):
     PRECOMPUTE_FIELD_NUMBER: _ClassVar[int]
     BATCHING_FIELD_NUMBER: _ClassVar[int]
     THREADS_FIELD_NUMBER: _ClassVar[int]
+    FIELD_CALL_SIZES_FIELD_NUMBER: _ClassVar[int]
+    ENCODER_CALL_SIZES_FIELD_NUMBER: _ClassVar[int]
+    TORCH_VERSION_FIELD_NUMBER: _ClassVar[int]
     model_version: str
     server_version: str
     vision_encoder: str
@@ -246,4 +249,15 @@ class ModelInfo(_message.Message):
     precompute: bool
     batching: bool
     threads: int
-    def __init__(self, model_version: _Optional[str] = ..., server_version: _Optional[str] = ..., vision_encoder: _Optional[str] = ..., language_encoder: _Optional[str] = ..., latent_shape: _Optional[_Iterable[int]] = ..., history: _Optional[int] = ..., horizon: _Optional[int] = ..., offsets: _Optional[_Iterable[int]] = ..., fps: _Optional[float] = ..., ode_steps: _Optional[int] = ..., input_size: _Optional[int] = ..., calibrated: _Optional[bool] = ..., readout: _Optional[str] = ..., limits: _Optional[_Union[Limits, _Mapping]] = ..., precompute: _Optional[bool] = ..., batching: _Optional[bool] = ..., threads: _Optional[int] = ...) -> None: ...
+    field_call_sizes: CallSizes
+    encoder_call_sizes: CallSizes
+    torch_version: str
+    def __init__(self, model_version: _Optional[str] = ..., server_version: _Optional[str] = ..., vision_encoder: _Optional[str] = ..., language_encoder: _Optional[str] = ..., latent_shape: _Optional[_Iterable[int]] = ..., history: _Optional[int] = ..., horizon: _Optional[int] = ..., offsets: _Optional[_Iterable[int]] = ..., fps: _Optional[float] = ..., ode_steps: _Optional[int] = ..., input_size: _Optional[int] = ..., calibrated: _Optional[bool] = ..., readout: _Optional[str] = ..., limits: _Optional[_Union[Limits, _Mapping]] = ..., precompute: _Optional[bool] = ..., batching: _Optional[bool] = ..., threads: _Optional[int] = ..., field_call_sizes: _Optional[_Union[CallSizes, _Mapping]] = ..., encoder_call_sizes: _Optional[_Union[CallSizes, _Mapping]] = ..., torch_version: _Optional[str] = ...) -> None: ...
+
+class CallSizes(_message.Message):
+    __slots__ = ("lo", "hi")
+    LO_FIELD_NUMBER: _ClassVar[int]
+    HI_FIELD_NUMBER: _ClassVar[int]
+    lo: int
+    hi: int
+    def __init__(self, lo: _Optional[int] = ..., hi: _Optional[int] = ...) -> None: ...
