@@ -184,9 +184,9 @@ class RewardEngine:
         fixed pairs for encoders too large to probe at load (`VisualEncoder.probe_sizes`)."""
         if not self.vision.probe_sizes:
             return RowSizes(CHUNK, CHUNK)
-        shape = self.vision.preprocess([np.zeros((8, 8, 3), np.uint8)]).shape[1:]
 
         def probe(n: int, g: torch.Generator) -> tuple[torch.Tensor, ...]:
+            shape = self.vision.preprocess([np.zeros((8, 8, 3), np.uint8)]).shape[1:]
             return (torch.randn(n, *shape, generator=g),)
 
         return self._verified_sizes("encoder", self.vision.features, probe, ENCODER_PROBE_ROWS)
