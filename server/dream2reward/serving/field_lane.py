@@ -119,6 +119,9 @@ class FieldLane:
             with torch.no_grad():
                 x1 = self.integrate(items)
         except Exception as e:  # never leave a waiting frame hanging
+            with self.lock:
+                for r in items:
+                    self._pending.pop((id(r.session), r.target), None)
             for r in items:
                 r.future.set_exception(e)
             return
