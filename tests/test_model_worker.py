@@ -77,3 +77,25 @@ def test_the_encoder_lane_takes_field_backlog_and_rewards_stay_exact(tiny_model)
     for i, clip in clips.items():
         ref = tiny_model.score_episode(clip, f"task {i % 2}").raw
         assert np.array_equal(out[i], ref, equal_nan=True), i
+
+
+def test_a_failed_precompute_is_recomputed_when_its_frame_arrives(tiny_model):
+    worker = ModelWorker(tiny_model.engine, ServerMetrics())
+    lane, integrate, calls = worker.field, worker.field.integrate, []
+
+    def flaky(reqs):
+        calls.append(len(reqs))
+        if len(calls) == 1:
+            raise RuntimeError("simulated kernel failure")
+        return integrate(reqs)
+
+    lane.integrate = flaky
+    worker.start()
+    try:
+        sess = _session(tiny_model, "push")
+        frames = moving_square(6)
+        raw = [_score(worker, tiny_model, sess, f, k).raw for k, f in enumerate(frames)]
+    finally:
+        worker.stop()
+    assert len(calls) > 1 and not lane._pending  # the failure left nothing behind
+    assert np.array_equal(raw, tiny_model.score_episode(frames, "push").raw, equal_nan=True)
