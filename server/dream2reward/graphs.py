@@ -17,11 +17,12 @@ class ShapeGraphs:
 
     Why: the networks are many small ops, and between eager ops Python takes the GIL, so two
     model lanes (and the server's gRPC threads) stall each other; a traced call runs the
-    whole network without it (EfficientNet chunk: 17 -> 12 ms alone, 22 -> 13 ms beside the
+    whole network without it (EfficientNet pair: 17 -> 12 ms alone, 22 -> 13 ms beside the
     field lane on the reference machine). A trace records the same aten kernels as eager,
-    and the fixed-shape chunks above mean each shape is traced once; tests check traced ==
-    eager bitwise. `torch.jit.trace` is deprecated in torch 2.13: if it is unavailable or
-    fails, the function runs eagerly (same numbers, slower), and `enabled=False` forces that.
+    and calls only come at the few verified sizes (dream2reward.numerics), each traced once
+    (RewardEngine.warm_up does it before serving); tests check traced == eager bitwise.
+    `torch.jit.trace` is deprecated in torch 2.13: if it is unavailable or fails, the
+    function runs eagerly (same numbers, slower), and `enabled=False` forces that.
     """
 
     def __init__(self, module: torch.nn.Module, method: str, enabled: bool = True):

@@ -6,8 +6,8 @@ CLS / register tokens are dropped. Preprocessing: bicubic-free area resize to th
 `image_size`, then the mean/std of the directory's `preprocessor_config.json` (ImageNet
 mean/std when absent). The paper's RAEv2 / DINOv3 ViT-L/16 at 256 px gives (1024, 16, 16).
 
-Like every encoder, it runs on fixed-shape chunks, so a frame's latent never depends on
-its batch-mates (dream2reward.numerics).
+Too large to probe for batch-invariant call sizes at load, it runs on fixed-shape pairs, so
+a frame's latent never depends on its batch-mates (dream2reward.numerics).
 """
 
 from __future__ import annotations

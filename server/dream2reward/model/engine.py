@@ -224,7 +224,7 @@ class RewardEngine:
     @torch.no_grad()
     def readout(self, z_t: torch.Tensor, z_start: torch.Tensor, x1: torch.Tensor) -> RewardTerms:
         """Reward terms for candidates u = z_t - z_{t-h} against v = x_1 - z_{t-h}, on
-        fixed-shape chunks (the row reductions are shape-sensitive too)."""
+        fixed pairs (the row reductions are shape-sensitive too)."""
         cfg = self.config
         rows = torch.stack([z_t, z_start, x1], dim=1)  # (N, 3, C, h, w)
 

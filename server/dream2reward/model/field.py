@@ -8,11 +8,12 @@ conditioning vector built from the goal embedding g, sinusoidal τ and sinusoida
 A zero-initialised 1×1 conv maps back to C channels (the velocity). Sizes with C=112, 8×8,
 H=4: width 64 / depth 4 (the embedded default) 0.87 M parameters; width 128 / depth 4 2.1 M.
 The default trains at ~9 steps/s (batch 64) on one CPU core and integrates 10 Euler steps
-for a pair of contexts in ~15-30 ms.
+in ~17 ms for a pair of contexts, ~5 ms per context in calls of 8-15.
 
-Numerics: at inference the field is always called on fixed-shape chunks
+Numerics: at inference the field is only called at call sizes verified batch-invariant
 (dream2reward.numerics), so a sample's output never depends on its batch-mates; `RowLinear`
-additionally keeps the conditioning MLP row-wise in eval mode.
+keeps the conditioning MLP row-wise in eval mode, which also lets the engine compute a goal's
+`modulation` once for all Euler steps.
 """
 
 from __future__ import annotations
