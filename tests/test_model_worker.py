@@ -97,5 +97,7 @@ def test_a_failed_precompute_is_recomputed_when_its_frame_arrives(tiny_model):
         raw = [_score(worker, tiny_model, sess, f, k).raw for k, f in enumerate(frames)]
     finally:
         worker.stop()
-    assert len(calls) > 1 and not lane._pending  # the failure left nothing behind
+    # the failure left nothing behind (only targets after the last frame may still be queued:
+    # a frame is answered before its batch hands its ahead targets to the lane)
+    assert len(calls) > 1 and all(t >= len(frames) for _, t in lane._pending)
     assert np.array_equal(raw, tiny_model.score_episode(frames, "push").raw, equal_nan=True)
