@@ -91,33 +91,52 @@ def in_process(
     max_batch: int = 32,
     fps: float | None = None,
 ) -> dict:
-    """The ModelWorker driven directly by `streams` threads (no gRPC, no decoding)."""
+    """The ModelWorker driven directly (no gRPC, no decoding): each of `streams` sessions
+    keeps one frame in flight and sends its next as soon as the answer lands (from the
+    answering thread, so no driver threads compete for the GIL); paced runs use one thread
+    per stream that sleeps to the frame rate."""
     worker = ModelWorker(model.engine, ServerMetrics(), max_batch, 2.0, batching, precompute)
     worker.start()
     lat: list[float] = []
     lock = threading.Lock()
-    barrier = threading.Barrier(streams + 1)
+    done = threading.Semaphore(0)
+    sessions = [
+        SimpleNamespace(state=EpisodeState(model.config, model.engine.goal(f"task {i}")))
+        for i in range(streams)
+    ]
 
-    def run(i: int) -> None:
-        sess = SimpleNamespace(state=EpisodeState(model.config, model.engine.goal(f"task {i}")))
-        barrier.wait()
+    def send(i: int, k: int) -> None:
+        t0 = time.perf_counter()
+        fut = worker.submit(FrameJob(sessions[i], frames[k], k / model.config.fps, t0))
+        fut.add_done_callback(lambda _f: answered(i, k, t0))
+
+    def answered(i: int, k: int, t0: float) -> None:
+        with lock:
+            lat.append((time.perf_counter() - t0) * 1e3)
+        if k + 1 < len(frames):
+            send(i, k + 1)
+        else:
+            done.release()
+
+    def paced(i: int) -> None:
         t_next = time.perf_counter()
         for k, f in enumerate(frames):
-            if fps:
-                time.sleep(max(0.0, t_next - time.perf_counter()))
-                t_next += 1.0 / fps
+            time.sleep(max(0.0, t_next - time.perf_counter()))
+            t_next += 1.0 / fps
             t0 = time.perf_counter()
-            worker.submit(FrameJob(sess, f, k / model.config.fps, t0)).result()
+            worker.submit(FrameJob(sessions[i], f, k / model.config.fps, t0)).result()
             with lock:
                 lat.append((time.perf_counter() - t0) * 1e3)
+        done.release()
 
-    threads = [threading.Thread(target=run, args=(i,)) for i in range(streams)]
-    for t in threads:
-        t.start()
-    barrier.wait()
     t0 = time.perf_counter()
-    for t in threads:
-        t.join()
+    for i in range(streams):
+        if fps:
+            threading.Thread(target=paced, args=(i,), daemon=True).start()
+        else:
+            send(i, 0)
+    for _ in range(streams):
+        done.acquire()
     wall = time.perf_counter() - t0
     worker.stop()
     return _summary(lat, streams * len(frames), wall)
