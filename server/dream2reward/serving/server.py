@@ -1,10 +1,10 @@
 """Assembling and running the server: the servicer, health and reflection services, TLS and
 auth, keepalive and message limits, Prometheus, the session reaper, graceful shutdown.
 
-Health: NOT_SERVING until the model is loaded and warmed up (one full frame through encoder
-and field), SERVING after, NOT_SERVING again as soon as shutdown starts. Shutdown (SIGTERM):
-open streams finish the frame in hand and end with UNAVAILABLE ("reconnect and resume"),
-then the server stops after at most `shutdown_grace_s`.
+Health: NOT_SERVING until the model is loaded and warmed up (every network traced at every
+call size it will see, RewardEngine.warm_up), SERVING after, NOT_SERVING again as soon as
+shutdown starts. Shutdown (SIGTERM): open streams finish the frame in hand and end with
+UNAVAILABLE ("reconnect and resume"), then the server stops after at most `shutdown_grace_s`.
 """
 
 from __future__ import annotations
@@ -17,12 +17,11 @@ import threading
 
 import grpc
 import grpc.aio
-import numpy as np
 import torch
 from grpc_health.v1 import health, health_pb2, health_pb2_grpc
 from grpc_reflection.v1alpha import reflection
 
-from dream2reward.model.reward_model import EpisodeInput, RewardModel
+from dream2reward.model.reward_model import RewardModel
 from dream2reward.serving.auth import BearerTokenInterceptor
 from dream2reward.serving.metrics import ServerMetrics
 from dream2reward.serving.model_worker import ModelWorker
@@ -122,9 +121,6 @@ class RewardServer:
 
     def _warm_up(self) -> None:
         self.model.engine.warm_up()  # probes and traces every call size
-        h = self.model.config.horizon
-        frames = np.zeros((h + 2, 64, 64, 3), np.uint8)
-        self.model.score_episodes([EpisodeInput(frames, "warm up")])
 
     def _credentials(self) -> grpc.ServerCredentials:
         s = self.settings
