@@ -82,16 +82,17 @@ def fixed_chunks(
 def probe_row_sizes(
     fn: Callable[..., torch.Tensor], inputs: Sequence[torch.Tensor], max_rows: int
 ) -> RowSizes:
-    """The widest range of call sizes [lo, hi] ⊆ [1, max_rows], lo ≤ 3, in which `fn`'s rows
-    do not depend on the call size or on their position in the call (`inputs` hold at least
-    max_rows + 1 probe rows). RowSizes(CHUNK, CHUNK) when no range of two sizes exists."""
+    """Call sizes [lo, hi] ⊆ [1, max_rows] in which `fn`'s rows do not depend on the call size
+    or on their position in the call: the smallest lo ≤ 3 (least padding for a lone row) with
+    at least two sizes, and the largest hi from it (`inputs` hold at least max_rows + 1 probe
+    rows). RowSizes(CHUNK, CHUNK) when no such range exists."""
     with torch.no_grad():
         runs = {
             (off, n): fn(*(t[off : off + n] for t in inputs))
             for off in (0, 1)
             for n in range(1, max_rows + 1)
         }
-    for lo in (1, 2, 3):  # the smallest lo with a usable range: least padding for a lone row
+    for lo in (1, 2, 3):
         if lo >= max_rows:
             break
         ref = {r: runs[(0, max(lo, r + 1))][r] for r in range(max_rows)}

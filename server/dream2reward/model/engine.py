@@ -191,8 +191,17 @@ class RewardEngine:
 
         return self._verified_sizes("encoder", self.vision.features, probe, ENCODER_PROBE_ROWS)
 
-    def _verified_sizes(self, name: str, fn, probe, max_rows: int) -> RowSizes:
+    def _verified_sizes(
+        self,
+        name: str,
+        fn: Callable[..., torch.Tensor],
+        probe: Callable[[int, torch.Generator], tuple[torch.Tensor, ...]],
+        max_rows: int,
+    ) -> RowSizes:
         key = (name, self.threads)
+        known = self._sizes.get(key)  # every encode / predict call asks: no lock once known
+        if known is not None:
+            return known
         with self._probe_lock:
             if key not in self._sizes:
                 with self.pinned():

@@ -136,14 +136,12 @@ class RewardModel:
             state = EpisodeState(cfg, eng.goal(p.task))
             for j, placement in zip(p.on_grid, p.placements_on_grid, strict=True):
                 state.push(placement, latents[(i, j)])
-                if state.needs_prediction(placement.step):
-                    target = placement.step
-                    requests.append((i, target, state.history(target), state.goal))
-                if state.scorable(placement.step):
-                    z_t = state.latents[placement.step]
-                    readouts.append(
-                        (i, j, placement.step, z_t, state.latents[placement.step - cfg.horizon])
-                    )
+                step = placement.step
+                if state.needs_prediction(step):
+                    requests.append((i, step, state.history(step), state.goal))
+                if state.scorable(step):
+                    z_t, z_s = state.latents[step], state.latents[step - cfg.horizon]
+                    readouts.append((i, j, step, z_t, z_s))
         # 3. integrate the field for every target, in shared batches
         x1: dict[tuple[int, int], torch.Tensor] = {}
         for b in range(0, len(requests), batch_size):

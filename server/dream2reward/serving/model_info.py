@@ -8,6 +8,7 @@ import torch
 
 from dream2reward import __version__
 from dream2reward.model.reward_model import RewardModel
+from dream2reward.numerics import RowSizes
 from dream2reward.serving.settings import ServerSettings
 from dream2reward_client._proto.dream2reward.v1 import reward_pb2 as pb
 
@@ -52,5 +53,5 @@ def model_info(model: RewardModel, s: ServerSettings) -> pb.ModelInfo:
     )
 
 
-def _sizes(sizes) -> pb.CallSizes:
+def _sizes(sizes: RowSizes) -> pb.CallSizes:
     return pb.CallSizes(lo=sizes.lo, hi=sizes.hi)
