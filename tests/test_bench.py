@@ -23,6 +23,7 @@ def test_bench_smoke(tiny_ckpt, tmp_path):
         for c in (1, 2):
             assert r[kind][c]["frames"] == 5 * c and r[kind][c]["p99_ms"] >= r[kind][c]["p50_ms"]
     assert r["server"][2]["errors"] == 0 and r["server_paced"]["frames"] == 6
+    assert r["in_process"][2]["errors"] == 0
     assert {"encode", "field", "readout", "queue", "decode"} <= set(r["server"][2]["stage_mean_ms"])
     assert all(v > 0 for v in r["ratios"].values())
     assert len(r["ratio_pair_samples"]) == 1 and len(r["encoder_pass_samples_ms"]) == 2

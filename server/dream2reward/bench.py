@@ -105,14 +105,21 @@ def in_process(
         for i in range(streams)
     ]
 
+    errors: list[str] = []
+
     def send(i: int, k: int) -> None:
         t0 = time.perf_counter()
         fut = worker.submit(FrameJob(sessions[i], frames[k], k / model.config.fps, t0))
-        fut.add_done_callback(lambda _f: answered(i, k, t0))
+        fut.add_done_callback(lambda f: answered(i, k, t0, f))
 
-    def answered(i: int, k: int, t0: float) -> None:
+    def record(t0: float, fut) -> None:
         with lock:
             lat.append((time.perf_counter() - t0) * 1e3)
+            if fut.exception() is not None:  # counted, not raised: a benchmark must finish
+                errors.append(repr(fut.exception()))
+
+    def answered(i: int, k: int, t0: float, fut) -> None:
+        record(t0, fut)
         if k + 1 < len(frames):
             send(i, k + 1)
         else:
@@ -124,9 +131,9 @@ def in_process(
             time.sleep(max(0.0, t_next - time.perf_counter()))
             t_next += 1.0 / fps
             t0 = time.perf_counter()
-            worker.submit(FrameJob(sessions[i], f, k / model.config.fps, t0)).result()
-            with lock:
-                lat.append((time.perf_counter() - t0) * 1e3)
+            fut = worker.submit(FrameJob(sessions[i], f, k / model.config.fps, t0))
+            fut.exception()  # waits for the answer
+            record(t0, fut)
         done.release()
 
     t0 = time.perf_counter()
@@ -139,7 +146,7 @@ def in_process(
         done.acquire()
     wall = time.perf_counter() - t0
     worker.stop()
-    return _summary(lat, streams * len(frames), wall)
+    return {**_summary(lat, streams * len(frames), wall), "errors": len(errors)}
 
 
 def through_server(
@@ -209,7 +216,7 @@ def run_bench(
             *[("ratio_pair", cfg.compare_at)] * cfg.ratio_pairs,
             ("server_no_batching", cfg.compare_at),
             ("server_no_precompute", cfg.compare_at),
-            ("encoder", None),  # again, next to the paced runs it is the unit of
+            ("encoder", None),  # again: the unit of the paced runs, measured next to them
             ("server_paced", 1),
             ("server_paced_no_precompute", 1),
             ("in_process_paced", 1),
@@ -222,8 +229,8 @@ def run_bench(
         "in_process": {},
         "server": {},
     }
+    fps = model.config.fps
     for kind, c in tqdm(steps, desc="bench", disable=not progress):
-        fps = model.config.fps
         if kind == "encoder":
             res.setdefault("encoder_pass_samples_ms", []).append(
                 encoder_pass_ms(model, cfg.frame_size)
