@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from hypothesis import given
 from hypothesis import strategies as st
@@ -60,6 +61,24 @@ def test_probe_sees_rows_that_depend_on_their_position():
     assert probe_row_sizes(lambda x: x + position[: len(x)], (rows,), 8) == RowSizes(CHUNK, CHUNK)
 
 
-def test_the_engine_uses_the_probed_field_sizes(tiny_model):
-    sizes = tiny_model.engine.field_sizes()
-    assert 1 <= sizes.lo < sizes.hi
+def test_the_engine_calls_its_networks_only_at_the_probed_sizes(tiny_model, monkeypatch):
+    eng, cfg = tiny_model.engine, tiny_model.config
+    field, encoder = eng.field_sizes(), eng.encoder_sizes()
+    assert 1 <= field.lo < field.hi and 1 <= encoder.lo < encoder.hi
+    calls: dict[str, list[int]] = {"field": [], "encoder": []}
+
+    def recorder(name, graph):
+        def call(*xs):
+            calls[name].append(len(xs[0]))
+            return graph(*xs)
+
+        return call
+
+    monkeypatch.setattr(eng, "_trunk", recorder("field", eng._trunk))
+    monkeypatch.setattr(eng, "_features", recorder("encoder", eng._features))
+    n = field.hi + 3  # more than one call's worth
+    hist = torch.zeros(n, cfg.history, *cfg.latent_shape)
+    eng.predict(hist, eng.goal("push")[None].expand(n, -1))
+    assert sorted(calls["field"]) == sorted(field.pieces(n) * cfg.ode_steps)
+    eng.encode([np.zeros((64, 64, 3), np.uint8)] * (encoder.hi + 1))
+    assert calls["encoder"] == encoder.pieces(encoder.hi + 1)
