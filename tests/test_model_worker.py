@@ -1,4 +1,4 @@
-"""The model worker without gRPC: the batching window, the field lane and work stealing."""
+"""The model worker without gRPC: the batching window and the field lane."""
 
 from __future__ import annotations
 
@@ -40,23 +40,21 @@ def test_a_lone_stream_does_not_wait_for_batch_mates(tiny_model):
         worker.stop()
 
 
-def test_the_encoder_lane_takes_field_backlog_and_rewards_stay_exact(tiny_model):
+def test_frames_waiting_on_a_slow_field_lane_are_answered_exactly(tiny_model):
     worker = ModelWorker(tiny_model.engine, ServerMetrics(), max_batch_size=4)
-    lane = worker.field
-    steals, integrate = [], lane.integrate
+    lane, integrate, late = worker.field, worker.field.integrate, []
+    answer_late = worker._late
 
-    def slow_integrate(reqs):  # a slow lane thread builds a backlog
+    def slow_integrate(reqs):  # a slow lane: frames arrive before their predictions
         if threading.current_thread().name == "d2r-field":
             time.sleep(0.02)
         return integrate(reqs)
 
-    def counted_steal(limit):
-        took = steal(limit)
-        steals.append(took)
-        return took
+    def counted_late(item, fut, t0):
+        late.append(item[1])
+        answer_late(item, fut, t0)
 
-    steal = lane.steal
-    lane.integrate, lane.steal = slow_integrate, counted_steal
+    lane.integrate, worker._late = slow_integrate, counted_late
     worker.start()
     clips = {i: moving_square(12, seed=i) for i in range(6)}
     out: dict[int, list[float]] = {}
@@ -73,7 +71,7 @@ def test_the_encoder_lane_takes_field_backlog_and_rewards_stay_exact(tiny_model)
             t.join(60)
     finally:
         worker.stop()
-    assert any(steals), "the encoder lane never took field work"
+    assert late, "no frame waited on the field lane"
     for i, clip in clips.items():
         ref = tiny_model.score_episode(clip, f"task {i % 2}").raw
         assert np.array_equal(out[i], ref, equal_nan=True), i

@@ -2,10 +2,7 @@
 
 With predictive precompute, the context of target t + h is complete as soon as frame t is in,
 so Δẑ⁺_{t+h} can be integrated while frame t + h is on its way; that frame then costs one
-encoder pass plus the readout. The lane has a thread of its own (the second core). When it
-is busy and has a backlog, the encoder lane takes a chunk of that backlog whenever no frame
-is waiting (`steal`), so neither core idles while the other has work; a lone stream's
-predictions stay on the lane's own thread, off the encoder lane.
+encoder pass plus the readout. The lane has a thread of its own (the second core).
 
 `lock` guards the pending futures and every session's prediction dict: both lanes read and
 write them.
@@ -39,7 +36,6 @@ class FieldLane:
         self._queue: queue.Queue[FieldRequest | None] = queue.Queue()
         self._pending: dict[tuple[int, int], Future] = {}  # (session, target) -> x_1
         self._thread = threading.Thread(target=self._run, name="d2r-field", daemon=True)
-        self._busy = False  # the lane's own thread is integrating
 
     def start(self) -> None:
         self._thread.start()
@@ -76,41 +72,18 @@ class FieldLane:
         m.stage_latency.labels("field").observe(time.perf_counter() - tf)
         return out
 
-    def steal(self, limit: int) -> bool:
-        """From another thread: integrate up to `limit` queued requests if the lane's own
-        thread is busy with others; False when there was nothing to take."""
-        return self._busy and self.run_once(block=False, limit=limit)
-
-    def run_once(self, block: bool, limit: int) -> bool:
-        """Take up to `limit` queued requests and integrate them; False when there was nothing
-        to take (block=False) or the lane is stopping."""
-        try:
-            first = self._queue.get() if block else self._queue.get_nowait()
-        except queue.Empty:
-            return False
-        if block:  # the lane's own thread (the only one that blocks) is working
-            self._busy = True
-        try:
-            return self._take_and_finish(first, limit)
-        finally:
-            if block:
-                self._busy = False
-
-    def _take_and_finish(self, first: FieldRequest | None, limit: int) -> bool:
-        items = [first]
+    def run_once(self, limit: int) -> bool:
+        """Wait for requests, integrate up to `limit` of them; False once the lane is stopping."""
+        items = [self._queue.get()]
         while items[-1] is not None and len(items) < limit:
             try:
                 items.append(self._queue.get_nowait())
             except queue.Empty:
                 break
         self.metrics.field_backlog.set(self._queue.qsize())
-        if items[-1] is None:  # the stop sentinel: leave it for the lane's own thread
-            items.pop()
-            self._queue.put(None)
-            self._finish(items)
-            return False
-        self._finish(items)
-        return True
+        stopping = items[-1] is None  # the stop sentinel
+        self._finish(items[:-1] if stopping else items)
+        return not stopping
 
     def _finish(self, items: list[FieldRequest]) -> None:
         if not items:
@@ -134,8 +107,8 @@ class FieldLane:
             r.future.set_result(x)
 
     def _run(self) -> None:
-        # one verified call's worth at a time (no less efficient than more, as larger takes
-        # are split anyway), so the rest of a backlog stays free for the encoder lane to steal
+        # one verified call's worth at a time (larger takes are split anyway): requests that
+        # arrive meanwhile join the next call
         take = min(self.max_batch, self.engine.field_sizes().hi)
-        while self.run_once(block=True, limit=take):
+        while self.run_once(take):
             pass

@@ -13,8 +13,12 @@ whole batch:
    everything when precompute is off) and answers those frames
 6. with `precompute`, hands the contexts of future targets to the field lane
    (serving.field_lane); a frame whose prediction is still being integrated there is
-   answered as soon as it lands. When no frame is waiting, the encoder lane integrates a
-   chunk of the field lane's backlog itself.
+   answered as soon as it lands.
+
+The encoder lane does not take field work when it is idle: with verified call sizes the field
+lane is the faster of the two for the default model (4.6 vs 5.2 ms a frame at 32 streams), and
+a stolen prediction (a small, dear call: one row costs as much as two) made the next frames
+wait behind it (32 streams: 145-161 frames/s with stealing, 175-181 without).
 
 Every engine operation is batch-invariant, so rewards do not depend on the batching.
 The event loop never runs model code; it awaits futures resolved from these threads.
@@ -38,8 +42,6 @@ from dream2reward.serving.field_lane import FieldLane, FieldRequest
 
 # a session that sent a frame this recently is expected to send again (batching window)
 ACTIVE_S = 1.0
-# predictions the encoder lane integrates at a time when it helps the field lane
-STEAL_LIMIT = 4
 
 
 @dataclass
@@ -117,13 +119,7 @@ class ModelWorker:
     # -- the encoder lane ---------------------------------------------------------------
     def _run(self) -> None:
         while not self._stop.is_set():
-            try:
-                job = self.queue.get_nowait()
-            except queue.Empty:
-                # nothing to encode: take a chunk of the field lane's backlog, if any
-                if self.max_batch > 1 and self.field.steal(STEAL_LIMIT):
-                    continue
-                job = self.queue.get()
+            job = self.queue.get()
             if job is None:
                 break
             if isinstance(job, CallJob):
