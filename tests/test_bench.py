@@ -27,6 +27,9 @@ def test_bench_smoke(tiny_ckpt, tmp_path):
     assert {"encode", "field", "readout", "queue", "decode"} <= set(r["server"][2]["stage_mean_ms"])
     assert all(v > 0 for v in r["ratios"].values())
     assert len(r["ratio_pair_samples"]) == 1 and len(r["encoder_pass_samples_ms"]) == 2
+    echo, budget = r["grpc_echo"], r["paced_latency_budget_ms"]
+    assert echo["p50_ms"] > 0 and echo["paced_p50_ms"] > 0
+    assert budget["encode_stage"] + budget["grpc_floor"] + budget["rest"] == budget["p50"]
     saved = json.loads((tmp_path / "bench.json").read_text())
     assert saved["ratios"] == r["ratios"]
     assert (tmp_path / "bench.png").read_bytes()[:4] == b"\x89PNG"

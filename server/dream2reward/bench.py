@@ -9,7 +9,9 @@
 - micro-batching on vs off, predictive precompute on vs off;
 - a single stream paced at the model's frame rate (a robot camera): p50 vs one encoder pass,
   both a hot one (back to back) and one paced like the stream;
-- where the time goes: the server's own per-stage means.
+- where the time goes: the server's own per-stage means, and the floor of Python gRPC here
+  (an echo of the same frame message, hot and paced: dream2reward.echo_floor), which splits
+  the paced p50 into encoder stage + transport floor + the rest.
 
 Absolute times on a shared machine drift; the ratios within one run are what to read.
 """
@@ -185,6 +187,22 @@ def through_server(
     return {**s, "errors": len(r["errors"]), "stage_mean_ms": stages}
 
 
+def grpc_echo_p50_ms(cfg: BenchConfig, fps: float | None = None) -> float:
+    """p50 round trip of a frame message through a gRPC echo (no model), client in its own
+    process like the load generator."""
+    from dream2reward.echo_floor import echo_server
+
+    with echo_server() as port:
+        cmd = [sys.executable, "-m", "dream2reward.echo_floor", "--target", f"localhost:{port}"]
+        cmd += ["--frames", str(cfg.paced_frames), "--size", str(cfg.frame_size)]
+        if fps:
+            cmd += ["--fps", str(fps)]
+        out = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+        if out.returncode != 0:
+            raise RuntimeError(f"echo client failed: {out.stderr[-2000:]}")
+    return float(np.median(json.loads(out.stdout)["latency_ms"]))
+
+
 def _stage_means(metrics: ServerMetrics) -> dict[str, float]:
     out = {}
     for fam in metrics.registry.collect():
@@ -217,6 +235,7 @@ def run_bench(
             ("server_no_batching", cfg.compare_at),
             ("server_no_precompute", cfg.compare_at),
             ("encoder", None),  # again: the unit of the paced runs, measured next to them
+            ("grpc_echo", None),
             ("server_paced", 1),
             ("server_paced_no_precompute", 1),
             ("in_process_paced", 1),
@@ -238,6 +257,11 @@ def run_bench(
             res.setdefault("encoder_pass_paced_samples_ms", []).append(
                 encoder_pass_ms(model, cfg.frame_size, fps=fps)
             )
+        elif kind == "grpc_echo":
+            res[kind] = {
+                "p50_ms": grpc_echo_p50_ms(cfg),
+                "paced_p50_ms": grpc_echo_p50_ms(cfg, fps=fps),
+            }
         elif kind == "in_process":
             res["in_process"][c] = in_process(model, c, frames, max_batch=cfg.max_batch_size)
         elif kind == "server":
@@ -280,6 +304,14 @@ def run_bench(
         ]["p50_ms"]
         / enc,
     }
+    paced = res["server_paced"]
+    res["paced_latency_budget_ms"] = {
+        "p50": paced["p50_ms"],
+        "encode_stage": paced["stage_mean_ms"].get("encode", float("nan")),
+        "grpc_floor": res["grpc_echo"]["paced_p50_ms"],
+    }
+    b = res["paced_latency_budget_ms"]
+    b["rest"] = b["p50"] - b["encode_stage"] - b["grpc_floor"]
     (out / "bench.json").write_text(json.dumps(res, indent=1, default=float))
     _plot(res, out / "bench.png")
     return res
@@ -314,6 +346,10 @@ def _plot(res: dict, path: Path) -> None:
             label="server p50, 1 stream at camera pace",
         )
     b.axhline(res["encoder_pass_ms"], color="grey", ls=":", label="one encoder pass")
+    if "grpc_echo" in res:
+        b.axhline(
+            res["grpc_echo"]["paced_p50_ms"], color="C3", ls=":", label="gRPC echo, camera pace"
+        )
     a.set_xscale("log", base=2)
     b.set_xscale("log", base=2)
     b.set_yscale("log")
