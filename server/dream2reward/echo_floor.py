@@ -3,9 +3,10 @@ answers each frame at once, with no model, decoding or sessions behind it.
 
 The server half runs like the real one (grpc.aio on a background event loop in the bench's
 process); the client half runs in its own process, as the load generator does, and sends the
-same message a client sends for a raw frame, through the same kind of call (a bidi stream fed
-from a request queue, like `RewardClient`). What it measures is what no server written on
-this stack can undercut: a reward round trip costs at least this plus the model.
+same message a client sends for a raw frame, through the same kind of call (a bidi stream
+written and read on an event loop, like `AsyncRewardClient`, which the load generator uses).
+What it measures is what no server written on this stack can undercut: a reward round trip
+costs at least this plus the model.
 
     python -m dream2reward.echo_floor --target localhost:50051 --frames 96 --fps 26.7
 """
@@ -16,7 +17,6 @@ import argparse
 import asyncio
 import contextlib
 import json
-import queue
 import sys
 import threading
 import time
@@ -63,25 +63,27 @@ def echo_server():
 def round_trips_ms(target: str, frames: int, size: int, fps: float | None) -> list[float]:
     """Round trip of each of `frames` raw size x size RGB frames, one in flight at a time,
     paced at `fps` if given (the first few, which set the connection up, are dropped)."""
+    return asyncio.run(_round_trips_ms(target, frames, size, fps))
+
+
+async def _round_trips_ms(target: str, frames: int, size: int, fps: float | None) -> list[float]:
     raw = pb.RawImage(
         data=np.zeros((size, size, 3), np.uint8).tobytes(), height=size, width=size, channels=3
     )
     warm = 8
-    with grpc.insecure_channel(target) as channel:
-        stub = pb_grpc.RewardServiceStub(channel)
-        requests: queue.Queue = queue.Queue()
-        responses = stub.Score(iter(requests.get, None))
+    async with grpc.aio.insecure_channel(target) as channel:
+        call = pb_grpc.RewardServiceStub(channel).Score()
         out, t_next = [], time.perf_counter()
         for i in range(frames + warm):
             if fps:
-                time.sleep(max(0.0, t_next - time.perf_counter()))
+                await asyncio.sleep(max(0.0, t_next - time.perf_counter()))
                 t_next += 1.0 / fps
             t0 = time.perf_counter()
-            requests.put(pb.ScoreRequest(frame=pb.Frame(index=i, image=pb.Image(raw=raw))))
-            next(responses)
+            await call.write(pb.ScoreRequest(frame=pb.Frame(index=i, image=pb.Image(raw=raw))))
+            await call.read()
             if i >= warm:
                 out.append((time.perf_counter() - t0) * 1e3)
-        requests.put(None)
+        await call.done_writing()
     return out
 
 

@@ -4,20 +4,77 @@ in its own process (so client work does not share the server's interpreter).
     python -m dream2reward.load_generator --target localhost:50051 --streams 32 --frames 24
 
 Prints one JSON object: per-frame client-side latencies (ms), wall time, errors.
-Uses only the client library (no torch).
+Uses only the client library (no torch): one `AsyncRewardClient` (own channel) per stream,
+all on one event loop. A load generator should cost the machine as little as it can, since
+on a small host it shares the cores with the server it measures: 32 streams on the threaded
+`RewardClient` took ~3x the CPU (2.6 vs 0.8 s for 1,536 frames here).
 """
 
 from __future__ import annotations
 
 import argparse
+import asyncio
 import json
 import sys
-import threading
 import time
 
 import numpy as np
 
-from dream2reward_client import Episode, ImageEncoding, RewardClient
+from dream2reward_client import Episode, ImageEncoding
+from dream2reward_client.aio import AsyncRewardClient
+
+
+async def _run(
+    target: str,
+    streams: int,
+    frames: np.ndarray,
+    fps: float | None,
+    encoding: str,
+    duration_s: float | None,
+) -> dict:
+    lat: list[float] = []
+    errors: list[str] = []
+    counts = [0] * streams
+    clients = [
+        AsyncRewardClient(target, encoding=ImageEncoding(format=encoding)) for _ in range(streams)
+    ]
+
+    async def stream(i: int, stop_at: float) -> None:
+        c, n = clients[i], 0
+        try:
+            while True:
+                async with c.stream(Episode(task=f"bench task {i % 4}")) as s:
+                    t_next = time.perf_counter()
+                    for f in frames:
+                        if fps:
+                            await asyncio.sleep(max(0.0, t_next - time.perf_counter()))
+                            t_next += 1.0 / fps
+                        t0 = time.perf_counter()
+                        r = await s.score(f)
+                        lat.append((time.perf_counter() - t0) * 1e3)
+                        if r.error:
+                            errors.append(r.error)
+                        n += 1
+                if duration_s is None or time.perf_counter() > stop_at:
+                    break
+        except Exception as e:  # reported, not raised: a benchmark must finish
+            errors.append(f"{type(e).__name__}: {e}")
+        counts[i] = n
+
+    try:
+        await asyncio.gather(*(c.info() for c in clients))  # connected before the clock starts
+        t0 = time.perf_counter()
+        await asyncio.gather(*(stream(i, t0 + (duration_s or 0)) for i in range(streams)))
+        wall = time.perf_counter() - t0
+    finally:
+        await asyncio.gather(*(c.close() for c in clients))
+    return {
+        "streams": streams,
+        "frames": int(sum(counts)),
+        "wall_s": wall,
+        "latency_ms": lat,
+        "errors": errors,
+    }
 
 
 def run(
@@ -28,57 +85,7 @@ def run(
     encoding: str,
     duration_s: float | None = None,
 ) -> dict:
-    lat: list[float] = []
-    errors: list[str] = []
-    counts = [0] * streams
-    lock = threading.Lock()
-    start = threading.Barrier(streams + 1)
-    stop_at = [0.0]
-
-    def worker(i: int) -> None:
-        try:
-            with RewardClient(target, encoding=ImageEncoding(format=encoding)) as c:
-                c.info()
-                start.wait()
-                n = 0
-                while True:
-                    with c.stream(Episode(task=f"bench task {i % 4}")) as s:
-                        t_next = time.perf_counter()
-                        for f in frames:
-                            if fps:
-                                time.sleep(max(0.0, t_next - time.perf_counter()))
-                                t_next += 1.0 / fps
-                            t0 = time.perf_counter()
-                            r = s.score(f)
-                            dt = (time.perf_counter() - t0) * 1e3
-                            with lock:
-                                lat.append(dt)
-                                if r.error:
-                                    errors.append(r.error)
-                            n += 1
-                    if duration_s is None or time.perf_counter() > stop_at[0]:
-                        break
-                counts[i] = n
-        except Exception as e:  # reported, not raised: a benchmark must finish
-            with lock:
-                errors.append(f"{type(e).__name__}: {e}")
-
-    threads = [threading.Thread(target=worker, args=(i,)) for i in range(streams)]
-    for t in threads:
-        t.start()
-    start.wait()
-    t0 = time.perf_counter()
-    stop_at[0] = t0 + (duration_s or 0)
-    for t in threads:
-        t.join()
-    wall = time.perf_counter() - t0
-    return {
-        "streams": streams,
-        "frames": int(sum(counts)),
-        "wall_s": wall,
-        "latency_ms": lat,
-        "errors": errors,
-    }
+    return asyncio.run(_run(target, streams, frames, fps, encoding, duration_s))
 
 
 def main(argv: list[str] | None = None) -> int:
