@@ -8,7 +8,8 @@
   interleaved pairs;
 - micro-batching on vs off, predictive precompute on vs off;
 - a single stream paced at the model's frame rate (a robot camera): p50 vs one encoder pass,
-  both a hot one (back to back) and one paced like the stream;
+  both a hot one (back to back) and one paced like the stream, each measured right before
+  the stream it is the unit of (`paced_pairs` times; the ratios are medians);
 - where the time goes: the server's own per-stage means, and the floor of Python gRPC here
   (an echo of the same frame message, hot and paced: dream2reward.echo_floor), which splits
   the paced p50 into encoder stage + transport floor + the rest.
@@ -38,7 +39,9 @@ from dream2reward.serving.model_worker import FrameJob, ModelWorker
 @dataclass(frozen=True)
 class BenchConfig:
     concurrency: tuple[int, ...] = (1, 4, 16, 32, 64)
-    frames_per_stream: int = 24
+    # long enough that episode starts (whose first steps have no precomputed prediction, and
+    # which the in-process driver runs in lockstep) weigh little
+    frames_per_stream: int = 48
     # the paced single-stream runs are short otherwise (24 frames = 0.9 s at 26.7 fps)
     paced_frames: int = 96
     frame_size: int = 128
@@ -48,6 +51,9 @@ class BenchConfig:
     # extra interleaved server / in-process pairs at `compare_at`: the ratio is their median,
     # so drift of the shared machine between the two sweeps does not decide it
     ratio_pairs: int = 5
+    # (hot encoder pass, paced encoder pass, paced server stream) triples measured back to
+    # back: the paced latency ratios are their medians, each ratio taken within one triple
+    paced_pairs: int = 3
 
 
 def _summary(lat: list[float], frames: int, wall: float) -> dict:
@@ -234,9 +240,8 @@ def run_bench(
             *[("ratio_pair", cfg.compare_at)] * cfg.ratio_pairs,
             ("server_no_batching", cfg.compare_at),
             ("server_no_precompute", cfg.compare_at),
-            ("encoder", None),  # again: the unit of the paced runs, measured next to them
             ("grpc_echo", None),
-            ("server_paced", 1),
+            *[("paced_pair", 1)] * cfg.paced_pairs,
             ("server_paced_no_precompute", 1),
             ("in_process_paced", 1),
         ]
@@ -250,12 +255,15 @@ def run_bench(
     }
     fps = model.config.fps
     for kind, c in tqdm(steps, desc="bench", disable=not progress):
-        if kind == "encoder":
-            res.setdefault("encoder_pass_samples_ms", []).append(
-                encoder_pass_ms(model, cfg.frame_size)
-            )
-            res.setdefault("encoder_pass_paced_samples_ms", []).append(
-                encoder_pass_ms(model, cfg.frame_size, fps=fps)
+        if kind in ("encoder", "paced_pair"):
+            hot = encoder_pass_ms(model, cfg.frame_size)
+            paced = encoder_pass_ms(model, cfg.frame_size, fps=fps)
+            res.setdefault("encoder_pass_samples_ms", []).append(hot)
+            res.setdefault("encoder_pass_paced_samples_ms", []).append(paced)
+        if kind == "paced_pair":  # the stream right after its own units
+            run = through_server(model, 1, cfg, fps=fps, frames=cfg.paced_frames)
+            res.setdefault("paced_pair_samples", []).append(
+                {**run, "encoder_pass_ms": hot, "encoder_pass_paced_ms": paced}
             )
         elif kind == "grpc_echo":
             res[kind] = {
@@ -274,8 +282,6 @@ def run_bench(
             res[kind] = through_server(model, c, cfg, batching=False)
         elif kind == "server_no_precompute":
             res[kind] = through_server(model, c, cfg, precompute=False)
-        elif kind == "server_paced":
-            res[kind] = through_server(model, 1, cfg, fps=fps, frames=cfg.paced_frames)
         elif kind == "server_paced_no_precompute":
             res[kind] = through_server(
                 model, 1, cfg, fps=fps, frames=cfg.paced_frames, precompute=False
@@ -284,10 +290,12 @@ def run_bench(
             res[kind] = in_process(model, 1, _frames(cfg.paced_frames, cfg.frame_size), fps=fps)
     c = cfg.compare_at
     sweep_ratio = res["server"][c]["throughput_fps"] / res["in_process"][c]["throughput_fps"]
-    # the machine drifts: the unit is the mean of a pass measured first and one measured
-    # right before the paced runs
-    enc = res["encoder_pass_ms"] = float(np.mean(res["encoder_pass_samples_ms"]))
-    enc_paced = res["encoder_pass_paced_ms"] = float(np.mean(res["encoder_pass_paced_samples_ms"]))
+    # the machine drifts: units are medians over the run, and each paced ratio is taken
+    # within one (unit, stream) triple; `server_paced` is the triple of median p50
+    enc = res["encoder_pass_ms"] = float(np.median(res["encoder_pass_samples_ms"]))
+    res["encoder_pass_paced_ms"] = float(np.median(res["encoder_pass_paced_samples_ms"]))
+    pairs = sorted(res["paced_pair_samples"], key=lambda p: p["p50_ms"])
+    res["server_paced"] = pairs[(len(pairs) - 1) // 2]
     res["ratios"] = {
         f"server_vs_in_process_throughput_at_{c}": float(
             np.median([sweep_ratio, *res.get("ratio_pair_samples", [])])
@@ -296,9 +304,12 @@ def run_bench(
         / res["server_no_batching"]["throughput_fps"],
         f"precompute_speedup_at_{c}": res["server"][c]["throughput_fps"]
         / res["server_no_precompute"]["throughput_fps"],
-        "paced_single_stream_p50_over_encoder_pass": res["server_paced"]["p50_ms"] / enc,
-        "paced_single_stream_p50_over_paced_encoder_pass": res["server_paced"]["p50_ms"]
-        / enc_paced,
+        "paced_single_stream_p50_over_encoder_pass": float(
+            np.median([p["p50_ms"] / p["encoder_pass_ms"] for p in pairs])
+        ),
+        "paced_single_stream_p50_over_paced_encoder_pass": float(
+            np.median([p["p50_ms"] / p["encoder_pass_paced_ms"] for p in pairs])
+        ),
         "paced_single_stream_p50_over_encoder_pass_no_precompute": res[
             "server_paced_no_precompute"
         ]["p50_ms"]
