@@ -99,3 +99,26 @@ def test_a_failed_precompute_is_recomputed_when_its_frame_arrives(tiny_model):
     # a frame is answered before its batch hands its ahead targets to the lane)
     assert len(calls) > 1 and all(t >= len(frames) for _, t in lane._pending)
     assert np.array_equal(raw, tiny_model.score_episode(frames, "push").raw, equal_nan=True)
+
+
+def _predictions(metrics) -> dict[str, float]:
+    fam = next(f for f in metrics.registry.collect() if f.name == "d2r_predictions")
+    return {s.labels["source"]: s.value for s in fam.samples if s.name.endswith("_total")}
+
+
+def test_predictions_are_counted_by_source(tiny_model):
+    for precompute in (True, False):
+        metrics = ServerMetrics()
+        worker = ModelWorker(tiny_model.engine, metrics, precompute=precompute)
+        worker.start()
+        try:
+            sess = _session(tiny_model, "push")
+            outs = [_score(worker, tiny_model, sess, f, k) for k, f in enumerate(moving_square(12))]
+        finally:
+            worker.stop()
+        counts = _predictions(metrics)
+        assert sum(counts.values()) == sum(o.ready for o in outs) > 0  # one per scored frame
+        if precompute:  # one frame at a time: every context was complete a frame early
+            assert counts["now"] == 0 and counts["precomputed"] > 0
+        else:
+            assert counts["now"] == sum(o.ready for o in outs)

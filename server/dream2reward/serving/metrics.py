@@ -12,6 +12,12 @@ Names follow Prometheus conventions (`d2r_` prefix, base units, `_total` counter
     d2r_errors_total{code}             counter    gRPC status / frame error code
     d2r_raw_reward{task}               histogram  per-task raw reward (drift / hacking signal)
     d2r_queue_depth                    gauge      frames waiting for the model
+    d2r_field_backlog                  gauge      precomputed predictions waiting for the field lane
+    d2r_predictions_total{source}      counter    where a scored frame's prediction came from:
+                                                  precomputed (ready on arrival), in_flight
+                                                  (waited for the field lane), now (integrated
+                                                  for this frame: its context came in the same
+                                                  batch, precompute off, a replayed session)
 """
 
 from __future__ import annotations
@@ -92,6 +98,9 @@ class ServerMetrics:
         self.field_backlog = Gauge(
             "d2r_field_backlog", "Precomputed predictions waiting for the field lane", registry=r
         )
+        self.predictions = Counter(
+            "d2r_predictions_total", "Predictions by source", ["source"], registry=r
+        )
         self._tasks: set[str] = set()
         self._max_tasks = max_task_labels
         for stage in ("decode", "queue", "encode", "field", "readout"):
@@ -102,6 +111,8 @@ class ServerMetrics:
             self.evictions.labels(reason)
         for op in ("encode", "field"):
             self.batch_size.labels(op)
+        for source in ("precomputed", "in_flight", "now"):
+            self.predictions.labels(source)
         for code in ERROR_CODES:  # so error-rate queries have series before the first error
             self.errors.labels(code)
 

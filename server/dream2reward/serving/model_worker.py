@@ -213,10 +213,13 @@ class ModelWorker:
             if have is None and pending is None and st.needs_prediction(p.step):
                 now_req.append(FieldRequest(sess, p.step, st.history(p.step)))
                 waiting.append((j, p.step, *self._ends(st, p.step)))
+                m.predictions.labels("now").inc()
             elif have is not None:
                 ready.append((j, p.step, *self._ends(st, p.step), have))
+                m.predictions.labels("precomputed").inc()
             elif pending is not None:
                 in_lane.append((j, p.step, *self._ends(st, p.step), pending))
+                m.predictions.labels("in_flight").inc()
             else:
                 # warm-up steps, or (in a session rebuilt by replay) steps whose transition
                 # reaches before the replayed frames
