@@ -16,7 +16,7 @@ def test_bench_smoke(tiny_ckpt, tmp_path):
         max_batch_size=4,
         ratio_pairs=1,
         paced_frames=6,
-        paced_pairs=2,
+        paced_runs=2,
     )
     r = run_bench(tiny_ckpt, tmp_path, cfg, progress=False)
     assert r["encoder_pass_ms"] > 0
@@ -28,7 +28,7 @@ def test_bench_smoke(tiny_ckpt, tmp_path):
     assert {"encode", "field", "readout", "queue", "decode"} <= set(r["server"][2]["stage_mean_ms"])
     assert all(v > 0 for v in r["ratios"].values())
     assert len(r["ratio_pair_samples"]) == 1 and len(r["encoder_pass_samples_ms"]) == 3
-    assert len(r["paced_pair_samples"]) == 2 and r["server_paced"] in r["paced_pair_samples"]
+    assert len(r["paced_run_samples"]) == 2 and r["server_paced"] in r["paced_run_samples"]
     echo, budget = r["grpc_echo"], r["paced_latency_budget_ms"]
     assert echo["p50_ms"] > 0 and echo["paced_p50_ms"] > 0
     assert budget["encode_stage"] + budget["grpc_floor"] + budget["rest"] == budget["p50"]

@@ -9,7 +9,7 @@
 - micro-batching on vs off, predictive precompute on vs off;
 - a single stream paced at the model's frame rate (a robot camera): p50 vs one encoder pass,
   both a hot one (back to back) and one paced like the stream, each measured right before
-  the stream it is the unit of (`paced_pairs` times; the ratios are medians);
+  the stream it is the unit of (`paced_runs` times; the ratios are medians);
 - where the time goes: the server's own per-stage means, and the floor of Python gRPC here
   (an echo of the same frame message, hot and paced: dream2reward.echo_floor), which splits
   the paced p50 into encoder stage + transport floor + the rest.
@@ -51,9 +51,9 @@ class BenchConfig:
     # extra interleaved server / in-process pairs at `compare_at`: the ratio is their median,
     # so drift of the shared machine between the two sweeps does not decide it
     ratio_pairs: int = 5
-    # (hot encoder pass, paced encoder pass, paced server stream) triples measured back to
-    # back: the paced latency ratios are their medians, each ratio taken within one triple
-    paced_pairs: int = 3
+    # paced server streams, each right after its own units (a hot and a paced encoder pass):
+    # the paced latency ratios are medians over runs, each taken within one run
+    paced_runs: int = 3
 
 
 def _summary(lat: list[float], frames: int, wall: float) -> dict:
@@ -241,7 +241,7 @@ def run_bench(
             ("server_no_batching", cfg.compare_at),
             ("server_no_precompute", cfg.compare_at),
             ("grpc_echo", None),
-            *[("paced_pair", 1)] * cfg.paced_pairs,
+            *[("paced_run", 1)] * cfg.paced_runs,
             ("server_paced_no_precompute", 1),
             ("in_process_paced", 1),
         ]
@@ -255,14 +255,14 @@ def run_bench(
     }
     fps = model.config.fps
     for kind, c in tqdm(steps, desc="bench", disable=not progress):
-        if kind in ("encoder", "paced_pair"):
+        if kind in ("encoder", "paced_run"):
             hot = encoder_pass_ms(model, cfg.frame_size)
             paced = encoder_pass_ms(model, cfg.frame_size, fps=fps)
             res.setdefault("encoder_pass_samples_ms", []).append(hot)
             res.setdefault("encoder_pass_paced_samples_ms", []).append(paced)
-        if kind == "paced_pair":  # the stream right after its own units
+        if kind == "paced_run":  # the stream right after its own units
             run = through_server(model, 1, cfg, fps=fps, frames=cfg.paced_frames)
-            res.setdefault("paced_pair_samples", []).append(
+            res.setdefault("paced_run_samples", []).append(
                 {**run, "encoder_pass_ms": hot, "encoder_pass_paced_ms": paced}
             )
         elif kind == "grpc_echo":
@@ -291,11 +291,11 @@ def run_bench(
     c = cfg.compare_at
     sweep_ratio = res["server"][c]["throughput_fps"] / res["in_process"][c]["throughput_fps"]
     # the machine drifts: units are medians over the run, and each paced ratio is taken
-    # within one (unit, stream) triple; `server_paced` is the triple of median p50
+    # within one paced run and its own units; `server_paced` is the run of median p50
     enc = res["encoder_pass_ms"] = float(np.median(res["encoder_pass_samples_ms"]))
     res["encoder_pass_paced_ms"] = float(np.median(res["encoder_pass_paced_samples_ms"]))
-    pairs = sorted(res["paced_pair_samples"], key=lambda p: p["p50_ms"])
-    res["server_paced"] = pairs[(len(pairs) - 1) // 2]
+    runs = sorted(res["paced_run_samples"], key=lambda p: p["p50_ms"])
+    res["server_paced"] = runs[(len(runs) - 1) // 2]
     res["ratios"] = {
         f"server_vs_in_process_throughput_at_{c}": float(
             np.median([sweep_ratio, *res.get("ratio_pair_samples", [])])
@@ -305,20 +305,20 @@ def run_bench(
         f"precompute_speedup_at_{c}": res["server"][c]["throughput_fps"]
         / res["server_no_precompute"]["throughput_fps"],
         "paced_single_stream_p50_over_encoder_pass": float(
-            np.median([p["p50_ms"] / p["encoder_pass_ms"] for p in pairs])
+            np.median([p["p50_ms"] / p["encoder_pass_ms"] for p in runs])
         ),
         "paced_single_stream_p50_over_paced_encoder_pass": float(
-            np.median([p["p50_ms"] / p["encoder_pass_paced_ms"] for p in pairs])
+            np.median([p["p50_ms"] / p["encoder_pass_paced_ms"] for p in runs])
         ),
         "paced_single_stream_p50_over_encoder_pass_no_precompute": res[
             "server_paced_no_precompute"
         ]["p50_ms"]
         / enc,
     }
-    paced = res["server_paced"]
+    median_run = res["server_paced"]
     res["paced_latency_budget_ms"] = {
-        "p50": paced["p50_ms"],
-        "encode_stage": paced["stage_mean_ms"].get("encode", float("nan")),
+        "p50": median_run["p50_ms"],
+        "encode_stage": median_run["stage_mean_ms"].get("encode", float("nan")),
         "grpc_floor": res["grpc_echo"]["paced_p50_ms"],
     }
     b = res["paced_latency_budget_ms"]
