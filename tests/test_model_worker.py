@@ -7,6 +7,7 @@ import time
 from types import SimpleNamespace
 
 import numpy as np
+import torch
 
 from conftest import moving_square
 from dream2reward.model.episode_state import EpisodeState
@@ -122,3 +123,34 @@ def test_predictions_are_counted_by_source(tiny_model):
             assert counts["now"] == 0 and counts["precomputed"] > 0
         else:
             assert counts["now"] == sum(o.ready for o in outs)
+
+
+def test_the_field_lane_takes_encoder_calls_and_latents_stay_exact(tiny_model):
+    eng = tiny_model.engine
+    worker = ModelWorker(eng, ServerMetrics())
+    lane, ran_on = worker.field, []
+    worker.start()
+    try:
+
+        def slow_features(part):  # the encoder lane dawdles, so the idle field lane joins in
+            ran_on.append(threading.current_thread().name)
+            if threading.current_thread().name == "d2r-model-test":
+                time.sleep(0.05)
+            return eng._features(part)
+
+        frames = list(moving_square(6 * eng.encoder_sizes().hi + 1))
+        pixels = eng.vision.preprocess(frames)
+        parts = [pixels[i : i + 2] for i in range(0, len(pixels) - 1, 2)]
+        out: list = []
+        t = threading.Thread(
+            target=lambda: out.append(lane.share(slow_features, parts)), name="d2r-model-test"
+        )
+        t.start()
+        t.join(60)
+        assert "d2r-field" in ran_on and "d2r-model-test" in ran_on
+        assert len(ran_on) == len(parts)  # each call ran once
+        assert all(torch.equal(o, eng._features(p)) for o, p in zip(out[0], parts, strict=True))
+        # and through the engine: the same latents as one thread alone
+        assert torch.equal(eng.encode(frames, lane.share), eng.encode(frames))
+    finally:
+        worker.stop()

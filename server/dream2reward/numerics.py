@@ -32,6 +32,11 @@ from dataclasses import dataclass
 
 import torch
 
+# Runs fn on each part and returns the results in order: `split_rows`'s pluggable loop.
+CallRunner = Callable[
+    [Callable[[torch.Tensor], torch.Tensor], list[torch.Tensor]], list[torch.Tensor]
+]
+
 # Rows per fixed-chunk call (readout, unprobed encoders, the probe's fallback). Part of the
 # numerics: changing it changes rewards in the last bits.
 CHUNK = 2
@@ -56,19 +61,26 @@ class RowSizes:
 
 
 def split_rows(
-    fn: Callable[[torch.Tensor], torch.Tensor], x: torch.Tensor, sizes: RowSizes
+    fn: Callable[[torch.Tensor], torch.Tensor],
+    x: torch.Tensor,
+    sizes: RowSizes,
+    run_calls: CallRunner | None = None,
 ) -> torch.Tensor:
-    """fn applied to x (N, ...) in calls of `sizes.pieces(N)` rows; returns (N, ...)."""
+    """fn applied to x (N, ...) in calls of `sizes.pieces(N)` rows; returns (N, ...).
+
+    `run_calls(fn, parts)` -> [fn(p) for p in parts], in order, however it likes (the serving
+    layer spreads the calls over two threads); the rows are the same whichever runs them."""
     n = len(x)
     if n == 0:
         raise ValueError("split_rows needs at least one row")
-    out, start = [], 0
+    parts, start = [], 0
     for size in sizes.pieces(n):
         part = x[start : start + size]
         if len(part) < size:  # pad by repeating the final row
             part = torch.cat([part, part[-1:].expand(size - len(part), *part.shape[1:])])
-        out.append(fn(part))
+        parts.append(part)
         start += size
+    out = run_calls(fn, parts) if run_calls is not None else [fn(p) for p in parts]
     return torch.cat(out)[:n]
 
 

@@ -25,7 +25,14 @@ from dream2reward.model.field import VelocityField
 from dream2reward.model.flow import euler_integrate, euler_times
 from dream2reward.model.normalizer import LatentNormalizer
 from dream2reward.model.reward import RewardTerms, alignment_reward
-from dream2reward.numerics import CHUNK, RowSizes, fixed_chunks, probe_row_sizes, split_rows
+from dream2reward.numerics import (
+    CHUNK,
+    CallRunner,
+    RowSizes,
+    fixed_chunks,
+    probe_row_sizes,
+    split_rows,
+)
 
 log = logging.getLogger(__name__)
 
@@ -123,13 +130,19 @@ class RewardEngine:
         return self._goals.get(text, embed)
 
     @torch.no_grad()
-    def encode(self, frames: Sequence[np.ndarray]) -> torch.Tensor:
-        """N uint8 RGB frames (any sizes) -> normalised latents n(z) (N, C, h, w)."""
+    def encode(
+        self, frames: Sequence[np.ndarray], run_calls: CallRunner | None = None
+    ) -> torch.Tensor:
+        """N uint8 RGB frames (any sizes) -> normalised latents n(z) (N, C, h, w).
+
+        `run_calls` may run the encoder calls of a large batch on several threads (each must
+        use `pinned` and no_grad); rows are call-size invariant, so the latents are the same."""
         if len(frames) == 0:
             return torch.empty(0, *self.config.latent_shape)
         with self.pinned():
             pixels = self.vision.preprocess(frames)
-            return self.normalizer(split_rows(self._features, pixels, self.encoder_sizes()))
+            z = split_rows(self._features, pixels, self.encoder_sizes(), run_calls)
+            return self.normalizer(z)
 
     @torch.no_grad()
     def predict(self, history: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:

@@ -4,6 +4,11 @@ With predictive precompute, the context of target t + h is complete as soon as f
 so Δẑ⁺_{t+h} can be integrated while frame t + h is on its way; that frame then costs one
 encoder pass plus the readout. The lane has a thread of its own (the second core).
 
+The lane also helps the encoder lane: a large encoder batch runs as several calls
+(`share`, the engine's `run_calls`), and when this lane's thread has nothing of its own to
+do it takes calls from the back while the encoder lane works from the front. Encoder rows do
+not depend on the call they are in, so the latents are the same whichever thread ran them.
+
 `lock` guards the pending futures and every session's prediction dict: both lanes read and
 write them.
 """
@@ -13,6 +18,8 @@ from __future__ import annotations
 import queue
 import threading
 import time
+from collections import deque
+from collections.abc import Callable
 from concurrent.futures import Future
 from dataclasses import dataclass, field
 
@@ -29,11 +36,31 @@ class FieldRequest:
     future: Future = field(default_factory=Future)
 
 
+@dataclass
+class SharedCall:
+    """One call of a batch that either lane may run (whoever pops it from the deque)."""
+
+    fn: Callable[[torch.Tensor], torch.Tensor]
+    part: torch.Tensor
+    future: Future = field(default_factory=Future)
+
+    def run(self) -> None:
+        try:
+            self.future.set_result(self.fn(self.part))
+        except Exception as e:  # re-raised on the encoder lane, which fails its batch
+            self.future.set_exception(e)
+
+
+@dataclass(frozen=True)
+class _Help:
+    calls: deque  # of SharedCall, taken from the left by the caller, from the right here
+
+
 class FieldLane:
     def __init__(self, engine: RewardEngine, metrics, max_batch: int):
         self.engine, self.metrics, self.max_batch = engine, metrics, max_batch
         self.lock = threading.Lock()
-        self._queue: queue.Queue[FieldRequest | None] = queue.Queue()
+        self._queue: queue.Queue[FieldRequest | _Help | None] = queue.Queue()
         self._pending: dict[tuple[int, int], Future] = {}  # (session, target) -> x_1
         self._thread = threading.Thread(target=self._run, name="d2r-field", daemon=True)
 
@@ -72,8 +99,35 @@ class FieldLane:
         m.stage_latency.labels("field").observe(time.perf_counter() - tf)
         return out
 
+    def share(
+        self, fn: Callable[[torch.Tensor], torch.Tensor], parts: list[torch.Tensor]
+    ) -> list[torch.Tensor]:
+        """[fn(p) for p in parts] on the calling thread, with this lane's thread taking calls
+        from the back if it is idle meanwhile (the engine's `run_calls` for encoder batches)."""
+        calls = [SharedCall(fn, p) for p in parts]
+        todo = deque(calls)
+        if len(calls) > 1:
+            self._queue.put(_Help(todo))
+        while True:
+            try:
+                call = todo.popleft()  # deque pops are atomic: each call runs once
+            except IndexError:
+                break
+            call.run()
+        return [c.future.result() for c in calls]
+
+    def _help(self, calls: deque) -> None:
+        with torch.no_grad(), self.engine.pinned():
+            while True:
+                try:
+                    call = calls.pop()
+                except IndexError:
+                    return
+                call.run()
+
     def run_once(self, limit: int) -> bool:
-        """Wait for requests, integrate up to `limit` of them; False once the lane is stopping."""
+        """Wait for requests, integrate up to `limit` of them (first helping the encoder lane
+        with any batch it shares); False once the lane is stopping."""
         items = [self._queue.get()]
         while items[-1] is not None and len(items) < limit:
             try:
@@ -81,7 +135,11 @@ class FieldLane:
             except queue.Empty:
                 break
         self.metrics.field_backlog.set(self._queue.qsize())
-        stopping = items[-1] is None  # the stop sentinel
+        for item in items:
+            if isinstance(item, _Help):  # the encoder lane is working through these now
+                self._help(item.calls)
+        items = [i for i in items if not isinstance(i, _Help)]
+        stopping = bool(items) and items[-1] is None  # the stop sentinel
         self._finish(items[:-1] if stopping else items)
         return not stopping
 

@@ -187,7 +187,7 @@ class ModelWorker:
         latents = {}
         if on_grid:
             te = time.perf_counter()
-            z = eng.encode([j.frame for j in on_grid])
+            z = eng.encode([j.frame for j in on_grid], lane.share)
             m.stage_latency.labels("encode").observe(time.perf_counter() - te)
             m.batch_size.labels("encode").observe(len(on_grid))
             latents = {id(j): z[i] for i, j in enumerate(on_grid)}
