@@ -6,7 +6,8 @@ there are recently active sessions (a lone stream never waits for batch-mates), 
 whole batch:
 
 1. places frames on each session's grid (in arrival order, so a session's frames stay ordered)
-2. encodes every on-grid frame in one encoder batch
+2. encodes every on-grid frame in one encoder batch (its calls shared with the field lane
+   when that is idle: `FieldLane.share`)
 3. pushes latents into each session's ring buffer and captures the contexts it now needs
 4. reads out every frame whose prediction already exists and answers it at once
 5. integrates the field for contexts needed right now (the first steps of an episode, or
