@@ -142,14 +142,19 @@ def test_the_field_lane_takes_encoder_calls_and_latents_stay_exact(tiny_model):
         pixels = eng.vision.preprocess(frames)
         parts = [pixels[i : i + 2] for i in range(0, len(pixels) - 1, 2)]
         out: list = []
-        t = threading.Thread(
-            target=lambda: out.append(lane.share(slow_features, parts)), name="d2r-model-test"
-        )
+
+        def encoder_lane():  # as inside engine.encode: the engine's thread count
+            with eng.pinned():
+                out.append(lane.share(slow_features, parts))
+
+        t = threading.Thread(target=encoder_lane, name="d2r-model-test")
         t.start()
         t.join(60)
         assert "d2r-field" in ran_on and "d2r-model-test" in ran_on
         assert len(ran_on) == len(parts)  # each call ran once
-        assert all(torch.equal(o, eng._features(p)) for o, p in zip(out[0], parts, strict=True))
+        with eng.pinned():
+            ref = [eng._features(p) for p in parts]
+        assert all(torch.equal(o, r) for o, r in zip(out[0], ref, strict=True))
         # and through the engine: the same latents as one thread alone
         assert torch.equal(eng.encode(frames, lane.share), eng.encode(frames))
     finally:
