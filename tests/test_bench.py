@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from dream2reward.bench import BenchConfig, run_bench
 
 
@@ -31,7 +33,12 @@ def test_bench_smoke(tiny_ckpt, tmp_path):
     assert len(r["paced_run_samples"]) == 2 and r["server_paced"] in r["paced_run_samples"]
     echo, budget = r["grpc_echo"], r["paced_latency_budget_ms"]
     assert echo["p50_ms"] > 0 and echo["paced_p50_ms"] > 0
-    assert budget["encode_stage"] + budget["grpc_floor"] + budget["rest"] == budget["p50"]
+    assert budget["p50"] == r["server_paced"]["p50_ms"]
+    assert budget["encode_stage"] == r["server_paced"]["stage_mean_ms"]["encode"]
+    assert budget["grpc_floor"] == echo["paced_p50_ms"]
+    assert budget["encode_stage"] + budget["grpc_floor"] + budget["rest"] == pytest.approx(
+        budget["p50"]
+    )
     saved = json.loads((tmp_path / "bench.json").read_text())
     assert saved["ratios"] == r["ratios"]
     assert (tmp_path / "bench.png").read_bytes()[:4] == b"\x89PNG"

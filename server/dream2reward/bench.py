@@ -169,25 +169,13 @@ def through_server(
 
     s = ServerSettings(port=0, metrics_port=-1, max_batch_size=cfg.max_batch_size, **settings)
     with background_server(model, s) as srv:
-        cmd = [
-            sys.executable,
-            "-m",
+        r = _client_process(
             "dream2reward.load_generator",
-            "--target",
-            f"localhost:{srv.port}",
-            "--streams",
-            str(streams),
-            "--frames",
-            str(frames or cfg.frames_per_stream),
-            "--size",
-            str(cfg.frame_size),
-        ]
-        if fps:
-            cmd += ["--fps", str(fps)]
-        out = subprocess.run(cmd, capture_output=True, text=True, timeout=3600)
-        if out.returncode != 0:
-            raise RuntimeError(f"load generator failed: {out.stderr[-2000:]}")
-        r = json.loads(out.stdout)
+            srv.port,
+            ["--streams", str(streams), "--frames", str(frames or cfg.frames_per_stream)],
+            cfg,
+            fps,
+        )
         stages = _stage_means(srv.metrics)
     s = _summary(r["latency_ms"], r["frames"], r["wall_s"])
     return {**s, "errors": len(r["errors"]), "stage_mean_ms": stages}
@@ -199,14 +187,22 @@ def grpc_echo_p50_ms(cfg: BenchConfig, fps: float | None = None) -> float:
     from dream2reward.echo_floor import echo_server
 
     with echo_server() as port:
-        cmd = [sys.executable, "-m", "dream2reward.echo_floor", "--target", f"localhost:{port}"]
-        cmd += ["--frames", str(cfg.paced_frames), "--size", str(cfg.frame_size)]
-        if fps:
-            cmd += ["--fps", str(fps)]
-        out = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
-        if out.returncode != 0:
-            raise RuntimeError(f"echo client failed: {out.stderr[-2000:]}")
-    return float(np.median(json.loads(out.stdout)["latency_ms"]))
+        r = _client_process(
+            "dream2reward.echo_floor", port, ["--frames", str(cfg.paced_frames)], cfg, fps
+        )
+    return float(np.median(r["latency_ms"]))
+
+
+def _client_process(
+    module: str, port: int, args: list[str], cfg: BenchConfig, fps: float | None
+) -> dict:
+    """Run a client module (`python -m module --target ...`) in its own process: its JSON."""
+    cmd = [sys.executable, "-m", module, "--target", f"localhost:{port}", *args]
+    cmd += ["--size", str(cfg.frame_size)] + (["--fps", str(fps)] if fps else [])
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=3600)
+    if out.returncode != 0:
+        raise RuntimeError(f"{module} failed: {out.stderr[-2000:]}")
+    return json.loads(out.stdout)
 
 
 def _stage_means(metrics: ServerMetrics) -> dict[str, float]:

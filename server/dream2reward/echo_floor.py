@@ -60,13 +60,9 @@ def echo_server():
         thread.join(10)
 
 
-def round_trips_ms(target: str, frames: int, size: int, fps: float | None) -> list[float]:
+async def round_trips_ms(target: str, frames: int, size: int, fps: float | None) -> list[float]:
     """Round trip of each of `frames` raw size x size RGB frames, one in flight at a time,
     paced at `fps` if given (the first few, which set the connection up, are dropped)."""
-    return asyncio.run(_round_trips_ms(target, frames, size, fps))
-
-
-async def _round_trips_ms(target: str, frames: int, size: int, fps: float | None) -> list[float]:
     raw = pb.RawImage(
         data=np.zeros((size, size, 3), np.uint8).tobytes(), height=size, width=size, channels=3
     )
@@ -94,7 +90,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--size", type=int, default=128)
     p.add_argument("--fps", type=float, default=None, help="pace the frames (default: flat out)")
     a = p.parse_args(argv)
-    json.dump({"latency_ms": round_trips_ms(a.target, a.frames, a.size, a.fps)}, sys.stdout)
+    json.dump(
+        {"latency_ms": asyncio.run(round_trips_ms(a.target, a.frames, a.size, a.fps))}, sys.stdout
+    )
     return 0
 
 

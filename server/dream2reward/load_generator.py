@@ -24,7 +24,7 @@ from dream2reward_client import Episode, ImageEncoding
 from dream2reward_client.aio import AsyncRewardClient
 
 
-async def _run(
+async def run(
     target: str,
     streams: int,
     frames: np.ndarray,
@@ -77,17 +77,6 @@ async def _run(
     }
 
 
-def run(
-    target: str,
-    streams: int,
-    frames: np.ndarray,
-    fps: float | None,
-    encoding: str,
-    duration_s: float | None = None,
-) -> dict:
-    return asyncio.run(_run(target, streams, frames, fps, encoding, duration_s))
-
-
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--target", required=True)
@@ -103,7 +92,9 @@ def main(argv: list[str] | None = None) -> int:
     rng = np.random.default_rng(0)
     base = rng.integers(0, 255, (a.size, a.size, 3), dtype=np.uint8)
     frames = np.stack([np.roll(base, 3 * i, axis=1) for i in range(a.frames)])
-    json.dump(run(a.target, a.streams, frames, a.fps, a.encoding, a.duration_s), sys.stdout)
+    json.dump(
+        asyncio.run(run(a.target, a.streams, frames, a.fps, a.encoding, a.duration_s)), sys.stdout
+    )
     return 0
 
 

@@ -135,13 +135,14 @@ class FieldLane:
             except queue.Empty:
                 break
         self.metrics.field_backlog.set(self._queue.qsize())
+        requests = []
         for item in items:
             if isinstance(item, _Help):  # the encoder lane is working through these now
                 self._help(item.calls)
-        items = [i for i in items if not isinstance(i, _Help)]
-        stopping = bool(items) and items[-1] is None  # the stop sentinel
-        self._finish(items[:-1] if stopping else items)
-        return not stopping
+            elif item is not None:  # None: the stop sentinel, always last
+                requests.append(item)
+        self._finish(requests)
+        return items[-1] is not None
 
     def _finish(self, items: list[FieldRequest]) -> None:
         if not items:
