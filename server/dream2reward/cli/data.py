@@ -19,15 +19,43 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     m.add_argument("--seeds-per-task", type=int, default=10)
     m.add_argument("--seed-start", type=int, default=0)
     m.add_argument(
-        "--modes", default="expert", help="comma-separated: expert,noise,stall,wrong_task,random"
+        "--modes",
+        default="expert",
+        help="comma-separated rollout modes (see dream2reward.data.rollout_modes): expert, "
+        "noise, stall, wrong_task, random, undo, reverse, missed_grasp, drop, overshoot, slow, "
+        "wrong_target, drift, idle, oscillate, late_stall, smooth_random, disturb_after, "
+        "undo_after; or 'all'",
     )
-    m.add_argument("--resolution", type=int, default=224)
+    m.add_argument("--resolution", type=int, default=224, help="square frame size, pixels")
     m.add_argument(
         "--frame-interval", type=int, default=3, help="env steps per recorded frame (3 -> 26.7 fps)"
     )
-    m.add_argument("--tail-steps", type=int, default=16)
-    m.add_argument("--noise-std", type=float, default=1.0)
-    m.add_argument("--workers", type=int, default=1)
+    m.add_argument(
+        "--cameras",
+        default=None,
+        help="comma-separated INTERVAL:SIZE or INTERVAL:WxH (e.g. 3:224,5:160,8:640x480), one "
+        "chosen per task, seed and protocol (overrides --resolution/--frame-interval)",
+    )
+    m.add_argument(
+        "--protocols", default="short", help="comma-separated: short (ends after success), fixed"
+    )
+    m.add_argument("--tail-steps", type=int, default=16, help="env steps kept after success")
+    m.add_argument(
+        "--tail-steps-max",
+        type=int,
+        default=None,
+        help="draw each seed's tail uniformly from [--tail-steps, this]",
+    )
+    m.add_argument(
+        "--episode-steps", type=int, default=300, help="env steps of a fixed-protocol episode"
+    )
+    m.add_argument(
+        "--split-modes",
+        action="store_true",
+        help="record each failure mode in one protocol per seed (alternating) instead of all",
+    )
+    m.add_argument("--noise-std", type=float, default=1.0, help="std of the action noise mode")
+    m.add_argument("--workers", type=int, default=1, help="rendering processes")
     m.set_defaults(run=run_metaworld)
     f = dsub.add_parser("folder", help="import a folder of videos / npz files of one task")
     f.add_argument("src", type=Path)
@@ -56,24 +84,37 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run_metaworld(args: argparse.Namespace) -> int:
-    from dream2reward.data.metaworld import GeneratorConfig, generate
+    from dream2reward.data.metaworld import Camera, GeneratorConfig, generate
     from dream2reward.data.metaworld_tasks import ALL_TASKS
+    from dream2reward.data.rollout_modes import MODES
 
-    tasks = ALL_TASKS if args.tasks == "all" else tuple(t.strip() for t in args.tasks.split(","))
+    tasks = ALL_TASKS if args.tasks == "all" else _csv(args.tasks)
+    cameras = (
+        tuple(Camera.parse(c) for c in _csv(args.cameras))
+        if args.cameras
+        else (Camera(args.frame_interval, args.resolution, args.resolution),)
+    )
     cfg = GeneratorConfig(
         tasks=tasks,
         seeds_per_task=args.seeds_per_task,
         seed_start=args.seed_start,
-        modes=tuple(m.strip() for m in args.modes.split(",")),
-        resolution=args.resolution,
-        frame_interval=args.frame_interval,
+        modes=MODES if args.modes == "all" else _csv(args.modes),
+        cameras=cameras,
+        protocols=_csv(args.protocols),
         tail_steps=args.tail_steps,
+        tail_steps_max=args.tail_steps_max,
+        episode_steps=args.episode_steps,
+        split_modes=args.split_modes,
         noise_std=args.noise_std,
         workers=args.workers,
     )
     n = generate(cfg, args.out)
-    print(f"wrote {n} episodes to {args.out} ({cfg.fps:.3f} fps)")
+    print(f"wrote {n} episodes to {args.out} (cameras {', '.join(map(str, cameras))})")
     return 0
+
+
+def _csv(text: str) -> tuple[str, ...]:
+    return tuple(t.strip() for t in text.split(",") if t.strip())
 
 
 def _report(rep, out) -> int:

@@ -1,33 +1,36 @@
 """Meta-World v3 demonstration and labelled-rollout generator (`d2r data metaworld`).
 
 Frames come from the `corner` camera, rendered offscreen by MuJoCo through OSMesa and
-flipped upright. One frame is kept every `frame_interval` env steps, starting with the
-frame after reset; timestamps are simulated seconds (frame_skip 5 × 2.5 ms = 12.5 ms per
-env step), so `frame_interval=4` gives a 20 fps episode.
+flipped upright. A camera keeps one frame every `frame_interval` env steps, starting with
+the frame after reset, at its own size; timestamps are simulated seconds (frame_skip 5 ×
+2.5 ms = 12.5 ms per env step), so `frame_interval=3` gives 26.7 fps, 5 gives 16, 8 gives 10.
+Rendering changes the simulator's state, so the camera is part of a dataset's recipe.
 
-Episode length rule (the same for every mode of a given seed): the expert is first run
-without rendering on that seed's configuration; its first-success step plus `tail_steps`
-is the episode length L. Seeds on which the expert itself fails are skipped. Every mode
-then runs exactly L steps, so successes and failures of a seed have identical durations.
+Episode protocols (every mode of a seed runs the same number of env steps in a protocol):
+    short   the expert is first run without rendering; its first-success step plus a tail
+            (`tail_steps`, or drawn per seed from [tail_steps, tail_steps_max]) is the length
+    fixed   `episode_steps` env steps whatever happens (an RL horizon: the expert keeps
+            acting after success)
+Seeds on which the expert itself fails (unrendered) are skipped.
 
-Modes:
-    expert      the scripted policy from `metaworld.policies` (positives)
-    noise       expert action + N(0, noise_std²) per dimension, clipped to [-1, 1]
-    stall       expert for a random 20-60 % of its success time, then the arm holds still
-    wrong_task  the scripted policy of a different task, acting on this task's scene
-    random      uniform random actions
+Modes are the rollout families of `dream2reward.data.rollout_modes`. With `split_modes`, each
+seed records the expert in every protocol, each failure mode in one protocol (alternating with
+the seed, so every mode appears in every protocol across seeds) and the post-success modes in
+`fixed` only; otherwise every mode in every protocol. The camera of a (task, seed, protocol)
+is one of `cameras`, chosen by a hash of the three.
 
 Label: `success` is the environment's own flag set at any step of the episode (the
-benchmark convention: door-open's flag stays on for only a few steps). The mode name is
-recorded in `source` only, never used as a label.
+benchmark convention: door-open's flag stays on for only a few steps). The mode is recorded
+in `mode` and `source`, never used as a label.
 
 Determinism: configuration `seed` selects Meta-World task `seed % 50` of
-`MT1(env, seed=seed // 50)`; the action-noise RNG is seeded from (seed, mode, task).
+`MT1(env, seed=seed // 50)`; every random choice is seeded from (seed, mode, task).
 """
 
 from __future__ import annotations
 
 import os
+import re
 import zlib
 from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor
@@ -39,10 +42,36 @@ import numpy as np
 from dream2reward.data.dataset import DatasetWriter
 from dream2reward.data.episode import Episode
 from dream2reward.data.metaworld_tasks import ALL_TASKS, INSTRUCTIONS
+from dream2reward.data.rollout_modes import MODES, POST_SUCCESS_MODES, RolloutContext, actor
 from dream2reward.errors import D2RError
 
-MODES = ("expert", "noise", "stall", "wrong_task", "random")
 SECONDS_PER_STEP = 5 * 0.0025
+PROTOCOLS = ("short", "fixed")
+
+
+@dataclass(frozen=True)
+class Camera:
+    """Where frames come from: one every `frame_interval` env steps, `width`×`height` pixels."""
+
+    frame_interval: int = 3
+    width: int = 224
+    height: int = 224
+
+    @classmethod
+    def parse(cls, text: str) -> Camera:
+        """'3:224' (square) or '5:640x480' (interval:width[xheight])."""
+        m = re.fullmatch(r"\s*(\d+):(\d+)(?:x(\d+))?\s*", text)
+        if not m:
+            raise D2RError(f"camera {text!r}: expected INTERVAL:SIZE or INTERVAL:WxH (5:640x480)")
+        w = int(m[2])
+        return cls(int(m[1]), w, int(m[3] or w))
+
+    @property
+    def fps(self) -> float:
+        return 1.0 / (self.frame_interval * SECONDS_PER_STEP)
+
+    def __str__(self) -> str:
+        return f"{self.frame_interval}:{self.width}x{self.height}"
 
 
 @dataclass(frozen=True)
@@ -52,14 +81,20 @@ class GeneratorConfig:
     # Configuration seeds per task: seed_start .. seed_start + seeds_per_task - 1.
     seeds_per_task: int = 10
     seed_start: int = 0
-    # Rollout modes to record for every seed (see module docstring).
+    # Rollout modes to record for every seed (see dream2reward.data.rollout_modes).
     modes: tuple[str, ...] = ("expert",)
-    # Rendered frame size (square), pixels.
-    resolution: int = 224
-    # Keep one frame every this many env steps (4 -> 20 fps).
-    frame_interval: int = 4
-    # Env steps recorded after the expert's first success.
+    # Cameras (one is chosen per task, seed and protocol); default one 224 px at 26.7 fps.
+    cameras: tuple[Camera, ...] = (Camera(),)
+    # Episode protocols to record (see module docstring).
+    protocols: tuple[str, ...] = ("short",)
+    # Env steps recorded after the expert's first success (short protocol) ...
     tail_steps: int = 16
+    # ... or, when set, drawn per seed uniformly from [tail_steps, tail_steps_max].
+    tail_steps_max: int | None = None
+    # Env steps of every episode in the fixed protocol.
+    episode_steps: int = 300
+    # Record each failure mode in one protocol per seed instead of all (see docstring).
+    split_modes: bool = False
     # Std of the Gaussian action noise in `noise` mode.
     noise_std: float = 1.0
     # Parallel rendering processes.
@@ -72,10 +107,34 @@ class GeneratorConfig:
         bad = [m for m in self.modes if m not in MODES]
         if bad:
             raise D2RError(f"unknown modes {bad}; choose from {list(MODES)}")
+        bad = [p for p in self.protocols if p not in PROTOCOLS]
+        if bad or not self.protocols:
+            raise D2RError(f"protocols must be among {list(PROTOCOLS)}, got {self.protocols}")
+        if not 0 < self.episode_steps < 500:
+            raise D2RError("episode_steps must be in 1..499 (Meta-World's horizon is 500)")
+        if self.tail_steps_max is not None and self.tail_steps_max < self.tail_steps:
+            raise D2RError("tail_steps_max must be at least tail_steps")
 
-    @property
-    def fps(self) -> float:
-        return 1.0 / (self.frame_interval * SECONDS_PER_STEP)
+    def plan(self, task: str, seed: int) -> list[tuple[str, str]]:
+        """The (mode, protocol) pairs recorded for one seed."""
+        out = []
+        failures = [m for m in self.modes if m != "expert" and m not in POST_SUCCESS_MODES]
+        for p in self.protocols:
+            if "expert" in self.modes:
+                out.append(("expert", p))
+        for i, m in enumerate(failures):
+            ps = self.protocols
+            if self.split_modes:
+                ps = (ps[(seed + i) % len(ps)],)
+            out += [(m, p) for p in ps]
+        for m in self.modes:
+            if m in POST_SUCCESS_MODES:
+                ps = [p for p in self.protocols if p == "fixed"] or list(self.protocols)
+                out += [(m, p) for p in ps]
+        return out
+
+    def camera(self, task: str, seed: int, protocol: str) -> Camera:
+        return self.cameras[zlib.crc32(f"{task}/{seed}/{protocol}".encode()) % len(self.cameras)]
 
 
 def generate(cfg: GeneratorConfig, out: str | Path, progress: bool = True) -> int:
@@ -87,32 +146,45 @@ def generate(cfg: GeneratorConfig, out: str | Path, progress: bool = True) -> in
         (task, seed)
         for task in cfg.tasks
         for seed in range(cfg.seed_start, cfg.seed_start + cfg.seeds_per_task)
-        if not all(episode_id(task, m, seed) in writer for m in cfg.modes)
+        if not all(episode_id(task, m, seed, p) in writer for m, p in cfg.plan(task, seed))
     ]
     written = 0
     bar = tqdm(total=len(jobs), desc="meta-world", unit="seed", disable=not progress)
     with ProcessPoolExecutor(max_workers=cfg.workers) if cfg.workers > 1 else _Inline() as pool:
         for episodes in pool.map(_render_seed, [cfg] * len(jobs), *zip(*jobs, strict=True)):
-            for ep in episodes:
+            for ep, extra in episodes:
                 if ep.id not in writer:
-                    writer.add(ep, fps=cfg.fps)
+                    writer.add(ep, **extra)
                     written += 1
             bar.update(1)
     bar.close()
     return written
 
 
-def episode_id(task: str, mode: str, seed: int) -> str:
-    return f"{task.removesuffix('-v3')}-{mode}-s{seed:06d}"
+def episode_id(task: str, mode: str, seed: int, protocol: str = "short") -> str:
+    tag = "" if protocol == "short" else f"-{protocol}"
+    return f"{task.removesuffix('-v3')}-{mode}{tag}-s{seed:06d}"
 
 
-def _render_seed(cfg: GeneratorConfig, task: str, seed: int) -> list[Episode]:
-    """All requested modes for one (task, seed); [] when the expert fails on this seed."""
+def _render_seed(cfg: GeneratorConfig, task: str, seed: int) -> list[tuple[Episode, dict]]:
+    """All planned (mode, protocol) rollouts of one (task, seed); [] when the expert fails."""
     sim = _Sim(task, seed, cfg)
-    length = sim.expert_length()
-    if length is None:
+    success_step = sim.expert_success()
+    if success_step is None:
         return []
-    return [sim.rollout(mode, length) for mode in cfg.modes]
+    tail = cfg.tail_steps
+    if cfg.tail_steps_max is not None:
+        rng = np.random.default_rng([seed, 1_000_003, zlib.crc32(task.encode())])
+        tail = int(rng.integers(cfg.tail_steps, cfg.tail_steps_max + 1))
+    lengths = {"short": min(success_step + tail, 499), "fixed": cfg.episode_steps}
+    ctx = RolloutContext(task, seed, sim.expert, sim.policies, success_step, cfg.noise_std)
+    out = []
+    for mode, protocol in cfg.plan(task, seed):
+        cam = cfg.camera(task, seed, protocol)
+        ep = sim.rollout(mode, protocol, lengths[protocol], cam, ctx)
+        extra = {"fps": cam.fps, "mode": mode, "protocol": protocol, "camera": str(cam)}
+        out.append((ep, extra))
+    return out
 
 
 class _Sim:
@@ -123,78 +195,62 @@ class _Sim:
 
         warnings.filterwarnings("ignore")
         import metaworld
-        from metaworld.env_dict import ALL_V3_ENVIRONMENTS
         from metaworld.policies import ENV_POLICY_MAP
 
         self.task, self.seed, self.cfg = task, seed, cfg
         self.mt_task = metaworld.MT1(task, seed=seed // 50).train_tasks[seed % 50]
-        self.env = ALL_V3_ENVIRONMENTS[task](
-            render_mode="rgb_array",
-            camera_name="corner",
-            width=cfg.resolution,
-            height=cfg.resolution,
-        )
-        self.env.set_task(self.mt_task)
+        self.envs: dict[tuple[int, int], object] = {}
         self.policies = ENV_POLICY_MAP
         self.expert = ENV_POLICY_MAP[task]()
 
-    def expert_length(self) -> int | None:
-        obs, _ = self.env.reset()
-        for step in range(1, self.env.max_path_length):
-            obs, _, _, _, info = self.env.step(self.expert.get_action(obs))
+    def env(self, cam: Camera):
+        key = (cam.width, cam.height)
+        if key not in self.envs:
+            from metaworld.env_dict import ALL_V3_ENVIRONMENTS
+
+            env = ALL_V3_ENVIRONMENTS[self.task](
+                render_mode="rgb_array", camera_name="corner", width=cam.width, height=cam.height
+            )
+            env.set_task(self.mt_task)
+            self.envs[key] = env
+        return self.envs[key]
+
+    def expert_success(self) -> int | None:
+        """The expert's first-success env step on this seed, run without rendering."""
+        env = self.env(self.cfg.camera(self.task, self.seed, self.cfg.protocols[0]))
+        obs, _ = env.reset()
+        for step in range(1, env.max_path_length):
+            obs, _, _, _, info = env.step(self.expert.get_action(obs))
             if info["success"]:
-                return min(step + self.cfg.tail_steps, self.env.max_path_length - 1)
+                return step
         return None
 
-    def rollout(self, mode: str, length: int) -> Episode:
-        rng = np.random.default_rng([self.seed, MODES.index(mode), zlib.crc32(self.task.encode())])
-        act = self._actor(mode, length, rng)
-        obs, _ = self.env.reset()
-        frames, steps, success = [self._frame()], [0], False
+    def rollout(
+        self, mode: str, protocol: str, length: int, cam: Camera, ctx: RolloutContext
+    ) -> Episode:
+        env = self.env(cam)
+        act = actor(mode, ctx)
+        obs, _ = env.reset()
+        frames, steps, success_step = [self._frame(env)], [0], None
         for step in range(1, length + 1):
-            obs, _, _, _, info = self.env.step(act(step, obs))
-            success = success or bool(info["success"])
-            if step % self.cfg.frame_interval == 0:
-                frames.append(self._frame())
+            obs, _, _, _, info = env.step(act(step, obs, success_step))
+            if success_step is None and info["success"]:
+                success_step = step
+            if step % cam.frame_interval == 0:
+                frames.append(self._frame(env))
                 steps.append(step)
         return Episode(
-            id=episode_id(self.task, mode, self.seed),
+            id=episode_id(self.task, mode, self.seed, protocol),
             task=INSTRUCTIONS[self.task],
             frames=np.stack(frames),
             timestamps=np.array(steps) * SECONDS_PER_STEP,
-            success=success,
+            success=success_step is not None,
             source=f"metaworld/{self.task}/{mode}",
         )
 
-    def _actor(self, mode: str, length: int, rng: np.random.Generator):
-        expert = self.expert
-        if mode == "expert":
-            return lambda step, obs: expert.get_action(obs)
-        if mode == "noise":
-            std = self.cfg.noise_std
-            return lambda step, obs: np.clip(expert.get_action(obs) + rng.normal(0, std, 4), -1, 1)
-        if mode == "stall":
-            stop = int(rng.uniform(0.2, 0.6) * (length - self.cfg.tail_steps))
-            last = np.zeros(4)
-
-            def stall(step: int, obs: np.ndarray) -> np.ndarray:
-                nonlocal last
-                if step <= stop:
-                    last = expert.get_action(obs)
-                    return last
-                return np.array([0.0, 0.0, 0.0, last[3]])  # hold position, keep the grip
-
-            return stall
-        if mode == "wrong_task":
-            others = [t for t in ALL_TASKS if t != self.task]
-            wrong = self.policies[others[int(rng.integers(len(others)))]]()
-            return lambda step, obs: wrong.get_action(obs)
-        if mode == "random":
-            return lambda step, obs: rng.uniform(-1, 1, 4)
-        raise D2RError(f"unknown mode {mode!r}")
-
-    def _frame(self) -> np.ndarray:
-        return np.ascontiguousarray(self.env.render()[::-1])  # offscreen frames are upside down
+    @staticmethod
+    def _frame(env) -> np.ndarray:
+        return np.ascontiguousarray(env.render()[::-1])  # offscreen frames are upside down
 
 
 class _Inline:
