@@ -24,16 +24,49 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         default=None,
         help="a model trained with --no-language, for that ablation",
     )
+    p.add_argument(
+        "--quick",
+        action="store_true",
+        help="the model and its readouts only: no denoising energy, wrong-language pass or "
+        "baselines (about 5x faster)",
+    )
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override an inference-only setting: noise_scale, readout, eps_num, tau_m, "
+        "lambda_pen (repeatable)",
+    )
     p.set_defaults(run=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    from dream2reward.cli.train import parse_options
     from dream2reward.evaluation.runner import evaluate
 
-    r = evaluate(args.model, args.data, args.out, args.baseline, args.no_language_model)
+    r = evaluate(
+        args.model,
+        args.data,
+        args.out,
+        args.baseline,
+        args.no_language_model,
+        quick=args.quick,
+        inference=parse_options(args.set),
+    )
     print(f"{r['episodes']} episodes ({r['failures']} failed), {r['tasks']} tasks")
     print(f"{'method':20s}  AUC    macro   gap")
     for name, m in r["methods"].items():
         print(f"{name:20s}  {m['auc']:.3f}  {m['macro_auc']:.3f}  {m['gap']:+.3f}")
+    for name, row in r["breakdown"]["protocol"].items():
+        print(
+            f"protocol {name}: "
+            + "  ".join(f"{k} {v:.3f}" for k, v in row.items() if k in r["methods"])
+        )
+    for name, row in r.get("direction", {}).items():
+        print(f"forward vs reversed ({name}): AUC {row['auc']:.3f}")
+    lr = r.get("log_ratio", {}).get("all")
+    if lr:
+        print(f"successful transitions: median |log rho| {lr['median_abs']:.3f}")
     print(f"report -> {args.out / 'report.md'}")
     return 0

@@ -40,9 +40,23 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="train without goal text (the no-language ablation)",
     )
-    g.add_argument("--width", type=int, default=f.width)
-    g.add_argument("--depth", type=int, default=f.depth)
-    g.add_argument("--noise-seed", type=int, default=m.noise_seed)
+    g.add_argument("--width", type=int, default=f.width, help="channels of the field's trunk")
+    g.add_argument("--depth", type=int, default=f.depth, help="residual blocks of the field")
+    g.add_argument("--history", type=int, default=m.history, help="H: context latents")
+    g.add_argument(
+        "--target",
+        choices=["endpoint", "displacement"],
+        default=m.target.value,
+        help="the flow's variable: the endpoint latent (the paper) or the scaled displacement "
+        "from the newest context latent (see dream2reward.model.target)",
+    )
+    g.add_argument(
+        "--noise-scale",
+        type=float,
+        default=m.noise_scale,
+        help="the sampler starts from this times the frozen noise (1 = the paper)",
+    )
+    g.add_argument("--noise-seed", type=int, default=m.noise_seed, help="seed of the frozen noise")
     g = p.add_argument_group("optimisation")
     g.add_argument("--steps", type=int, default=t.steps)
     g.add_argument("--batch-size", type=int, default=t.batch_size)
@@ -54,6 +68,18 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--ckpt-every", type=int, default=t.ckpt_every)
     g.add_argument("--val-every", type=int, default=t.val_every)
     g.add_argument("--cache-dir", default=None, help="latent cache (default: next to --out)")
+    g = p.add_argument_group("augmentation")
+    g.add_argument(
+        "--history-dropout",
+        type=float,
+        default=t.history_dropout,
+        help="fraction of contexts given a still history (H copies of the start latent)",
+    )
+    g.add_argument(
+        "--camera-rates",
+        default="",
+        help="comma-separated camera rates (fps) every episode is also seen at, e.g. 16,10",
+    )
     p.set_defaults(run=run)
 
 
@@ -79,6 +105,7 @@ def run(args: argparse.Namespace) -> int:
     from dream2reward.encoders import EncoderSpec
     from dream2reward.errors import DataError
     from dream2reward.model.config import FieldConfig, ModelConfig
+    from dream2reward.model.target import TargetSpace
     from dream2reward.training.trainer import TrainConfig, train
 
     fps = args.fps
@@ -97,6 +124,9 @@ def run(args: argparse.Namespace) -> int:
         fps=fps,
         use_language=not args.no_language,
         noise_seed=args.noise_seed,
+        noise_scale=args.noise_scale,
+        target=TargetSpace(args.target),
+        history=args.history,
         field=FieldConfig(width=args.width, depth=args.depth),
     )
     cfg = TrainConfig(
@@ -110,6 +140,8 @@ def run(args: argparse.Namespace) -> int:
         ckpt_every=args.ckpt_every,
         val_every=args.val_every,
         cache_dir=args.cache_dir,
+        history_dropout=args.history_dropout,
+        camera_rates=tuple(float(r) for r in args.camera_rates.split(",") if r.strip()),
     )
     path = train(args.data, args.out, model_cfg, cfg)
     print(f"model -> {path}")

@@ -48,7 +48,13 @@ def _table(results: dict, cols) -> list[str]:
 
 
 def write_report(
-    out: Path, results: dict, streams: dict, success: np.ndarray, comp: dict, wrong: dict
+    out: Path,
+    results: dict,
+    streams: dict,
+    success: np.ndarray,
+    comp: dict,
+    wrong: dict,
+    log_ratio: dict | None = None,
 ) -> None:
     (out / "metrics.json").write_text(json.dumps(results, indent=1, default=float))
     # every method's per-episode valid streams, to recompute or plot anything later
@@ -57,12 +63,11 @@ def write_report(
         success=success,
         **{f"{name}/{i}": s for name, st in streams.items() for i, s in enumerate(st)},
     )
-    figs = [
-        _roc(out, streams, success),
-        _traces(out, streams, results["examples"]),
-        _boxes(out, comp, wrong, success),
-    ]
-    mech = results["mechanism"]
+    figs = [_roc(out, streams, success), _traces(out, streams, results["examples"])]
+    if "mechanism" in results:
+        figs.append(_boxes(out, comp, wrong, success))
+    if log_ratio and any(log_ratio.values()):
+        figs.append(_log_ratio_hist(out, log_ratio))
     md = [
         f"# Evaluation: {results['dataset']}",
         "",
@@ -80,6 +85,16 @@ def write_report(
         "",
         *_table(results, CREDIT),
         "",
+        *breakdown_tables(results),
+    ]
+    if "mechanism" in results:
+        md += _mechanism_table(results["mechanism"])
+    md += ["", *[f"![{f.stem}]({f.name})" for f in figs], ""]
+    (out / "report.md").write_text("\n".join(md))
+
+
+def _mechanism_table(mech: dict) -> list[str]:
+    md = [
         "## Mechanism diagnostics (per-trajectory means)",
         "",
         "| component | successful | wrong language | failed | Wilcoxon p (succ vs wrong) "
@@ -97,8 +112,79 @@ def write_report(
             f"{e['failure']:+.3f} | {e.get('wilcoxon_p', float('nan')):.2g} | "
             f"{e['mannwhitney_p']:.2g} |"
         )
-    md += ["", *[f"![{f.stem}]({f.name})" for f in figs], ""]
-    (out / "report.md").write_text("\n".join(md))
+    return md
+
+
+def breakdown_tables(results: dict) -> list[str]:
+    """Markdown for the per-protocol / family / task / camera AUCs and the paired probes."""
+    methods = [
+        m for m in ("Dream2Reward", "angle-only", "progress-regression") if m in results["methods"]
+    ]
+    md: list[str] = []
+    for key, title in (
+        ("protocol", "AUC by episode protocol"),
+        ("family", "AUC by failure family (the family against the experts of its protocols)"),
+        ("camera", "AUC by camera (INTERVAL:WxH; 3 env steps = 26.7 fps)"),
+        ("task", "AUC by task"),
+    ):
+        rows = results["breakdown"][key]
+        md += [
+            f"## {title}",
+            "",
+            "| " + key + " | episodes | failed | " + " | ".join(methods) + " |",
+        ]
+        md.append("|---" * (3 + len(methods)) + "|")
+        for name, r in rows.items():
+            md.append(
+                f"| {name} | {r['episodes']} | {r['failures']} | "
+                + " | ".join(f"{r[m]:.3f}" for m in methods)
+                + " |"
+            )
+        md.append("")
+    d = results.get("direction", {})
+    if d:
+        md += ["## Direction: forward vs time-reversed expert clips", ""]
+        md += ["| method | clips | AUC | mean forward | mean reversed |", "|---|---|---|---|---|"]
+        md += [
+            f"| {m} | {r['episodes']} | {r['auc']:.3f} | {r['mean_forward']:+.3f} "
+            f"| {r['mean_reversed']:+.3f} |"
+            for m, r in d.items()
+        ]
+        md.append("")
+    ps = results.get("post_success", {})
+    if ps:
+        md += ["## After success: expert vs the same seed disturbed or undone (fixed protocol)", ""]
+        md += ["| mode | pairs | method | expert higher | AUC | mean expert | mean after |"]
+        md.append("|---|---|---|---|---|---|---|")
+        for mode, r in ps.items():
+            for m in methods:
+                if m in r:
+                    e = r[m]
+                    md.append(
+                        f"| {mode} | {r['pairs']} | {m} | {e['expert_higher']:.2f} "
+                        f"| {e['auc']:.3f} | {e['mean_expert']:+.3f} "
+                        f"| {e['mean_post_success']:+.3f} |"
+                    )
+        md.append("")
+    if results.get("hold"):
+        md += ["## Holding a finished task (fixed protocol, mean raw reward)", ""]
+        md += ["| behaviour | mean raw |", "|---|---|"]
+        md += [f"| {k} | {v:+.3f} |" for k, v in results["hold"].items()]
+        md.append("")
+    lr = results.get("log_ratio", {})
+    if lr:
+        md += ["## Magnitude calibration: log ρ of successful expert transitions", ""]
+        md += [
+            "| protocol | transitions | median abs log ρ | p90 | median signed |",
+            "|---|---|---|---|---|",
+        ]
+        md += [
+            f"| {k} | {v['transitions']} | {v['median_abs']:.3f} | {v['p90_abs']:.3f} "
+            f"| {v['median_signed']:+.3f} |"
+            for k, v in lr.items()
+        ]
+        md.append("")
+    return md
 
 
 def _plt():
@@ -115,9 +201,10 @@ def _roc(out: Path, streams: dict, success: np.ndarray) -> Path:
 
     plt = _plt()
     fig, ax = plt.subplots(figsize=(5, 5))
-    for name, st in streams.items():
+    styles = ["-", "--", ":", "-.", (0, (5, 1)), (0, (3, 1, 1, 1)), (0, (1, 2))]
+    for n, (name, st) in enumerate(streams.items()):
         fpr, tpr, _ = roc_curve(~success, -np.array([s.mean() for s in st]))
-        ax.plot(fpr, tpr, label=name)
+        ax.plot(fpr, tpr, label=name, ls=styles[n % len(styles)], lw=1.5)
     ax.plot([0, 1], [0, 1], "k:", lw=0.8)
     ax.set_xlabel("false positive rate")
     ax.set_ylabel("failure detection rate")
@@ -146,6 +233,24 @@ def _traces(out: Path, streams: dict, examples: dict) -> Path:
     fig.savefig(out / "traces.png", dpi=100)
     plt.close(fig)
     return out / "traces.png"
+
+
+def _log_ratio_hist(out: Path, log_ratio: dict) -> Path:
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6, 3.2))
+    for name, arrs in log_ratio.items():
+        if arrs:
+            x = np.concatenate(arrs)
+            ax.hist(x, bins=60, range=(-4, 4), histtype="step", lw=1.5, density=True, label=name)
+    ax.axvline(0, color="k", lw=0.8)
+    ax.set_xlabel("log ρ = log ‖v‖ - log ‖u‖  (> 0: predicted motion longer than observed)")
+    ax.set_ylabel("density")
+    ax.set_title("Successful expert transitions")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "log_ratio.png", dpi=100)
+    plt.close(fig)
+    return out / "log_ratio.png"
 
 
 def _boxes(out: Path, comp: dict, wrong: dict, success: np.ndarray) -> Path:

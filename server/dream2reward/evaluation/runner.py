@@ -19,15 +19,28 @@ from scipy.stats import mannwhitneyu, wilcoxon
 
 from dream2reward.baselines import load_scorer
 from dream2reward.data.dataset import Dataset
+from dream2reward.data.rollout_modes import POST_SUCCESS_MODES
 from dream2reward.errors import DataError
 from dream2reward.evaluation import metrics as M
+from dream2reward.evaluation.breakdown import breakdown, direction, episode_meta, hold, post_success
 from dream2reward.evaluation.energy import denoising_energy
 from dream2reward.model.reward_model import EpisodeInput, RewardModel
 
 
 def evaluate(
-    model_path, data, out, baselines=(), no_language=None, chunk: int = 8, progress: bool = True
+    model_path,
+    data,
+    out,
+    baselines=(),
+    no_language=None,
+    chunk: int = 8,
+    progress: bool = True,
+    quick: bool = False,
+    inference: dict | None = None,
 ) -> dict:
+    """Score every episode of `data` and write the report to `out`. `quick` runs only the
+    model and its readouts (no denoising energy, wrong-language pass or baselines);
+    `inference` overrides inference-only settings of the checkpoint (RewardModel.load)."""
     from tqdm import tqdm
 
     ds, out = Dataset(data), Path(out)
@@ -39,44 +52,71 @@ def evaluate(
             f"{unlabeled[:3]}); evaluation needs labelled episodes",
         )
     recs = list(ds)
+    meta = [episode_meta(r) for r in recs]
     success = np.array([bool(r.success) for r in recs])
-    if success.all() or not success.any():
+    pooled = np.array([m["mode"] not in POST_SUCCESS_MODES for m in meta])
+    if success[pooled].all() or not success[pooled].any():
         raise DataError(ds.root, "evaluation needs both successful and failed episodes")
     task = [r.task for r in recs]
     tasks = sorted(set(task))
     wrong_of = {t: tasks[(i + 1) % len(tasks)] for i, t in enumerate(tasks)}
-    model = RewardModel.load(model_path)
+    model = RewardModel.load(model_path, inference=inference)
     extra = {}
-    if no_language is not None:
-        extra["no-language"] = RewardModel.load(no_language)
-    for p in baselines:
-        sc = load_scorer(p)
-        extra[sc.name] = sc
-    keys = ("Dream2Reward", "angle-only", "magnitude-only", "denoising-energy", *extra)
+    if not quick:
+        if no_language is not None:
+            extra["no-language"] = RewardModel.load(no_language, inference=inference)
+        for p in baselines:
+            sc = load_scorer(p)
+            extra[sc.name] = sc
+    keys = (
+        "Dream2Reward",
+        "angle-only",
+        "magnitude-only",
+        *(() if quick else ("denoising-energy",)),
+        *extra,
+    )
     streams: dict[str, list[np.ndarray]] = {k: [] for k in keys}
     comp = {"raw": [], "angular": [], "abs_log_ratio": []}
     wrong = {"raw": [], "angular": [], "abs_log_ratio": []}
+    log_ratio: dict[str, list[np.ndarray]] = {"short": [], "fixed": []}
+    fwd: dict[str, list[float]] = {"Dream2Reward": [], "angle-only": []}
+    rev: dict[str, list[float]] = {"Dream2Reward": [], "angle-only": []}
     examples: dict[str, dict] = {}
     bar = tqdm(total=len(recs), desc="eval", unit="ep", disable=not progress)
     for b in range(0, len(recs), chunk):
         eps = [ds.load(r) for r in recs[b : b + chunk]]
         inputs = [EpisodeInput(e.frames, e.task, timestamps=e.timestamps) for e in eps]
         full = model.score_episodes(inputs)
-        for s in full:
-            v = s.valid
+        for i, s in enumerate(full):
+            v, m = s.valid, meta[b + i]
             streams["Dream2Reward"].append(s.raw[v])
             streams["angle-only"].append(s.angular[v])
             streams["magnitude-only"].append(s.magnitude[v])
             comp["raw"].append(s.raw[v].mean())
             comp["angular"].append(s.angular[v].mean())
             comp["abs_log_ratio"].append(np.abs(s.log_ratio[v]).mean())
-        for s in denoising_energy(model, inputs):
-            streams["denoising-energy"].append(s.raw[s.valid])
-        for name, sc in extra.items():
-            for s in sc.score_episodes(inputs):
-                streams[name].append(s.raw[s.valid])
-        ok = [i for i, e in enumerate(eps) if e.success]
-        if ok:  # the same successful clips under a mismatched instruction
+            if m["mode"] == "expert" and success[b + i]:
+                log_ratio.setdefault(m["protocol"], []).append(s.log_ratio[v])
+        backwards = [
+            i
+            for i in range(len(eps))
+            if meta[b + i]["mode"] == "expert" and meta[b + i]["protocol"] == "short"
+        ]
+        if backwards:  # the same expert clips played backwards
+            back = model.score_episodes([_reversed(inputs[i]) for i in backwards])
+            for i, s in zip(backwards, back, strict=True):
+                fwd["Dream2Reward"].append(comp["raw"][b + i])
+                fwd["angle-only"].append(comp["angular"][b + i])
+                rev["Dream2Reward"].append(s.raw[s.valid].mean())
+                rev["angle-only"].append(s.angular[s.valid].mean())
+        if not quick:
+            for s in denoising_energy(model, inputs):
+                streams["denoising-energy"].append(s.raw[s.valid])
+            for name, sc in extra.items():
+                for s in sc.score_episodes(inputs):
+                    streams[name].append(s.raw[s.valid])
+        ok = [i for i, e in enumerate(eps) if e.success and pooled[b + i]]
+        if ok and not quick:  # the same successful clips under a mismatched instruction
             mism = model.score_episodes(
                 [
                     EpisodeInput(eps[i].frames, wrong_of[eps[i].task], timestamps=eps[i].timestamps)
@@ -88,42 +128,102 @@ def evaluate(
                 wrong["raw"].append((b + i, s.raw[v].mean()))
                 wrong["angular"].append((b + i, s.angular[v].mean()))
                 wrong["abs_log_ratio"].append((b + i, np.abs(s.log_ratio[v]).mean()))
-        for i, e in enumerate(eps):
-            key = "success" if e.success else "failure"
-            if key not in examples or (e.source.endswith("/stall") and key == "failure"):
-                examples[key] = {"index": b + i, "id": e.id, "task": e.task}
         bar.update(len(eps))
     bar.close()
+    _pick_examples(examples, recs, meta, success, pooled)
 
+    means = {k: np.array([x.mean() if len(x) else np.nan for x in st]) for k, st in streams.items()}
+    keep = np.flatnonzero(pooled)
+    ps, pt = success[keep], [task[i] for i in keep]
     results = {
         "dataset": str(ds.root),
-        "episodes": len(recs),
-        "successes": int(success.sum()),
-        "failures": int((~success).sum()),
+        "episodes": int(pooled.sum()),
+        "successes": int(ps.sum()),
+        "failures": int((~ps).sum()),
+        "post_success_episodes": int((~pooled).sum()),
         "tasks": len(tasks),
+        "quick": quick,
+        "inference": inference or {},
         "methods": {},
     }
-    for name, st in streams.items():
+    for name, all_st in streams.items():
+        st = [all_st[i] for i in keep]
         results["methods"][name] = {
-            "auc": M.failure_auc(st, success),
-            "macro_auc": M.macro_failure_auc(st, success, task),
-            "gap": M.success_failure_gap(st, success),
-            "mean_success": float(
-                np.mean([s.mean() for s, ok in zip(st, success, strict=True) if ok])
-            ),
+            "auc": M.failure_auc(st, ps),
+            "macro_auc": M.macro_failure_auc(st, ps, pt),
+            "gap": M.success_failure_gap(st, ps),
+            "mean_success": float(np.mean([s.mean() for s, ok in zip(st, ps, strict=True) if ok])),
             "mean_failure": float(
-                np.mean([s.mean() for s, ok in zip(st, success, strict=True) if not ok])
+                np.mean([s.mean() for s, ok in zip(st, ps, strict=True) if not ok])
             ),
-            **M.signal_quality(st, success, task),
-            **M.credit_statistics(st, success, task),
+            **M.signal_quality(st, ps, pt),
+            **M.credit_statistics(st, ps, pt),
         }
-    results["mechanism"] = _mechanism(comp, wrong, success)
+    results["breakdown"] = breakdown(means, success, meta)
+    results["post_success"] = post_success(means, meta)
+    results["hold"] = hold(means["Dream2Reward"], success, meta)
+    results["direction"] = direction(fwd, rev)
+    results["log_ratio"] = _log_ratio_stats(log_ratio)
+    comp_kept = {k: np.array(v)[keep].tolist() for k, v in comp.items()}
+    wrong_kept = _reindex(wrong, keep)
+    if not quick:
+        results["mechanism"] = _mechanism(comp_kept, wrong_kept, ps)
     results["examples"] = examples
     out.mkdir(parents=True, exist_ok=True)
     from dream2reward.evaluation.report import write_report
 
-    write_report(out, results, streams, success, comp, wrong)
+    kept = {k: [v[i] for i in keep] for k, v in streams.items()}
+    write_report(out, results, kept, ps, comp_kept, wrong_kept, log_ratio)
     return results
+
+
+def _reversed(e: EpisodeInput) -> EpisodeInput:
+    """The clip played backwards: frames in reverse order, timestamps re-based to start at 0."""
+    ts = np.asarray(e.timestamps)
+    return EpisodeInput(np.ascontiguousarray(e.frames[::-1]), e.task, timestamps=ts[-1] - ts[::-1])
+
+
+def _reindex(wrong: dict, keep: np.ndarray) -> dict:
+    pos = {int(i): n for n, i in enumerate(keep)}
+    return {k: [(pos[i], w) for i, w in v if i in pos] for k, v in wrong.items()}
+
+
+def _log_ratio_stats(log_ratio: dict[str, list[np.ndarray]]) -> dict:
+    """|log ρ| of successful expert transitions, per protocol and pooled (aim: median < 0.5)."""
+    out = {}
+    groups = {**log_ratio, "all": [x for v in log_ratio.values() for x in v]}
+    for name, arrs in groups.items():
+        if arrs:
+            x = np.abs(np.concatenate(arrs))
+            signed = np.concatenate(arrs)
+            out[name] = {
+                "transitions": len(x),
+                "median_abs": float(np.median(x)),
+                "p90_abs": float(np.percentile(x, 90)),
+                "median_signed": float(np.median(signed)),
+            }
+    return out
+
+
+def _pick_examples(examples, recs, meta, success, pooled) -> None:
+    """A success and a failure of the same task and protocol for the trace plot (a stall when
+    there is one: the clearest picture of a reward that drops)."""
+    for prefer in ("late_stall", "stall", None):
+        for i, m in enumerate(meta):
+            if not pooled[i] or success[i] or (prefer and m["mode"] != prefer):
+                continue
+            twin = [
+                j
+                for j, n in enumerate(meta)
+                if success[j]
+                and n["mode"] == "expert"
+                and (n["task"], n["seed"], n["protocol"]) == (m["task"], m["seed"], m["protocol"])
+            ]
+            if twin:
+                pos = {int(k): n for n, k in enumerate(np.flatnonzero(pooled))}
+                for key, k in (("success", twin[0]), ("failure", i)):
+                    examples[key] = {"index": pos[k], "id": recs[k].id, "task": recs[k].task}
+                return
 
 
 def _mechanism(comp, wrong, success) -> dict:

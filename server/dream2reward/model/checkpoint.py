@@ -3,7 +3,8 @@
     config.json          ModelConfig (encoder ids and options, latent shape, H, h, K, fps,
                          ODE steps, noise seed, reward constants, version)
     model.safetensors    EMA field weights (`field.*`), normaliser (`normalizer.*`), the
-                         frozen initial noise (`noise.x0`)
+                         frozen initial noise (`noise.x0`), the flow target's displacement
+                         scales (`target.scale`; absent in endpoint-space checkpoints)
     calibration.json     per-task (μ, σ) of the raw reward (optional)
 
 No pickle anywhere: tensors in safetensors, everything else JSON.
@@ -24,6 +25,7 @@ from dream2reward.model.calibration import Calibration
 from dream2reward.model.config import FORMAT_VERSION, ModelConfig
 from dream2reward.model.field import VelocityField
 from dream2reward.model.normalizer import LatentNormalizer
+from dream2reward.model.target import FlowTarget
 
 CONFIG, WEIGHTS, CALIBRATION = "config.json", "model.safetensors", "calibration.json"
 
@@ -36,12 +38,17 @@ class ModelWeights:
     noise: torch.Tensor
     calibration: Calibration
     meta: dict
+    target: FlowTarget
 
 
 def frozen_noise(config: ModelConfig) -> torch.Tensor:
     """The global initial-noise tensor x_0 ~ N(0, I) of latent shape, from `noise_seed`."""
     g = torch.Generator().manual_seed(config.noise_seed)
     return torch.randn(config.latent_shape, generator=g)
+
+
+def build_target(config: ModelConfig) -> FlowTarget:
+    return FlowTarget(config.target, config.offsets)
 
 
 def build_field(config: ModelConfig) -> VelocityField:
@@ -62,12 +69,15 @@ def save_model(
     noise: torch.Tensor,
     calibration: Calibration | None = None,
     meta: dict | None = None,
+    target: FlowTarget | None = None,
 ) -> Path:
     path = Path(path)
     path.mkdir(parents=True, exist_ok=True)
     tensors = {f"field.{k}": v.detach().contiguous() for k, v in field.state_dict().items()}
     tensors |= {f"normalizer.{k}": v.contiguous() for k, v in normalizer.state_dict().items()}
     tensors["noise.x0"] = noise.contiguous()
+    if target is not None:
+        tensors["target.scale"] = target.scale.contiguous()
     save_file(tensors, str(path / WEIGHTS))
     doc = {"config": config.to_dict(), "dream2reward_version": __version__, "meta": meta or {}}
     (path / CONFIG).write_text(json.dumps(doc, indent=1))
@@ -104,8 +114,17 @@ def load_weights(path: str | Path) -> ModelWeights:
             {k[11:]: v for k, v in tensors.items() if k.startswith("normalizer.")}
         )
         noise = tensors["noise.x0"]
+        target = build_target(config)
+        if "target.scale" in tensors:
+            target.load_state_dict({"scale": tensors["target.scale"]})
     except (RuntimeError, KeyError) as e:
         raise CheckpointError(f"{path}: weights do not match config.json ({e})") from None
     return ModelWeights(
-        config, field, normalizer, noise, Calibration.load(path / CALIBRATION), doc.get("meta", {})
+        config,
+        field,
+        normalizer,
+        noise,
+        Calibration.load(path / CALIBRATION),
+        doc.get("meta", {}),
+        target,
     )

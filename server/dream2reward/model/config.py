@@ -8,6 +8,7 @@ from typing import Any
 
 from dream2reward.encoders.base import EncoderSpec
 from dream2reward.model.reward import Readout, RewardParams
+from dream2reward.model.target import TargetSpace
 
 FORMAT_VERSION = 1
 
@@ -50,6 +51,11 @@ class ModelConfig:
     ode_steps: int = 10
     # Seed of the frozen global initial-noise tensor x_0 (the tensor itself is stored too).
     noise_seed: int = 0
+    # The sampler starts from noise_scale · x_0 (1 = the paper's sample from N(0, I)).
+    noise_scale: float = 1.0
+    # The flow's variable: the endpoint latent (the paper) or the scaled displacement from
+    # the newest context latent (see model.target).
+    target: TargetSpace = TargetSpace.ENDPOINT
     # False trains and runs the field without the goal text (no-language ablation).
     use_language: bool = True
     # Field architecture.
@@ -69,7 +75,7 @@ class ModelConfig:
         d = {f.name: getattr(self, f.name) for f in fields(self)}
         d["vision"], d["language"] = self.vision.to_dict(), self.language.to_dict()
         d["field"], d["reward"] = asdict(self.field), asdict(self.reward)
-        d["readout"] = self.readout.value
+        d["readout"], d["target"] = self.readout.value, self.target.value
         d["latent_shape"], d["offsets"] = list(self.latent_shape), list(self.offsets)
         d["format_version"] = FORMAT_VERSION
         return d
@@ -89,6 +95,7 @@ class ModelConfig:
                     "field",
                     "reward",
                     "readout",
+                    "target",
                     "latent_shape",
                     "offsets",
                 )
@@ -100,7 +107,33 @@ class ModelConfig:
             field=FieldConfig(**d.get("field", {})),
             reward=RewardParams(**d.get("reward", {})),
             readout=Readout(d.get("readout", "full")),
+            target=TargetSpace(d.get("target", "endpoint")),
         )
+
+    def with_inference(self, settings: dict[str, Any] | None) -> ModelConfig:
+        """This config with inference-only settings overridden (nothing the weights depend
+        on): `noise_scale`, `readout`, and the reward constants `eps_num`, `tau_m`,
+        `lambda_pen`. Values may be strings (from a command line)."""
+        if not settings:
+            return self
+        from dataclasses import replace
+
+        reward_keys = {f.name for f in fields(RewardParams)}
+        unknown = set(settings) - reward_keys - {"noise_scale", "readout"}
+        if unknown:
+            raise ValueError(
+                f"cannot override {sorted(unknown)} at inference; choose from "
+                f"{sorted(reward_keys | {'noise_scale', 'readout'})}"
+            )
+        reward = replace(
+            self.reward, **{k: float(v) for k, v in settings.items() if k in reward_keys}
+        )
+        cfg = replace(self, reward=reward)
+        if "noise_scale" in settings:
+            cfg = replace(cfg, noise_scale=float(settings["noise_scale"]))
+        if "readout" in settings:
+            cfg = replace(cfg, readout=Readout(settings["readout"]))
+        return cfg
 
     def replace(self, **changes: Any) -> ModelConfig:
         from dataclasses import replace

@@ -25,6 +25,7 @@ from dream2reward.model.field import VelocityField
 from dream2reward.model.flow import euler_integrate, euler_times
 from dream2reward.model.normalizer import LatentNormalizer
 from dream2reward.model.reward import RewardTerms, alignment_reward
+from dream2reward.model.target import FlowTarget
 from dream2reward.numerics import (
     CHUNK,
     CallRunner,
@@ -80,6 +81,7 @@ class RewardEngine:
         goal_cache_size: int = 1024,
         threads: int = 1,
         graphs: bool = True,
+        target: FlowTarget | None = None,
     ):
         self.config = config
         # Intra-op threads for every model call (see `pinned`): rewards are bitwise
@@ -90,6 +92,8 @@ class RewardEngine:
             p.requires_grad_(False)
         self.normalizer = normalizer.eval()
         self.noise = noise  # frozen x_0, (C, h, w)
+        self.target = (target or FlowTarget(config.target, config.offsets)).eval()
+        self._x0 = (config.noise_scale * noise).contiguous()  # the sampler's start
         self.vision = vision
         self.language = language
         self.calibration = calibration or Calibration()
@@ -146,7 +150,8 @@ class RewardEngine:
 
     @torch.no_grad()
     def predict(self, history: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
-        """Endpoint x_1 for contexts (N, H, C, h, w) and goals (N, D_g) at κ = h."""
+        """Predicted endpoint ẑ^+ for contexts (N, H, C, h, w) and goals (N, D_g) at κ = h:
+        the flow's x_1 from noise_scale · x_0, mapped back by the flow target."""
         cfg = self.config
         n = len(history)
         if n == 0:
@@ -156,10 +161,9 @@ class RewardEngine:
 
             def run(idx: torch.Tensor) -> torch.Tensor:
                 m, hist, f = len(idx), history[idx], film[idx]
-                x0 = self.noise.expand(m, *self.noise.shape).contiguous()
-                return euler_integrate(
-                    lambda x, k: self._trunk(x, hist, f[:, k]), x0, cfg.ode_steps
-                )
+                x0 = self._x0.expand(m, *self._x0.shape).contiguous()
+                x1 = euler_integrate(lambda x, k: self._trunk(x, hist, f[:, k]), x0, cfg.ode_steps)
+                return self.target.decode(x1, hist[:, -1], torch.full((m,), cfg.horizon))
 
             return split_rows(run, torch.arange(n), self.field_sizes())
 

@@ -62,6 +62,7 @@ class RewardModel:
         language: EncoderSpec | None = None,
         threads: int = 1,
         graphs: bool = True,
+        inference: dict | None = None,
     ) -> RewardModel:
         """Load a checkpoint directory (default: the embedded default model).
 
@@ -70,6 +71,8 @@ class RewardModel:
         `threads`: torch intra-op threads for every model call (the server's default too);
         rewards are bitwise reproducible for a given count. `graphs`: run the networks as
         TorchScript traces (same numbers as eager, faster; see graphs.ShapeGraphs).
+        `inference` overrides inference-only settings (ModelConfig.with_inference), e.g.
+        {"eps_num": 1e-6} for the paper's stabiliser.
         """
         path = Path(path) if path is not None else default_model_path()
         if not path.exists():
@@ -78,7 +81,10 @@ class RewardModel:
                 "the directory of an existing checkpoint"
             )
         w = load_weights(path)
-        cfg = w.config
+        try:
+            cfg = w.config.with_inference(inference)
+        except ValueError as e:
+            raise InputError(str(e)) from None
         vspec = _resolve(cfg.vision, vision, "visual")
         lspec = _resolve(cfg.language, language, "language")
         with contextlib.redirect_stdout(io.StringIO()):  # silence third-party load banners
@@ -103,6 +109,7 @@ class RewardModel:
             w.calibration,
             threads=threads,
             graphs=graphs,
+            target=w.target,
         )
         return cls(engine, path, w.meta)
 

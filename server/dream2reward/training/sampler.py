@@ -2,8 +2,15 @@
 
 One example: an offset κ ~ U(K), then an endpoint t uniformly over every (episode, t) with
 t - κ ≥ 0 (episodes shorter than κ + 1 steps cannot supply that κ), its context
-z_{t-κ-H+1 .. t-κ} (padded with z_0) and target z_t^+. All randomness comes from one
-torch.Generator, so a resumed run draws exactly the batches an uninterrupted run would.
+z_{t-κ-H+1 .. t-κ} (padded with z_0) and target z_t^+, given to the flow in the coordinates
+of the model's `FlowTarget`. With `history_dropout` p, a fraction p of the contexts is replaced
+by a still history (H copies of z_{t-κ}), so the field must predict from the state it sees,
+not only continue the motion of the history. All randomness comes from one torch.Generator,
+so a resumed run draws exactly the batches an uninterrupted run would.
+
+`simulate_camera` re-times an episode's grid latents as a slower camera would deliver them
+(frames at another rate, placed on the grid by `GridClock`, skipped steps interpolated as the
+server does), for frame-rate augmentation.
 """
 
 from __future__ import annotations
@@ -12,6 +19,8 @@ import numpy as np
 import torch
 
 from dream2reward.model.context import context_index_matrix
+from dream2reward.model.grid import GridClock, gap_fill
+from dream2reward.model.target import FlowTarget, TargetSpace
 from dream2reward.model.update import FlowBatch
 
 
@@ -22,8 +31,12 @@ class TransitionSampler:
         goals: torch.Tensor,
         offsets: tuple[int, ...],
         history: int,
+        target: FlowTarget | None = None,
+        history_dropout: float = 0.0,
     ):
         """episodes: normalised grid latents (K_i, C, h, w); goals: (num_episodes, D_g)."""
+        self.target = target or FlowTarget(TargetSpace.ENDPOINT, offsets)
+        self.history_dropout = history_dropout
         self.latents = torch.cat(episodes)  # (ΣK_i, C, h, w)
         lengths = np.array([len(e) for e in episodes])
         self.starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
@@ -44,9 +57,35 @@ class TransitionSampler:
             ep[i] = e
             t[i] = k + u - (cum[e - 1] if e else 0)
         ctx = context_index_matrix(t, ks, self.history) + self.starts[ep][:, None]  # (n, H)
+        history = self.latents[torch.from_numpy(ctx)]  # (n, H, C, h, w)
+        kappa = torch.from_numpy(ks)
+        if self.history_dropout > 0:
+            still = torch.rand(n, generator=gen) < self.history_dropout
+            history[still] = history[still][:, -1:].expand(-1, self.history, -1, -1, -1)
+        z1 = self.latents[torch.from_numpy(self.starts[ep] + t)]
         return FlowBatch(
-            z1=self.latents[torch.from_numpy(self.starts[ep] + t)],
-            history=self.latents[torch.from_numpy(ctx)],
-            kappa=torch.from_numpy(ks),
+            z1=self.target.encode(z1, history[:, -1], kappa),
+            history=history,
+            kappa=kappa,
             goal=self.goals[torch.from_numpy(ep)],
         )
+
+
+def simulate_camera(z: torch.Tensor, grid_fps: float, camera_fps: float) -> torch.Tensor:
+    """Grid latents (K, C, h, w) -> the grid latents a camera at `camera_fps` would give: its
+    frames at n / camera_fps take the latent of the nearest grid step, then are placed and
+    gap-filled exactly as the server places a stream (model.grid)."""
+    times = np.arange(0.0, (len(z) - 1) / grid_fps + 1e-9, 1.0 / camera_fps)
+    clock = GridClock(grid_fps)
+    out: dict[int, torch.Tensor] = {}
+    last = None
+    for t in times:
+        p = clock.place(t)
+        if p.step is None:
+            continue
+        zt = z[min(round(float(t) * grid_fps), len(z) - 1)]
+        if last is not None:
+            out.update(gap_fill(last[0], last[1], p.step, zt))
+        out[p.step] = zt
+        last = (p.step, zt)
+    return torch.stack([out[k] for k in range(len(out))])

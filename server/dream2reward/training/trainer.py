@@ -29,12 +29,12 @@ import torch
 from dream2reward.data.dataset import Dataset, EpisodeRecord
 from dream2reward.encoders import build_language, build_visual
 from dream2reward.errors import D2RError, DataError
-from dream2reward.model.checkpoint import build_field, frozen_noise, save_model
+from dream2reward.model.checkpoint import build_field, build_target, frozen_noise, save_model
 from dream2reward.model.config import ModelConfig
 from dream2reward.model.normalizer import LatentNormalizer
 from dream2reward.model.update import EMA, train_step
 from dream2reward.training.latent_cache import LatentCache
-from dream2reward.training.sampler import TransitionSampler
+from dream2reward.training.sampler import TransitionSampler, simulate_camera
 from dream2reward.training.state import load_state, restore_optimizer, save_state
 
 
@@ -65,6 +65,10 @@ class TrainConfig:
     log_every: int = 25
     # Latent cache directory (default: RUN/../latent-cache shared between runs).
     cache_dir: str | None = None
+    # Fraction of training contexts given a still history (see training.sampler).
+    history_dropout: float = 0.0
+    # Frame-rate augmentation: every training episode also as cameras at these rates see it.
+    camera_rates: tuple[float, ...] = ()
 
 
 def train(
@@ -116,15 +120,24 @@ def train(
     val_lat = [torch.from_numpy(cache.get(ds, r).astype(np.float32)) for ds, r in val_recs]
 
     normalizer = LatentNormalizer(model_cfg.latent_shape[0]).fit(torch.cat(train_lat))
+    with torch.no_grad():
+        train_lat = [normalizer(z) for z in train_lat]
+        val_lat = [normalizer(z) for z in val_lat]
+    target = build_target(model_cfg).fit(train_lat)
     goals = {
         t: (language.embed_one(t) if model_cfg.use_language else torch.zeros(model_cfg.text_dim))
         for t in {r.task for _, r in records}
     }
-    sampler = _sampler(train_lat, [r for _, r in train_recs], goals, normalizer, model_cfg)
+    train_tasks = [r.task for _, r in train_recs]
+    for rate in cfg.camera_rates:  # frame-rate augmentation
+        train_lat += [simulate_camera(z, model_cfg.fps, rate) for z in train_lat[: len(train_recs)]]
+        train_tasks += [r.task for _, r in train_recs]
+    sampler = _sampler(train_lat, train_tasks, goals, target, model_cfg, cfg.history_dropout)
     val_batch = None
     if val_lat:
-        val_sampler = _sampler(val_lat, [r for _, r in val_recs], goals, normalizer, model_cfg)
+        val_sampler = _sampler(val_lat, [r.task for _, r in val_recs], goals, target, model_cfg)
         val_batch = val_sampler.sample(cfg.val_examples, torch.Generator().manual_seed(cfg.seed))
+    motion = motion_statistics(train_lat[: len(train_recs)], model_cfg.horizon)
 
     field = build_field(model_cfg)
     ema = EMA(field, cfg.ema_decay)
@@ -138,6 +151,8 @@ def train(
         field.load_state_dict(_prefixed(tensors, "field."))
         ema.model.load_state_dict(_prefixed(tensors, "ema."))
         normalizer.load_state_dict(_prefixed(tensors, "normalizer."))
+        if "target.scale" in tensors:
+            target.load_state_dict(_prefixed(tensors, "target."))
         restore_optimizer(opt, doc, tensors)
         gen.set_state(tensors[f"rng.{rank}"] if f"rng.{rank}" in tensors else tensors["rng.0"])
     net = field
@@ -183,6 +198,7 @@ def train(
                     **{f"field.{k}": v for k, v in field.state_dict().items()},
                     **{f"ema.{k}": v for k, v in ema.model.state_dict().items()},
                     **{f"normalizer.{k}": v for k, v in normalizer.state_dict().items()},
+                    **{f"target.{k}": v for k, v in target.state_dict().items()},
                     **{f"rng.{r}": s for r, s in enumerate(rngs)},
                 }
                 save_state(
@@ -207,7 +223,9 @@ def train(
                         "train_episodes": len(train_recs),
                         "tasks": sorted(goals),
                         "data": settings["data"],
+                        "motion": motion,
                     },
+                    target=target,
                 )
             _barrier(world)
     bar.close()
@@ -246,11 +264,29 @@ def _split(records, cfg: TrainConfig):
     return [records[i] for i in train], [records[i] for i in val]
 
 
-def _sampler(latents, recs, goals, normalizer, model_cfg: ModelConfig) -> TransitionSampler:
-    with torch.no_grad():
-        eps = [normalizer(z) for z in latents]
-    g = torch.stack([goals[r.task] for r in recs])
-    return TransitionSampler(eps, g, model_cfg.offsets, model_cfg.history)
+def _sampler(
+    latents, tasks, goals, target, model_cfg: ModelConfig, history_dropout: float = 0.0
+) -> TransitionSampler:
+    g = torch.stack([goals[t] for t in tasks])
+    return TransitionSampler(
+        latents, g, model_cfg.offsets, model_cfg.history, target, history_dropout
+    )
+
+
+def motion_statistics(episodes: list[torch.Tensor], h: int) -> dict:
+    """Percentiles of the observed displacement norm ‖z_t - z_{t-h}‖ over training
+    transitions (normalised latents), and the fraction that are exactly zero (a still arm in
+    a deterministic renderer): what the reward's ε_num is weighed against."""
+    norms = torch.cat(
+        [torch.linalg.vector_norm((z[h:] - z[:-h]).flatten(1).double(), dim=1) for z in episodes]
+    ).numpy()
+    qs = (1, 5, 10, 25, 50, 75, 90)
+    return {
+        "horizon": h,
+        "transitions": len(norms),
+        "zero_fraction": float(np.mean(norms == 0)),
+        "percentiles": {str(q): float(np.percentile(norms, q)) for q in qs},
+    }
 
 
 @torch.no_grad()
