@@ -86,6 +86,29 @@ def test_train_then_resume_equals_uninterrupted(tmp_path):
     assert lines[0] == "step,lr,loss,val_loss" and lines[-1].startswith("4,")
 
 
+def test_displacement_target_with_augmentation_trains_and_resumes(tmp_path):
+    from dream2reward.model.checkpoint import load_weights
+    from dream2reward.model.target import TargetSpace
+
+    data = make_dataset(tmp_path / "d")
+    mcfg = tiny_config(target=TargetSpace.DISPLACEMENT)
+    cfg = TrainConfig(
+        **{**TINY_TRAIN.__dict__, "history_dropout": 0.5, "camera_rates": (5.0,)}
+    )
+    straight = train([data], tmp_path / "a", mcfg, cfg, progress=False)
+    train([data], tmp_path / "b", mcfg, TrainConfig(**{**cfg.__dict__, "steps": 2}), progress=False)
+    resumed = train([data], tmp_path / "b", mcfg, cfg, progress=False)
+    a, b = load_weights(straight), load_weights(resumed)
+    assert torch.equal(a.target.scale, b.target.scale)
+    s = a.target.scale[:4]  # κ = 1, 2, 4, 8 (12-frame episodes have no κ = 16 transition)
+    assert (s != 1).all() and (s[1:] > s[:-1]).all()  # longer offsets move further
+    for k, v in a.field.state_dict().items():
+        assert torch.equal(v, b.field.state_dict()[k]), k
+    motion = a.meta["motion"]
+    assert motion["horizon"] == mcfg.horizon and motion["transitions"] > 0
+    assert 0 < motion["percentiles"]["5"] <= motion["percentiles"]["50"]
+
+
 def test_resume_with_other_settings_is_refused(tmp_path):
     data = make_dataset(tmp_path / "d")
     cfg = TrainConfig(**{**TINY_TRAIN.__dict__, "steps": 2})

@@ -1,0 +1,91 @@
+"""The flow's coordinates (model.target), the sampler's augmentations, inference overrides."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from conftest import moving_square, tiny_config, write_tiny_checkpoint
+from dream2reward import RewardModel
+from dream2reward.errors import InputError
+from dream2reward.model.target import FlowTarget, TargetSpace
+from dream2reward.training.sampler import TransitionSampler, simulate_camera
+
+
+def test_displacement_target_is_the_scaled_step_from_the_start():
+    g = torch.Generator().manual_seed(0)
+    # an episode moving at a constant velocity: every κ-step displacement is κ·d
+    d = torch.randn(3, 2, 2, generator=g)
+    z = torch.stack([k * d for k in range(20)])
+    target = FlowTarget(TargetSpace.DISPLACEMENT, (1, 2, 4)).fit([z])
+    rms = float(d.pow(2).mean().sqrt())
+    assert target.scale.tolist() == pytest.approx([rms, 2 * rms, 4 * rms], rel=1e-6)
+    kappa = torch.tensor([1, 2, 4])
+    z1, start = z[[5, 6, 8]], z[[4, 4, 4]]
+    y = target.encode(z1, start, kappa)
+    # y is the displacement in units of a typical κ-step motion: here exactly d / rms
+    assert torch.allclose(y, (d / rms).expand_as(y), atol=1e-5)
+    assert torch.allclose(target.decode(y, start, kappa), z1, atol=1e-5)  # inverse
+
+
+def test_endpoint_target_is_the_identity():
+    target = FlowTarget(TargetSpace.ENDPOINT, (1, 2))
+    z1, start = torch.randn(2, 3, 2, 2), torch.randn(2, 3, 2, 2)
+    kappa = torch.tensor([1, 2])
+    assert torch.equal(target.encode(z1, start, kappa), z1)
+    assert torch.equal(target.decode(z1, start, kappa), z1)
+
+
+def test_still_history_dropout_repeats_the_start_latent():
+    z = torch.arange(30.0).view(30, 1, 1, 1).expand(30, 2, 1, 1).contiguous()
+    s = TransitionSampler([z], torch.zeros(1, 4), (1, 2), history=3, history_dropout=1.0)
+    b = s.sample(16, torch.Generator().manual_seed(0))
+    # every context is H copies of its newest latent z_{t-κ} (= t - κ here)
+    assert torch.equal(b.history, b.history[:, -1:].expand_as(b.history))
+    assert torch.equal(b.history[:, -1, 0, 0, 0], (b.z1[:, 0, 0, 0] - b.kappa))
+    plain = TransitionSampler([z], torch.zeros(1, 4), (1, 2), history=3)
+    p = plain.sample(16, torch.Generator().manual_seed(0))
+    assert not torch.equal(p.history, p.history[:, -1:].expand_as(p.history))
+
+
+def test_simulated_camera_keeps_the_grid_and_interpolates_skipped_steps():
+    z = torch.arange(28.0).view(28, 1, 1, 1)  # grid step k holds value k
+    grid = 80 / 3  # 26.7 fps
+    slow = simulate_camera(z, grid, 10.0)
+    assert len(slow) == len(z)  # the same grid steps, filled
+    # a linear episode stays linear under gap filling: every step is recovered
+    assert torch.allclose(slow[:, 0, 0, 0], z[:, 0, 0, 0], atol=0.35)
+    # the steps the 10 fps frames landed on carry real latents
+    assert slow[3, 0, 0, 0] == z[3, 0, 0, 0] and slow[8, 0, 0, 0] == z[8, 0, 0, 0]
+    # a non-linear episode is not: in-between steps are interpolations
+    sq = simulate_camera(z**2, grid, 10.0)
+    assert float(sq[1, 0, 0, 0]) == pytest.approx(9 / 3, rel=1e-6)  # between z0=0 and z3=9
+
+
+def test_inference_overrides(tmp_path):
+    ckpt = write_tiny_checkpoint(tmp_path / "m", tiny_config())
+    clip = moving_square(12)
+    base = RewardModel.load(ckpt).score_episode(clip, "push")
+    paper = RewardModel.load(ckpt, inference={"eps_num": 1e-6}).score_episode(clip, "push")
+    assert np.array_equal(base.raw, paper.raw, equal_nan=True)  # 1e-6 is the default here
+    big = RewardModel.load(ckpt, inference={"eps_num": "1e3"})
+    assert big.config.reward.eps_num == 1e3
+    s = big.score_episode(clip, "push")
+    v = s.valid
+    assert np.all(np.abs(s.angular[v]) < np.abs(base.angular[v]))  # ε damps the cosine
+    zero = RewardModel.load(ckpt, inference={"noise_scale": 0}).score_episode(clip, "push")
+    assert not np.array_equal(zero.raw[v], base.raw[v])
+    with pytest.raises(InputError, match="cannot override"):
+        RewardModel.load(ckpt, inference={"width": 8})
+
+
+def test_displacement_checkpoint_round_trip(tmp_path):
+    from dream2reward.model.checkpoint import load_weights
+
+    cfg = tiny_config(target=TargetSpace.DISPLACEMENT)
+    ckpt = write_tiny_checkpoint(tmp_path / "d", cfg)
+    w = load_weights(ckpt)
+    assert w.config.target is TargetSpace.DISPLACEMENT and w.target.space is cfg.target
+    s = RewardModel.load(ckpt).score_episode(moving_square(12), "push")
+    assert s.valid.sum() == 12 - cfg.horizon
