@@ -190,3 +190,44 @@ def test_metaworld_generator_tiny_dataset(tmp_path):
     assert np.array_equal(Dataset(again).load(Dataset(again).records[0]).frames, ep.frames)
     assert main(args) == 0  # resuming a complete dataset writes nothing new
     assert len(Dataset(out)) == 2
+
+
+@pytest.mark.sim
+@osmesa
+def test_metaworld_protocols_cameras_and_new_modes(tmp_path):
+    from dream2reward.data.metaworld import Camera, GeneratorConfig, generate
+
+    cfg = GeneratorConfig(
+        tasks=("reach-v3",),
+        seeds_per_task=1,
+        seed_start=7,
+        modes=("expert", "idle", "reverse", "disturb_after"),
+        cameras=(Camera(20, 48, 48), Camera(25, 64, 48)),
+        protocols=("short", "fixed"),
+        tail_steps=16,
+        tail_steps_max=40,
+        episode_steps=100,
+        split_modes=True,
+    )
+    assert generate(cfg, tmp_path / "mw", progress=False) == 5
+    recs = {r.id: r for r in Dataset(tmp_path / "mw")}
+    # the expert in both protocols, each failure mode in one (alternating with the seed),
+    # post-success modes in fixed only
+    assert set(recs) == {
+        "reach-expert-s000007",
+        "reach-expert-fixed-s000007",
+        "reach-idle-fixed-s000007",
+        "reach-reverse-s000007",
+        "reach-disturb_after-fixed-s000007",
+    }
+    ds = Dataset(tmp_path / "mw")
+    fixed = recs["reach-expert-fixed-s000007"]
+    cam = Camera.parse(fixed.model_extra["camera"])
+    assert fixed.model_extra["protocol"] == "fixed" and fixed.fps == pytest.approx(cam.fps)
+    ep = ds.load(fixed)
+    assert len(ep) == 1 + 100 // cam.frame_interval
+    assert ep.frames.shape[1:3] == (cam.height, cam.width)
+    assert fixed.success and recs["reach-disturb_after-fixed-s000007"].success  # any-step label
+    assert recs["reach-idle-fixed-s000007"].success is False  # the flag, not the mode
+    short = ds.load(recs["reach-expert-s000007"])
+    assert short.timestamps[-1] < ep.timestamps[-1]  # ends after success + a 16..40 step tail

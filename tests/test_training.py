@@ -92,9 +92,7 @@ def test_displacement_target_with_augmentation_trains_and_resumes(tmp_path):
 
     data = make_dataset(tmp_path / "d")
     mcfg = tiny_config(target=TargetSpace.DISPLACEMENT)
-    cfg = TrainConfig(
-        **{**TINY_TRAIN.__dict__, "history_dropout": 0.5, "camera_rates": (5.0,)}
-    )
+    cfg = TrainConfig(**{**TINY_TRAIN.__dict__, "history_dropout": 0.5, "camera_rates": (5.0,)})
     straight = train([data], tmp_path / "a", mcfg, cfg, progress=False)
     train([data], tmp_path / "b", mcfg, TrainConfig(**{**cfg.__dict__, "steps": 2}), progress=False)
     resumed = train([data], tmp_path / "b", mcfg, cfg, progress=False)

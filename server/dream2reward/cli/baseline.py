@@ -28,10 +28,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from dream2reward.baselines.training import train_baseline
     from dream2reward.data.dataset import Dataset
-    from dream2reward.encoders import EncoderSpec
     from dream2reward.errors import DataError
+    from dream2reward.model.config import ModelConfig
 
-    vision, language, fps = EncoderSpec("efficientnet-lite0"), EncoderSpec("minilm"), args.fps
+    m = ModelConfig()
+    vision, language, fps = m.vision, m.language, args.fps
     if args.like is not None:
         from dream2reward.model.checkpoint import load_weights
 

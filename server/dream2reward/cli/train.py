@@ -118,8 +118,11 @@ def run(args: argparse.Namespace) -> int:
                 "pass --fps to choose the model grid",
             )
         fps = rates.pop()
+    default = ModelConfig().vision  # its options apply unless another encoder is chosen
+    vopts = {**(default.options if args.vision == default.id else {})}
+    vopts.update(parse_options(args.vision_option))
     model_cfg = ModelConfig(
-        vision=EncoderSpec(args.vision, args.vision_path, parse_options(args.vision_option)),
+        vision=EncoderSpec(args.vision, args.vision_path, vopts),
         language=EncoderSpec(args.language, args.language_path),
         fps=fps,
         use_language=not args.no_language,

@@ -12,7 +12,10 @@ constant within a robot episode. We therefore tap the network mid-way and keep t
   gripper-sized region of a Meta-World `corner` frame, and the field that must integrate
   10 Euler steps per reward stays cheap on a CPU.
 
-Preprocessing (owned here and recorded in the spec options): resize with area
+Preprocessing (owned here and recorded in the spec options): with `crop="center"` a
+non-square frame is first cut to its central square (a MuJoCo camera of another aspect has the
+same vertical field of view, so its central square is the view a square camera sees; "none"
+squashes the whole frame, as models before this option did); then resize with area
 interpolation to `image_size`², scale to [0, 1], normalise with ImageNet mean/std (the
 package's own reference preprocessing). BatchNorm runs in eval mode with ImageNet statistics.
 """
@@ -39,7 +42,8 @@ STAGE_CHANNELS = {
     "head": 1280,
 }
 STAGE_STRIDE = {"stage3": 8, "stage4": 16, "stage5": 16, "stage6": 32, "stage7": 32, "head": 32}
-DEFAULT_OPTIONS = {"image_size": 128, "layer": "stage5", "pool": 1}
+DEFAULT_OPTIONS = {"image_size": 128, "layer": "stage5", "pool": 1, "crop": "none"}
+CROPS = ("none", "center")
 IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32)
 IMAGENET_STD = np.array([0.229, 0.224, 0.225], dtype=np.float32)
 CL = torch.channels_last
@@ -60,6 +64,11 @@ class EfficientNetLite0Encoder(VisualEncoder):
                 f"efficientnet-lite0 layer must be one of {list(STAGE_END)}, got {opts['layer']!r}"
             )
         self.spec = EncoderSpec(id=spec.id, path=None, options=opts)
+        if opts["crop"] not in CROPS:
+            raise InputError(
+                f"efficientnet-lite0 crop must be one of {CROPS}, got {opts['crop']!r}"
+            )
+        self.crop = opts["crop"]
         self.image_size = int(opts["image_size"])
         self.layer = opts["layer"]
         self.pool = int(opts["pool"])
@@ -79,6 +88,10 @@ class EfficientNetLite0Encoder(VisualEncoder):
         s = self.image_size
         out = np.empty((len(frames), s, s, 3), dtype=np.float32)
         for i, f in enumerate(frames):
+            h, w = f.shape[:2]
+            if self.crop == "center" and h != w:
+                m = min(h, w)
+                f = f[(h - m) // 2 : (h - m) // 2 + m, (w - m) // 2 : (w - m) // 2 + m]
             if f.shape[:2] != (s, s):
                 f = cv2.resize(f, (s, s), interpolation=cv2.INTER_AREA)
             out[i] = f

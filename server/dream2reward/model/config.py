@@ -32,7 +32,9 @@ class ModelConfig:
     """Everything needed to rebuild a Dream2Reward model around its weights."""
 
     # Frozen visual encoder E_ψ.
-    vision: EncoderSpec = dc_field(default_factory=lambda: EncoderSpec("efficientnet-lite0"))
+    vision: EncoderSpec = dc_field(
+        default_factory=lambda: EncoderSpec("efficientnet-lite0", options={"crop": "center"})
+    )
     # Frozen language encoder.
     language: EncoderSpec = dc_field(default_factory=lambda: EncoderSpec("minilm"))
     # (C, h, w) of one visual latent, as produced by `vision`.
