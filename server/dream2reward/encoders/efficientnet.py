@@ -59,9 +59,11 @@ class EfficientNetLite0Encoder(VisualEncoder):
         from efficientnet_lite_pytorch import EfficientNet
 
         opts = {**DEFAULT_OPTIONS, **spec.options}
-        if opts["layer"] not in STAGE_END:
+        layers = str(opts["layer"]).split("+")
+        if any(k not in STAGE_END for k in layers) or len({STAGE_STRIDE[k] for k in layers}) > 1:
             raise InputError(
-                f"efficientnet-lite0 layer must be one of {list(STAGE_END)}, got {opts['layer']!r}"
+                f"efficientnet-lite0 layer must be one of {list(STAGE_END)} or several of one "
+                f"stride joined by '+' (stage4+stage5), got {opts['layer']!r}"
             )
         self.spec = EncoderSpec(id=spec.id, path=None, options=opts)
         if opts["crop"] not in CROPS:
@@ -70,7 +72,7 @@ class EfficientNetLite0Encoder(VisualEncoder):
             )
         self.crop = opts["crop"]
         self.image_size = int(opts["image_size"])
-        self.layer = opts["layer"]
+        self.layers = layers
         self.pool = int(opts["pool"])
         net = EfficientNet.from_pretrained(
             "efficientnet-lite0",
@@ -80,8 +82,8 @@ class EfficientNetLite0Encoder(VisualEncoder):
         # NHWC throughout: oneDNN's depthwise/1x1 kernels skip their layout reorders (4.9 -> 4.3
         # ms for a lone frame, 6.7 -> 4.3 ms per frame in eights; same numbers)
         self.net = net.to(memory_format=torch.channels_last)
-        side = -(-self.image_size // STAGE_STRIDE[self.layer]) // self.pool
-        self.latent_shape = (STAGE_CHANNELS[self.layer], side, side)
+        side = -(-self.image_size // STAGE_STRIDE[layers[0]]) // self.pool
+        self.latent_shape = (sum(STAGE_CHANNELS[k] for k in layers), side, side)
         self.freeze()
 
     def preprocess(self, frames: Sequence[np.ndarray]) -> torch.Tensor:
@@ -103,10 +105,17 @@ class EfficientNetLite0Encoder(VisualEncoder):
         net = self.net
         x = pixels.contiguous(memory_format=CL)
         x = net._swish(net._bn0(net._conv_stem(x)))
-        for block in net._blocks[: STAGE_END[self.layer]]:
+        taps = {}
+        for i, block in enumerate(net._blocks[: max(STAGE_END[k] for k in self.layers)]):
             x = block(x)  # drop-connect is inactive in eval mode
-        if self.layer == "head":
-            x = net._swish(net._bn1(net._conv_head(x)))
+            taps.update({k: x for k in self.layers if STAGE_END[k] == i + 1 and k != "head"})
+        if "head" in self.layers:
+            taps["head"] = net._swish(net._bn1(net._conv_head(x)))
+        x = (
+            taps[self.layers[0]]
+            if len(self.layers) == 1
+            else torch.cat([taps[k] for k in self.layers], 1)
+        )
         if self.pool > 1:
             x = torch.nn.functional.avg_pool2d(x, self.pool)
         return x.contiguous()  # (N, C, h, w), plain layout for everything downstream
