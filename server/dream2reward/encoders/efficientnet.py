@@ -42,8 +42,8 @@ STAGE_CHANNELS = {
     "head": 1280,
 }
 STAGE_STRIDE = {"stage3": 8, "stage4": 16, "stage5": 16, "stage6": 32, "stage7": 32, "head": 32}
-DEFAULT_OPTIONS = {"image_size": 128, "layer": "stage5", "pool": 1, "crop": "none"}
-CROPS = ("none", "center")
+DEFAULT_OPTIONS = {"image_size": 128, "layer": "stage5", "pool": 1}
+CROPS = ("none", "center")  # `crop` is recorded only when given (older specs: "none")
 IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32)
 IMAGENET_STD = np.array([0.229, 0.224, 0.225], dtype=np.float32)
 CL = torch.channels_last
@@ -66,11 +66,9 @@ class EfficientNetLite0Encoder(VisualEncoder):
                 f"stride joined by '+' (stage4+stage5), got {opts['layer']!r}"
             )
         self.spec = EncoderSpec(id=spec.id, path=None, options=opts)
-        if opts["crop"] not in CROPS:
-            raise InputError(
-                f"efficientnet-lite0 crop must be one of {CROPS}, got {opts['crop']!r}"
-            )
-        self.crop = opts["crop"]
+        self.crop = opts.get("crop", "none")
+        if self.crop not in CROPS:
+            raise InputError(f"efficientnet-lite0 crop must be one of {CROPS}, got {self.crop!r}")
         self.image_size = int(opts["image_size"])
         self.layers = layers
         self.pool = int(opts["pool"])
