@@ -13,7 +13,7 @@ import transformers
 from conftest import TINY_VISION, moving_square, tiny_config, write_tiny_checkpoint
 from dream2reward import RewardModel
 from dream2reward.encoders import EncoderSpec, build_language, build_visual
-from dream2reward.errors import CheckpointError, EncoderMismatchError
+from dream2reward.errors import CheckpointError, EncoderMismatchError, InputError
 from dream2reward.model.checkpoint import build_field
 
 
@@ -159,3 +159,21 @@ def test_checkpoint_whose_latent_shape_disagrees_with_its_encoder(tmp_path):
     ckpt = write_tiny_checkpoint(tmp_path / "m", tiny_config(latent_shape=(112, 8, 8)))
     with pytest.raises(EncoderMismatchError, match="latents"):
         RewardModel.load(ckpt)
+
+
+def test_center_crop_and_joined_stages():
+    opts = {"image_size": 64, "crop": "center"}
+    enc = build_visual(EncoderSpec("efficientnet-lite0", options=opts))
+    wide = np.random.default_rng(0).integers(0, 255, (64, 96, 3), dtype=np.uint8)
+    # a wider camera with the same vertical field of view: its central square is the view
+    assert torch.equal(enc.preprocess([wide]), enc.preprocess([wide[:, 16:80]]))
+    squash = build_visual(EncoderSpec("efficientnet-lite0", options={"image_size": 64}))
+    assert not torch.equal(squash.preprocess([wide]), enc.preprocess([wide]))
+    both = build_visual(
+        EncoderSpec("efficientnet-lite0", options={"image_size": 64, "layer": "stage4+stage5"})
+    )
+    assert both.latent_shape == (80 + 112, 4, 4)
+    px = squash.preprocess([wide])
+    assert torch.equal(both.features(px)[:, 80:], squash.features(px))
+    with pytest.raises(InputError, match="one stride"):
+        build_visual(EncoderSpec("efficientnet-lite0", options={"layer": "stage5+stage6"}))
