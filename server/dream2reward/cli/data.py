@@ -54,6 +54,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="record each failure mode in one protocol per seed (alternating) instead of all",
     )
+    m.add_argument(
+        "--failures-per-seed",
+        type=int,
+        default=None,
+        help="record only this many failure modes per seed (rotating over tasks and seeds)",
+    )
     m.add_argument("--noise-std", type=float, default=1.0, help="std of the action noise mode")
     m.add_argument("--workers", type=int, default=1, help="rendering processes")
     m.set_defaults(run=run_metaworld)
@@ -105,6 +111,7 @@ def run_metaworld(args: argparse.Namespace) -> int:
         tail_steps_max=args.tail_steps_max,
         episode_steps=args.episode_steps,
         split_modes=args.split_modes,
+        failures_per_seed=args.failures_per_seed,
         noise_std=args.noise_std,
         workers=args.workers,
     )

@@ -14,10 +14,11 @@ Episode protocols (every mode of a seed runs the same number of env steps in a p
 Seeds on which the expert itself fails (unrendered) are skipped.
 
 Modes are the rollout families of `dream2reward.data.rollout_modes`. With `split_modes`, each
-seed records the expert in every protocol, each failure mode in one protocol (alternating with
-the seed, so every mode appears in every protocol across seeds) and the post-success modes in
-`fixed` only; otherwise every mode in every protocol. The camera of a (task, seed, protocol)
-is one of `cameras`, chosen by a hash of the three.
+seed records the expert in every protocol, each failure mode in one protocol (chosen by a hash
+of task, seed and mode, so every mode appears in every protocol across a dataset) and the
+post-success modes in `fixed` only; otherwise every mode in every protocol.
+`failures_per_seed` keeps a window of the failure modes per seed, rotating with task and seed.
+The camera of a (task, seed, protocol) is one of `cameras`, chosen by a hash of the three.
 
 Label: `success` is the environment's own flag set at any step of the episode (the
 benchmark convention: door-open's flag stays on for only a few steps). The mode is recorded
@@ -95,6 +96,9 @@ class GeneratorConfig:
     episode_steps: int = 300
     # Record each failure mode in one protocol per seed instead of all (see docstring).
     split_modes: bool = False
+    # When set, each seed records only this many of the failure modes (a window that rotates
+    # with task and seed, so every mode appears equally often across a dataset).
+    failures_per_seed: int | None = None
     # Std of the Gaussian action noise in `noise` mode.
     noise_std: float = 1.0
     # Parallel rendering processes.
@@ -119,14 +123,19 @@ class GeneratorConfig:
         """The (mode, protocol) pairs recorded for one seed."""
         out = []
         failures = [m for m in self.modes if m != "expert" and m not in POST_SUCCESS_MODES]
+        rot = ALL_TASKS.index(task) + seed  # rotates modes and protocols over tasks and seeds
+        keep = range(len(failures))
+        n = self.failures_per_seed
+        if n is not None and n < len(failures):
+            keep = [i for i in keep if (i - rot * n) % len(failures) < n]
         for p in self.protocols:
             if "expert" in self.modes:
                 out.append(("expert", p))
-        for i, m in enumerate(failures):
+        for i in keep:
             ps = self.protocols
             if self.split_modes:
-                ps = (ps[(seed + i) % len(ps)],)
-            out += [(m, p) for p in ps]
+                ps = (ps[zlib.crc32(f"{task}/{seed}/{failures[i]}".encode()) % len(ps)],)
+            out += [(failures[i], p) for p in ps]
         for m in self.modes:
             if m in POST_SUCCESS_MODES:
                 ps = [p for p in self.protocols if p == "fixed"] or list(self.protocols)
