@@ -15,7 +15,7 @@ import pytest
 import torch
 
 from dream2reward.encoders import EncoderSpec
-from dream2reward.model.checkpoint import build_field, frozen_noise, save_model
+from dream2reward.model.checkpoint import build_field, build_target, frozen_noise, save_model
 from dream2reward.model.config import FieldConfig, ModelConfig
 from dream2reward.model.normalizer import LatentNormalizer
 
@@ -52,7 +52,9 @@ def write_tiny_checkpoint(path, cfg: ModelConfig | None = None, seed: int = 0):
     norm = LatentNormalizer(cfg.latent_shape[0])
     norm.mean.normal_(0, 0.1)
     norm.std.uniform_(0.5, 2.0)
-    return save_model(path, cfg, field, norm, frozen_noise(cfg))
+    target = build_target(cfg)
+    target.scale.uniform_(0.2, 0.6)  # used only by displacement-space configs
+    return save_model(path, cfg, field, norm, frozen_noise(cfg), target=target)
 
 
 @pytest.fixture(scope="session")
@@ -65,6 +67,18 @@ def tiny_model(tiny_ckpt):
     from dream2reward import RewardModel
 
     return RewardModel.load(tiny_ckpt)
+
+
+@pytest.fixture(scope="session", params=["endpoint", "displacement"])
+def any_model(request, tmp_path_factory):
+    """The tiny model in both flow spaces (displacement: also a scaled start noise)."""
+    from dream2reward import RewardModel
+    from dream2reward.model.target import TargetSpace
+
+    if request.param == "endpoint":
+        return RewardModel.load(request.getfixturevalue("tiny_ckpt"))
+    cfg = tiny_config(target=TargetSpace.DISPLACEMENT, noise_scale=0.5)
+    return RewardModel.load(write_tiny_checkpoint(tmp_path_factory.mktemp("disp") / "d", cfg))
 
 
 @pytest.fixture

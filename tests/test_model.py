@@ -40,7 +40,8 @@ def test_determinism_bitwise(tiny_model, clip):
         assert same(getattr(a, f), getattr(b, f))
 
 
-def test_batched_equals_single_bitwise(tiny_model):
+def test_batched_equals_single_bitwise(any_model):
+    tiny_model = any_model
     eps = [
         EpisodeInput(moving_square(n, seed=i), f"task {i % 2}")
         for i, n in enumerate([5, 12, 16, 3, 9])
@@ -86,8 +87,9 @@ def test_causality_prediction_uses_frames_up_to_t_minus_h_only(tiny_model, clip)
         assert not torch.equal(pred[t + 1], base[t + 1])
 
 
-def test_streamed_state_machine_equals_offline(tiny_model, clip):
+def test_streamed_state_machine_equals_offline(any_model, clip):
     """Frame-by-frame with precompute gives the offline numbers exactly."""
+    tiny_model = any_model
     s = tiny_model.score_episode(clip, "push the square")
     preds = _predictions(tiny_model, clip, "push the square")
     eng, h = tiny_model.engine, tiny_model.config.horizon
@@ -137,8 +139,9 @@ def test_bad_task_and_timestamps(tiny_model, clip):
 
 
 @pytest.mark.parametrize("threads", [1, 2])
-def test_engine_is_batch_invariant_at_any_thread_count(tiny_model, threads):
+def test_engine_is_batch_invariant_at_any_thread_count(any_model, threads):
     """Whatever a frame is batched with, its latent and prediction are bitwise the same."""
+    tiny_model = any_model
     eng = tiny_model.engine
     before = eng.threads
     eng.threads = threads
