@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from dream2reward.cli.options import add_inference_option
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("eval", help="evaluate on a labelled dataset; writes report.md")
@@ -30,19 +32,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="the model and its readouts only: no denoising energy, wrong-language pass or "
         "baselines (about 5x faster)",
     )
-    p.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override an inference-only setting: noise_scale, readout, eps_num, tau_m, "
-        "lambda_pen (repeatable)",
-    )
+    add_inference_option(p)
     p.set_defaults(run=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from dream2reward.cli.train import parse_options
+    from dream2reward.cli.options import inference_settings
     from dream2reward.evaluation.runner import evaluate
 
     r = evaluate(
@@ -52,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
         args.baseline,
         args.no_language_model,
         quick=args.quick,
-        inference=parse_options(args.set),
+        inference=inference_settings(args),
     )
     print(f"{r['episodes']} episodes ({r['failures']} failed), {r['tasks']} tasks")
     print(f"{'method':20s}  AUC    macro   gap")

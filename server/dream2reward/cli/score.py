@@ -6,6 +6,8 @@ import argparse
 from importlib import resources
 from pathlib import Path
 
+from dream2reward.cli.options import add_inference_option
+
 
 def sample_clip() -> Path:
     """The bundled sample: a held-out Meta-World door-open expert episode (128 px)."""
@@ -45,6 +47,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--plot", type=Path, default=None, help="PNG trace (default: next to --out); 'none' to skip"
     )
+    add_inference_option(p)
     p.set_defaults(run=run)
 
 
@@ -52,6 +55,7 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from dream2reward import RewardModel
+    from dream2reward.cli.options import inference_settings
     from dream2reward.data.video import read_frames
     from dream2reward.errors import InputError
     from dream2reward.plotting import plot_trace
@@ -64,7 +68,7 @@ def run(args: argparse.Namespace) -> int:
         with np.load(clip) as z:
             task = str(z["task"]) if "task" in z.files else "open the door"
     frames, ts, fps = read_frames(clip)
-    model = RewardModel.load(args.model)
+    model = RewardModel.load(args.model, inference=inference_settings(args))
     scores = model.score_episode(frames, task, fps=args.fps or fps, timestamps=ts)
     out = args.out or Path(f"{clip.stem}.rewards.csv")
     scores.save(out)

@@ -83,24 +83,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(run=run)
 
 
-def parse_options(pairs: list[str]) -> dict:
-    import json
-
-    out = {}
-    for pair in pairs:
-        key, sep, value = pair.partition("=")
-        if not sep:
-            from dream2reward.errors import InputError
-
-            raise InputError(f"option {pair!r} must be KEY=VALUE")
-        try:
-            out[key] = json.loads(value)
-        except json.JSONDecodeError:
-            out[key] = value
-    return out
-
-
 def run(args: argparse.Namespace) -> int:
+    from dream2reward.cli.options import parse_options
     from dream2reward.data.dataset import Dataset
     from dream2reward.encoders import EncoderSpec
     from dream2reward.errors import DataError

@@ -1,0 +1,37 @@
+"""Command-line options shared by several `d2r` commands."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def parse_options(pairs: list[str]) -> dict:
+    import json
+
+    out = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep:
+            from dream2reward.errors import InputError
+
+            raise InputError(f"option {pair!r} must be KEY=VALUE")
+        try:
+            out[key] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key] = value
+    return out
+
+
+def add_inference_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override an inference-only setting of the checkpoint: noise_scale, readout, "
+        "eps_num, tau_m, lambda_pen (repeatable; e.g. --set eps_num=1e-6 for the paper's ε)",
+    )
+
+
+def inference_settings(args: argparse.Namespace) -> dict:
+    return parse_options(args.set)
