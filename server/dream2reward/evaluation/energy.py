@@ -1,7 +1,8 @@
 """The denoising-energy control (paper §Ablation): the same frozen encoders, context and
 trained field, but the reward is replaced by the flow-matching loss at the observed
-endpoint, r_t = -E_τ,ε ‖v_θ(x_τ, τ | c_t) - (z_t - ε)‖², x_τ = (1-τ)ε + τ z_t, with ε the
-frozen global noise and τ ∈ {0.2, 0.4, 0.6, 0.8} (deterministic)."""
+endpoint, r_t = -E_τ,ε ‖v_θ(x_τ, τ | c_t) - (y_t - ε)‖², x_τ = (1-τ)ε + τ y_t, with y_t the
+observed endpoint in the flow's coordinates (model.target), ε the frozen global noise and
+τ ∈ {0.2, 0.4, 0.6, 0.8} (deterministic)."""
 
 from __future__ import annotations
 
@@ -39,9 +40,9 @@ def denoising_energy(
             hist = torch.stack(
                 [z[torch.from_numpy(context_steps(k, cfg.horizon, cfg.history))] for k in ks]
             )
-            z1 = z[torch.tensor(ks)]
-            eps = eng.noise.expand_as(z1)
             kappa = torch.full((len(ks),), cfg.horizon)
+            z1 = eng.target.encode(z[torch.tensor(ks)], hist[:, -1], kappa)
+            eps = eng.noise.expand_as(z1)
             total = torch.zeros(len(ks), dtype=torch.float64)
             for tau in TAUS:
                 t = torch.full((len(ks),), tau)
