@@ -189,3 +189,12 @@ def test_traced_networks_equal_eager_bitwise(tiny_model, tiny_ckpt):
     kappa = torch.full((2,), tiny_model.config.horizon)
     film = eng.field.modulation(taus, kappa, goal[:1].expand(2, -1))
     assert torch.equal(eng.schedule(goal[0])[[0, len(eng.schedule(goal[0])) // 2]], film)
+
+
+def test_episodes_of_different_frame_sizes_score_together(tiny_model):
+    small, large = moving_square(6, size=64), moving_square(6, size=96)
+    both = tiny_model.score_episodes(
+        [EpisodeInput(small, "push the square"), EpisodeInput(large, "push the square")]
+    )
+    assert same(both[0].raw, tiny_model.score_episode(small, "push the square").raw)
+    assert same(both[1].raw, tiny_model.score_episode(large, "push the square").raw)

@@ -135,7 +135,7 @@ class RewardModel:
         latents: dict[tuple[int, int], torch.Tensor] = {}
         for b in range(0, len(jobs), batch_size):
             chunk = jobs[b : b + batch_size]
-            z = eng.encode(np.stack([preps[i].frames[j] for i, j in chunk]))
+            z = eng.encode([preps[i].frames[j] for i, j in chunk])  # sizes may differ
             latents.update(zip(chunk, z, strict=True))
         # 2. replay each episode through the same state machine the server uses
         requests, readouts = [], []  # (episode, step, history, goal), (episode, frame, z_t, z_s)
