@@ -20,10 +20,10 @@ from dream2reward.model.grid import GridClock, Placement, gap_fill
 
 
 class EpisodeState:
-    def __init__(self, cfg: ModelConfig, goal: torch.Tensor):
+    def __init__(self, cfg: ModelConfig, goal: torch.Tensor, max_gap: int | None = None):
         self.cfg = cfg
         self.goal = goal  # (D_g,)
-        self.clock = GridClock(cfg.fps)
+        self.clock = GridClock(cfg.fps, max_gap)  # max_gap: see GridClock
         self.keep = cfg.history + cfg.horizon
         self.latents: dict[int, torch.Tensor] = {}  # grid step -> (C, h, w)
         self.predictions: dict[int, torch.Tensor] = {}  # target step -> x_1 (C, h, w)
@@ -33,14 +33,17 @@ class EpisodeState:
         return self.clock.place(timestamp)
 
     def push(self, placement: Placement, latent: torch.Tensor) -> list[int]:
-        """Add an on-grid frame's latent (and interpolated gap steps); returns the new steps."""
+        """Add an on-grid frame's latent (and interpolated gap steps); returns the new steps.
+        The gap latents are computed before anything is stored."""
         k = placement.step
         assert k is not None and k > self.last_step
-        new = []
+        fill = []
         if placement.gap and self.last_step >= 0:
-            for g, z in gap_fill(self.last_step, self.latents[self.last_step], k, latent):
-                self.latents[g] = z
-                new.append(g)
+            fill = gap_fill(self.last_step, self.latents[self.last_step], k, latent)
+        new = []
+        for g, z in fill:
+            self.latents[g] = z
+            new.append(g)
         self.latents[k] = latent
         new.append(k)
         self.last_step = k

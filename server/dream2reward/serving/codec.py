@@ -1,7 +1,9 @@
 """Frame decoding and validation: Image message -> (H, W, 3) uint8 RGB, or a typed rejection.
 
 Size limits are checked before any pixel is decoded (PNG/JPEG headers are read first), so an
-oversized or hostile image costs nothing but its bytes.
+oversized or hostile image costs nothing but its bytes. The JPEG header is walked the way
+libjpeg's marker reader walks it (fill bytes, stray bytes between segments), so the size
+checked is the size the decoder will produce; the decoded size is checked again after.
 """
 
 from __future__ import annotations
@@ -20,6 +22,18 @@ class FrameRejected(Exception):
     def __init__(self, code: int, message: str):
         self.code, self.message = code, message
         super().__init__(message)
+
+
+def fingerprint(img: pb.Image) -> int:
+    """A keyed hash of the image as sent (Python's per-process SipHash: ~12 µs for 50 kB), to
+    tell a resend of a frame from a different frame under the same index."""
+    kind = img.WhichOneof("data")
+    if kind == "encoded":
+        return hash(img.encoded)
+    if kind == "raw":
+        r = img.raw
+        return hash((r.data, r.height, r.width, r.channels, r.dtype))
+    return 0
 
 
 def decodes_cheaply(img: pb.Image) -> bool:
@@ -65,6 +79,12 @@ def _decode_encoded(data: bytes, max_bytes: int, max_pixels: int) -> np.ndarray:
         raise FrameRejected(
             Code.UNDECODABLE, "image could not be decoded (truncated or corrupt PNG/JPEG)"
         )
+    if bgr.shape[0] * bgr.shape[1] > max_pixels:  # the header said otherwise: never accept it
+        raise FrameRejected(
+            Code.TOO_LARGE,
+            f"image decodes to {bgr.shape[1]}x{bgr.shape[0]}, more than the {max_pixels} "
+            "pixel limit; downscale it",
+        )
     return np.ascontiguousarray(bgr[:, :, ::-1])
 
 
@@ -108,22 +128,51 @@ def _decode_raw(raw: pb.RawImage, max_bytes: int, max_pixels: int) -> np.ndarray
 
 
 def image_size(data: bytes) -> tuple[int, int] | None:
-    """(width, height) from a PNG or JPEG header, None if neither."""
-    if data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) >= 24 and data[12:16] == b"IHDR":
-        return struct.unpack(">II", data[16:24])
+    """(width, height) from a PNG or JPEG header, None if neither (or if the JPEG header is
+    one libjpeg would refuse)."""
+    if data[:8] == b"\x89PNG\r\n\x1a\n":
+        if len(data) >= 24 and data[12:16] == b"IHDR":  # libpng requires IHDR first
+            return struct.unpack(">II", data[16:24])
+        return None
     if data[:2] != b"\xff\xd8":
         return None
-    i = 2
-    while i + 9 < len(data):  # walk JPEG markers to the first start-of-frame
-        if data[i] != 0xFF:
+    return _jpeg_size(data)
+
+
+# SOFn markers: C0..CF except DHT (C4), JPG (C8) and DAC (CC)
+_SOF = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
+# markers without a length field that libjpeg skips before the frame header: RSTn, TEM
+_BARE = frozenset(range(0xD0, 0xD8)) | {0x01}
+
+
+def _jpeg_size(data: bytes) -> tuple[int, int] | None:
+    """The first frame header's size, found as libjpeg's `next_marker` finds markers: it skips
+    any bytes that are not 0xFF, any run of 0xFF fill bytes, and FF 00 pairs. Anything libjpeg
+    stops at before a frame header (a second SOI, SOS, EOI, a bad length) is None."""
+    i, n = 2, len(data)
+    while True:
+        while i < n and data[i] != 0xFF:  # stray bytes (libjpeg warns and skips them)
+            i += 1
+        while i < n and data[i] == 0xFF:  # fill bytes
+            i += 1
+        if i >= n:
             return None
-        marker = data[i + 1]
-        if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:
-            i += 2
+        marker = data[i]
+        i += 1
+        if marker == 0x00:  # a stuffed zero: not a marker, keep scanning
             continue
-        (length,) = struct.unpack(">H", data[i + 2 : i + 4])
-        if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
-            h, w = struct.unpack(">HH", data[i + 5 : i + 9])
+        if marker in _BARE:
+            continue
+        if marker in (0xD8, 0xD9, 0xDA):  # SOI again, EOI, or SOS before any frame header
+            return None
+        if i + 2 > n:
+            return None
+        (length,) = struct.unpack(">H", data[i : i + 2])
+        if length < 2:
+            return None
+        if marker in _SOF:
+            if length < 8 or i + 7 > n:
+                return None
+            h, w = struct.unpack(">HH", data[i + 3 : i + 7])
             return w, h
-        i += 2 + length
-    return None
+        i += length

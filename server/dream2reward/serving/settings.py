@@ -23,8 +23,14 @@ class ServerSettings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="D2R_", extra="forbid", frozen=True)
 
     host: str = Field("127.0.0.1", description="address to listen on (0.0.0.0 for all)")
-    port: int = Field(50051, description="gRPC port (0 picks a free one)")
+    port: int = Field(50051, description="gRPC port (0 picks a free one); bound exclusively")
     metrics_port: int = Field(9090, description="Prometheus /metrics HTTP port (-1 disables)")
+    metrics_host: str | None = Field(
+        None, description="address /metrics listens on (default: host; 127.0.0.1 keeps it local)"
+    )
+    metrics_auth: bool = Field(
+        False, description="require a bearer token from auth_tokens on /metrics too"
+    )
     model: Path | None = Field(None, description="checkpoint directory (default: embedded model)")
     max_sessions: int = Field(1024, description="open episodes held at once", ge=1)
     session_ttl_s: float = Field(60.0, description="idle seconds before a session is evicted", gt=0)
@@ -35,6 +41,37 @@ class ServerSettings(BaseSettings):
     max_frame_bytes: int = Field(8 << 20, description="largest encoded or raw image", ge=1)
     max_pixels: int = Field(2048 * 2048, description="largest image, width × height", ge=1)
     max_episode_frames: int = Field(20000, description="frames per ScoreEpisode call", ge=1)
+    max_episode_pixels: int = Field(
+        1 << 31,
+        description="decoded pixels (width × height summed over frames) per ScoreEpisode call",
+        ge=1,
+    )
+    max_gap_s: float = Field(
+        5.0,
+        description="longest jump (s) from one frame of an episode to the next; the grid steps "
+        "it skips are filled by interpolation, a longer jump gets GAP_TOO_LARGE",
+        gt=0,
+    )
+    max_timestamp_s: float = Field(
+        1e10,
+        description="largest |timestamp| and |origin_timestamp| in seconds (Unix time in "
+        "seconds fits, in milliseconds does not); beyond it OUT_OF_RANGE",
+        gt=0,
+    )
+    max_frame_index: int = Field(
+        (1 << 53) - 1, description="largest Frame.index (exact as a double)", ge=1, le=(1 << 63)
+    )
+    max_task_bytes: int = Field(2048, description="UTF-8 bytes of a task text", ge=1)
+    max_session_id_bytes: int = Field(128, description="UTF-8 bytes of a session id", ge=8)
+    max_pending_tasks: int = Field(
+        64,
+        description="new task texts waiting to be embedded at once; beyond it "
+        "EpisodeStart gets RESOURCE_EXHAUSTED",
+        ge=1,
+    )
+    start_timeout_s: float = Field(
+        10.0, description="seconds a Score stream may take to send its EpisodeStart", gt=0
+    )
     max_message_bytes: int = Field(16 << 20, description="gRPC max message size", ge=1024)
     max_pending_frames: int = Field(
         256,
@@ -64,11 +101,21 @@ class ServerSettings(BaseSettings):
         "histogram before the rest are pooled as 'other'",
         ge=0,
     )
+    metric_task_names: Annotated[list[str], NoDecode] = Field(
+        default_factory=list,
+        description="task texts shown verbatim as the reward histogram's task label (besides "
+        "the model's calibrated tasks); any other task shows as a short hash",
+    )
+    health_stall_s: float = Field(
+        30.0,
+        description="Health says NOT_SERVING while one model batch has run longer than this",
+        gt=0,
+    )
     config: Path | None = Field(None, description="YAML file with any of these settings")
 
-    @field_validator("auth_tokens", mode="before")
+    @field_validator("auth_tokens", "metric_task_names", mode="before")
     @classmethod
-    def _split_tokens(cls, v: object) -> object:
+    def _split_list(cls, v: object) -> object:
         if isinstance(v, str):  # D2R_AUTH_TOKENS="a,b" or '["a", "b"]'
             if v.strip().startswith("["):
                 import json
@@ -97,3 +144,7 @@ class ServerSettings(BaseSettings):
     @property
     def tls(self) -> bool:
         return self.tls_cert is not None
+
+    def max_gap_steps(self, grid_fps: float) -> int:
+        """max_gap_s on a grid of `grid_fps`: the most grid steps one frame may skip."""
+        return max(1, int(self.max_gap_s * grid_fps))

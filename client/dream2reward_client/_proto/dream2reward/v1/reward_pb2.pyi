@@ -39,20 +39,22 @@ class Image(_message.Message):
     def __init__(self, encoded: _Optional[bytes] = ..., raw: _Optional[_Union[RawImage, _Mapping]] = ...) -> None: ...
 
 class EpisodeStart(_message.Message):
-    __slots__ = ("session_id", "task", "fps", "resume", "origin_timestamp", "return_normalized")
+    __slots__ = ("session_id", "task", "fps", "resume", "origin_timestamp", "return_normalized", "owner_token")
     SESSION_ID_FIELD_NUMBER: _ClassVar[int]
     TASK_FIELD_NUMBER: _ClassVar[int]
     FPS_FIELD_NUMBER: _ClassVar[int]
     RESUME_FIELD_NUMBER: _ClassVar[int]
     ORIGIN_TIMESTAMP_FIELD_NUMBER: _ClassVar[int]
     RETURN_NORMALIZED_FIELD_NUMBER: _ClassVar[int]
+    OWNER_TOKEN_FIELD_NUMBER: _ClassVar[int]
     session_id: str
     task: str
     fps: float
     resume: bool
     origin_timestamp: float
     return_normalized: bool
-    def __init__(self, session_id: _Optional[str] = ..., task: _Optional[str] = ..., fps: _Optional[float] = ..., resume: _Optional[bool] = ..., origin_timestamp: _Optional[float] = ..., return_normalized: _Optional[bool] = ...) -> None: ...
+    owner_token: str
+    def __init__(self, session_id: _Optional[str] = ..., task: _Optional[str] = ..., fps: _Optional[float] = ..., resume: _Optional[bool] = ..., origin_timestamp: _Optional[float] = ..., return_normalized: _Optional[bool] = ..., owner_token: _Optional[str] = ...) -> None: ...
 
 class Frame(_message.Message):
     __slots__ = ("index", "timestamp", "image")
@@ -104,6 +106,10 @@ class FrameError(_message.Message):
         NOT_FINITE: _ClassVar[FrameError.Code]
         OUT_OF_ORDER: _ClassVar[FrameError.Code]
         MISSING_IMAGE: _ClassVar[FrameError.Code]
+        OUT_OF_RANGE: _ClassVar[FrameError.Code]
+        GAP_TOO_LARGE: _ClassVar[FrameError.Code]
+        INDEX_CONFLICT: _ClassVar[FrameError.Code]
+        INTERNAL: _ClassVar[FrameError.Code]
     CODE_UNSPECIFIED: FrameError.Code
     UNDECODABLE: FrameError.Code
     BAD_SHAPE: FrameError.Code
@@ -112,6 +118,10 @@ class FrameError(_message.Message):
     NOT_FINITE: FrameError.Code
     OUT_OF_ORDER: FrameError.Code
     MISSING_IMAGE: FrameError.Code
+    OUT_OF_RANGE: FrameError.Code
+    GAP_TOO_LARGE: FrameError.Code
+    INDEX_CONFLICT: FrameError.Code
+    INTERNAL: FrameError.Code
     CODE_FIELD_NUMBER: _ClassVar[int]
     MESSAGE_FIELD_NUMBER: _ClassVar[int]
     code: FrameError.Code
@@ -193,7 +203,7 @@ class GetModelInfoRequest(_message.Message):
     def __init__(self) -> None: ...
 
 class Limits(_message.Message):
-    __slots__ = ("max_frame_bytes", "max_pixels", "max_sessions", "session_ttl_s", "max_batch_size", "max_message_bytes", "max_episode_frames")
+    __slots__ = ("max_frame_bytes", "max_pixels", "max_sessions", "session_ttl_s", "max_batch_size", "max_message_bytes", "max_episode_frames", "max_gap_s", "max_gap_steps", "max_task_bytes", "max_session_id_bytes", "max_timestamp_s", "max_frame_index", "max_episode_pixels", "start_timeout_s")
     MAX_FRAME_BYTES_FIELD_NUMBER: _ClassVar[int]
     MAX_PIXELS_FIELD_NUMBER: _ClassVar[int]
     MAX_SESSIONS_FIELD_NUMBER: _ClassVar[int]
@@ -201,6 +211,14 @@ class Limits(_message.Message):
     MAX_BATCH_SIZE_FIELD_NUMBER: _ClassVar[int]
     MAX_MESSAGE_BYTES_FIELD_NUMBER: _ClassVar[int]
     MAX_EPISODE_FRAMES_FIELD_NUMBER: _ClassVar[int]
+    MAX_GAP_S_FIELD_NUMBER: _ClassVar[int]
+    MAX_GAP_STEPS_FIELD_NUMBER: _ClassVar[int]
+    MAX_TASK_BYTES_FIELD_NUMBER: _ClassVar[int]
+    MAX_SESSION_ID_BYTES_FIELD_NUMBER: _ClassVar[int]
+    MAX_TIMESTAMP_S_FIELD_NUMBER: _ClassVar[int]
+    MAX_FRAME_INDEX_FIELD_NUMBER: _ClassVar[int]
+    MAX_EPISODE_PIXELS_FIELD_NUMBER: _ClassVar[int]
+    START_TIMEOUT_S_FIELD_NUMBER: _ClassVar[int]
     max_frame_bytes: int
     max_pixels: int
     max_sessions: int
@@ -208,7 +226,15 @@ class Limits(_message.Message):
     max_batch_size: int
     max_message_bytes: int
     max_episode_frames: int
-    def __init__(self, max_frame_bytes: _Optional[int] = ..., max_pixels: _Optional[int] = ..., max_sessions: _Optional[int] = ..., session_ttl_s: _Optional[float] = ..., max_batch_size: _Optional[int] = ..., max_message_bytes: _Optional[int] = ..., max_episode_frames: _Optional[int] = ...) -> None: ...
+    max_gap_s: float
+    max_gap_steps: int
+    max_task_bytes: int
+    max_session_id_bytes: int
+    max_timestamp_s: float
+    max_frame_index: int
+    max_episode_pixels: int
+    start_timeout_s: float
+    def __init__(self, max_frame_bytes: _Optional[int] = ..., max_pixels: _Optional[int] = ..., max_sessions: _Optional[int] = ..., session_ttl_s: _Optional[float] = ..., max_batch_size: _Optional[int] = ..., max_message_bytes: _Optional[int] = ..., max_episode_frames: _Optional[int] = ..., max_gap_s: _Optional[float] = ..., max_gap_steps: _Optional[int] = ..., max_task_bytes: _Optional[int] = ..., max_session_id_bytes: _Optional[int] = ..., max_timestamp_s: _Optional[float] = ..., max_frame_index: _Optional[int] = ..., max_episode_pixels: _Optional[int] = ..., start_timeout_s: _Optional[float] = ...) -> None: ...
 
 class ModelInfo(_message.Message):
     __slots__ = ("model_version", "server_version", "vision_encoder", "language_encoder", "latent_shape", "history", "horizon", "offsets", "fps", "ode_steps", "input_size", "calibrated", "readout", "limits", "precompute", "batching", "threads", "field_call_sizes", "encoder_call_sizes", "torch_version")
