@@ -37,7 +37,7 @@ def same(a, b) -> bool:
 
 @pytest.fixture(scope="module")
 def server(tiny_model):
-    with running_server(tiny_model) as s:
+    with running_server(tiny_model, metric_task_names=["push the square"]) as s:
         yield s
 
 
@@ -374,10 +374,13 @@ def test_health_and_graceful_shutdown(tiny_model):
 
 
 def test_metrics_names(server, client):
-    with client.stream(Episode(task="push the square")) as s:
-        for f in FRAMES[:4]:
-            s.score(f)
+    for task in ("push the square", "a tenant's secret task"):
+        with client.stream(Episode(task=task)) as s:
+            for f in FRAMES[:4]:
+                s.score(f)
     text = urllib.request.urlopen(f"http://localhost:{server.metrics_port}/metrics").read().decode()
+    # a registered task name is a label as it is; any other task text only as a short hash
+    assert "secret" not in text and 'task="t-' in text
     for name in (
         "d2r_frame_latency_seconds_bucket",
         'd2r_stage_latency_seconds_count{stage="encode"}',

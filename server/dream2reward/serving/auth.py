@@ -1,12 +1,14 @@
 """Bearer-token authentication as a server interceptor.
 
 Clients send `authorization: Bearer <token>` metadata. The health service stays open so
-load balancers and Kubernetes probes need no token.
+load balancers and Kubernetes probes need no token. Every refusal is reported (`on_deny`:
+counted in d2r_errors_total{code="UNAUTHENTICATED"} and logged with the session id).
 """
 
 from __future__ import annotations
 
 import hmac
+from collections.abc import Callable
 
 import grpc
 import grpc.aio
@@ -15,8 +17,11 @@ OPEN_PREFIXES = ("/grpc.health.v1.Health/",)
 
 
 class BearerTokenInterceptor(grpc.aio.ServerInterceptor):
-    def __init__(self, tokens: list[str]):
+    def __init__(
+        self, tokens: list[str], on_deny: Callable[[str, str | None], None] = lambda m, s: None
+    ):
         self._tokens = [t.encode() for t in tokens]
+        self._on_deny = on_deny  # (method, session id from x-session-id metadata)
 
     def _allowed(self, metadata) -> bool:
         for key, value in metadata or ():
@@ -34,6 +39,8 @@ class BearerTokenInterceptor(grpc.aio.ServerInterceptor):
             or handler is None
         ):
             return handler
+        sid = next((v for k, v in details.invocation_metadata or () if k == "x-session-id"), None)
+        self._on_deny(details.method, sid if isinstance(sid, str) else None)
         return _deny(handler)
 
 

@@ -1,90 +1,123 @@
-"""ScoreEpisode messages: a client stream (header, then frames) -> EpisodeInput, and scores ->
-the response. Every malformed stream is a ServingError saying what to send instead."""
+"""ScoreEpisode: a client stream (header, then frames) scored incrementally, in bounded memory.
+
+The episode runs through the same per-frame path and model worker as a Score stream, on a
+session of its own that is not in the session store, so its rewards are the offline scorer's
+bit for bit. Frames are decoded and scored as they arrive, with at most `max_batch_size`
+frames (and about `max_pixels` decoded pixels) in flight: a call never holds its whole
+episode, whatever its length. Limits: `max_episode_frames` frames, `max_episode_pixels`
+decoded pixels in all, and every per-frame limit of a Score stream. Every malformed stream is
+a ServingError saying what to send instead; the first bad frame ends the call with
+INVALID_ARGUMENT naming that frame.
+"""
 
 from __future__ import annotations
 
+import asyncio
+import uuid
+from collections import deque
 from collections.abc import AsyncIterator, Awaitable, Callable
 
 import grpc
 import numpy as np
 
-from dream2reward.model.reward_model import EpisodeInput
-from dream2reward.model.scores import EpisodeScores
-from dream2reward.serving.codec import FrameRejected
 from dream2reward.serving.errors import ServingError
-from dream2reward.serving.settings import ServerSettings
+from dream2reward.serving.frames import FrameScorer
+from dream2reward.serving.limits import RequestLimits
+from dream2reward.serving.session_store import Session
 from dream2reward_client._proto.dream2reward.v1 import reward_pb2 as pb
 
-NAN = float("nan")
+INVALID = grpc.StatusCode.INVALID_ARGUMENT
+NewSession = Callable[[str, str, float, bool], Awaitable[Session]]
 
 
-async def read_episode(
+async def score_episode(
     requests: AsyncIterator[pb.ScoreEpisodeRequest],
-    settings: ServerSettings,
-    decode: Callable[[pb.Image], Awaitable[np.ndarray]],
-) -> tuple[EpisodeInput, bool]:
-    """The episode of a ScoreEpisode stream, and whether normalised rewards were asked for."""
-    header, frames, stamps = None, [], []
-    async for req in requests:
-        kind = req.WhichOneof("kind")
-        if header is None:
-            if kind != "header":
+    frames: FrameScorer,
+    limits: RequestLimits,
+    new_session: NewSession,
+) -> pb.ScoreEpisodeResponse:
+    s = limits.settings
+    requests = requests.__aiter__()
+    first = await anext(requests, None)
+    if first is None or first.WhichOneof("kind") != "header":
+        raise ServingError(
+            grpc.StatusCode.FAILED_PRECONDITION,
+            "the first ScoreEpisode message must be an EpisodeHeader (task, fps)",
+        )
+    h = first.header
+    task = limits.task(h.task, "EpisodeHeader.task")
+    fps = limits.stream_fps(h.fps, "EpisodeHeader.fps")
+    session = await new_session(f"episode-{uuid.uuid4().hex[:12]}", task, fps, h.return_normalized)
+    window: deque[tuple[asyncio.Task, int]] = deque()  # in flight: (score, decoded pixels)
+    scores: list[pb.FrameScore] = []
+    stamped: bool | None = None
+    pixels_total = pixels_in_flight = 0
+
+    async def settle_oldest() -> None:
+        nonlocal pixels_in_flight
+        task, px = window.popleft()
+        score = await task
+        pixels_in_flight -= px
+        if score.HasField("error"):
+            raise ServingError(INVALID, f"frame {score.index}: {score.error.message}")
+        scores.append(score)
+
+    try:
+        async for req in requests:
+            if req.WhichOneof("kind") != "frame":
+                raise ServingError(INVALID, "after the header, send only frames")
+            i = len(scores) + len(window)
+            if i >= s.max_episode_frames:
                 raise ServingError(
-                    grpc.StatusCode.FAILED_PRECONDITION,
-                    "the first ScoreEpisode message must be an EpisodeHeader (task, fps)",
+                    grpc.StatusCode.RESOURCE_EXHAUSTED,
+                    f"episode exceeds max_episode_frames={s.max_episode_frames}; split it "
+                    "or use the Score stream",
                 )
-            header = req.header
-            continue
-        if kind != "frame":
-            raise ServingError(
-                grpc.StatusCode.INVALID_ARGUMENT, "after the header, send only frames"
-            )
-        if len(frames) >= settings.max_episode_frames:
-            raise ServingError(
-                grpc.StatusCode.RESOURCE_EXHAUSTED,
-                f"episode exceeds {settings.max_episode_frames} "
-                "frames; split it or use the Score stream",
-            )
-        try:
-            frames.append(await decode(req.frame.image))
-        except FrameRejected as e:
-            raise ServingError(
-                grpc.StatusCode.INVALID_ARGUMENT, f"frame {req.frame.index}: {e.message}"
-            ) from None
-        stamps.append(req.frame.timestamp if req.frame.HasField("timestamp") else None)
-    if header is None or not header.task.strip():
-        raise ServingError(
-            grpc.StatusCode.INVALID_ARGUMENT,
-            "send an EpisodeHeader with a non-empty task, then frames",
-        )
-    if not frames:
-        raise ServingError(grpc.StatusCode.INVALID_ARGUMENT, "the episode has no frames")
-    if any(t is None for t in stamps) and not all(t is None for t in stamps):
-        raise ServingError(
-            grpc.StatusCode.INVALID_ARGUMENT, "give a timestamp on every frame or on none"
-        )
-    if len({f.shape for f in frames}) > 1:
-        raise ServingError(
-            grpc.StatusCode.INVALID_ARGUMENT,
-            "all frames of an episode must have the same size",
-        )
-    ts = None if stamps[0] is None else np.array(stamps)
-    ep = EpisodeInput(np.stack(frames), header.task, header.fps or None, ts)
-    return ep, header.return_normalized
+            has_ts = req.frame.HasField("timestamp")
+            if stamped is None:
+                stamped = has_ts
+            elif has_ts != stamped:
+                raise ServingError(INVALID, "give a timestamp on every frame or on none")
+            while window and (
+                len(window) >= s.max_batch_size
+                or pixels_in_flight >= s.max_pixels
+                or frames.worker.depth >= s.max_pending_frames
+            ):
+                await settle_oldest()
+            ready = await frames.prepare(session, i, req.frame)
+            if isinstance(ready, pb.FrameScore):
+                raise ServingError(INVALID, f"frame {i}: {ready.error.message}")
+            ts, pixels, received, decoded = ready
+            del ready
+            px = pixels.shape[0] * pixels.shape[1]
+            pixels_total += px
+            if pixels_total > s.max_episode_pixels:
+                raise ServingError(
+                    grpc.StatusCode.RESOURCE_EXHAUSTED,
+                    f"episode exceeds max_episode_pixels={s.max_episode_pixels} decoded "
+                    f"pixels at frame {i}; split it, or downscale the frames (the model's "
+                    "input size is in ModelInfo)",
+                )
+            future = frames.submit(session, pixels, ts, received)
+            del pixels  # the worker holds the only reference now
+            task = asyncio.ensure_future(frames.finish(session, i, future, received, decoded))
+            window.append((task, px))
+            pixels_in_flight += px
+        while window:
+            await settle_oldest()
+    finally:
+        for task, _ in window:  # a failed call: its frames still finish, nobody waits
+            task.add_done_callback(lambda t: t.exception())
+    if not scores:
+        raise ServingError(INVALID, "the episode has no frames; send frames after the header")
+    return episode_response(scores, h.return_normalized)
 
 
-def episode_response(scores: EpisodeScores, normalized: bool) -> pb.ScoreEpisodeResponse:
-    out = [
-        pb.FrameScore(
-            index=i,
-            ready=bool(ok),
-            raw=scores.raw[i],
-            angular=scores.angular[i],
-            magnitude=scores.magnitude[i],
-            log_ratio=scores.log_ratio[i],
-            normalized=scores.normalized[i] if normalized else NAN,
-            grid_step=int(scores.grid_step[i]),
-        )
-        for i, ok in enumerate(scores.valid)
-    ]
-    return pb.ScoreEpisodeResponse(scores=out, mean_raw=scores.mean_raw)
+def episode_response(scores: list[pb.FrameScore], normalized: bool) -> pb.ScoreEpisodeResponse:
+    for sc in scores:
+        sc.ClearField("timing")
+        if not normalized:
+            sc.normalized = float("nan")
+    ready = np.array([sc.raw for sc in scores if sc.ready])
+    mean = float(np.mean(ready)) if len(ready) else float("nan")  # as EpisodeScores.mean_raw
+    return pb.ScoreEpisodeResponse(scores=scores, mean_raw=mean)

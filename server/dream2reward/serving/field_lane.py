@@ -11,6 +11,9 @@ not depend on the call they are in, so the latents are the same whichever thread
 
 `lock` guards the pending futures and every session's prediction dict: both lanes read and
 write them.
+
+A failing field call is retried request by request (`integrate_each`), so only the requests
+that fail alone fail, and only their frames get an error.
 """
 
 from __future__ import annotations
@@ -99,6 +102,22 @@ class FieldLane:
         m.stage_latency.labels("field").observe(time.perf_counter() - tf)
         return out
 
+    def integrate_each(self, requests: list[FieldRequest]) -> list[torch.Tensor | Exception]:
+        """`integrate`, or, if that fails, each request alone: x_1 or the exception per request
+        (rows do not depend on the call size, so the results are the same bits)."""
+        try:
+            return self.integrate(requests)
+        except Exception as e:
+            if len(requests) == 1:
+                return [e]
+        out: list[torch.Tensor | Exception] = []
+        for r in requests:
+            try:
+                out.extend(self.integrate([r]))
+            except Exception as e:
+                out.append(e)
+        return out
+
     def share(
         self, fn: Callable[[torch.Tensor], torch.Tensor], parts: list[torch.Tensor]
     ) -> list[torch.Tensor]:
@@ -147,23 +166,19 @@ class FieldLane:
     def _finish(self, items: list[FieldRequest]) -> None:
         if not items:
             return
-        try:
-            with torch.no_grad():
-                x1 = self.integrate(items)
-        except Exception as e:  # never leave a waiting frame hanging
-            with self.lock:
-                for r in items:
-                    self._pending.pop((id(r.session), r.target), None)
-            for r in items:
-                r.future.set_exception(e)
-            return
+        with torch.no_grad():
+            x1 = self.integrate_each(items)
         for r, x in zip(items, x1, strict=True):
             st = r.session.state
+            failed = isinstance(x, Exception)
             with self.lock:
-                if r.target > st.last_step:  # not needed yet: keep it for its frame
+                if not failed and r.target > st.last_step:  # not needed yet: keep it
                     st.predictions[r.target] = x
                 self._pending.pop((id(r.session), r.target), None)
-            r.future.set_result(x)
+            if failed:  # its frame, if it is waiting, gets the error; a later one recomputes
+                r.future.set_exception(x)
+            else:
+                r.future.set_result(x)
 
     def _run(self) -> None:
         # one verified call's worth at a time (larger takes are split anyway): requests that

@@ -10,7 +10,10 @@ Names follow Prometheus conventions (`d2r_` prefix, base units, `_total` counter
     d2r_session_evictions_total{reason} counter   ttl, ended
     d2r_frames_total{outcome}          counter    scored, warmup, off_grid, rejected
     d2r_errors_total{code}             counter    gRPC status / frame error code
-    d2r_raw_reward{task}               histogram  per-task raw reward (drift / hacking signal)
+    d2r_raw_reward{task}               histogram  per-task raw reward (drift / hacking signal);
+                                                  task: a registered task name, else a short
+                                                  hash of the text, at most N labels, then
+                                                  'other' (never free text from a client)
     d2r_queue_depth                    gauge      frames waiting for the model
     d2r_field_backlog                  gauge      precomputed predictions waiting for the field lane
     d2r_predictions_total{source}      counter    where a scored frame's prediction came from:
@@ -21,6 +24,9 @@ Names follow Prometheus conventions (`d2r_` prefix, base units, `_total` counter
 """
 
 from __future__ import annotations
+
+import hashlib
+from collections.abc import Iterable
 
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram
 
@@ -62,11 +68,15 @@ ERROR_CODES = (
     "NOT_FINITE",
     "OUT_OF_ORDER",
     "MISSING_IMAGE",
+    "OUT_OF_RANGE",
+    "GAP_TOO_LARGE",
+    "INDEX_CONFLICT",
+    "DEADLINE_EXCEEDED",
 )
 
 
 class ServerMetrics:
-    def __init__(self, max_task_labels: int = 64):
+    def __init__(self, max_task_labels: int = 64, task_names: Iterable[str] = ()):
         self.registry = r = CollectorRegistry()
         self.frame_latency = Histogram(
             "d2r_frame_latency_seconds",
@@ -101,8 +111,9 @@ class ServerMetrics:
         self.predictions = Counter(
             "d2r_predictions_total", "Predictions by source", ["source"], registry=r
         )
-        self._tasks: set[str] = set()
+        self._labels: set[str] = set()
         self._max_tasks = max_task_labels
+        self._names = frozenset(task_names)  # shown verbatim
         for stage in ("decode", "queue", "encode", "field", "readout"):
             self.stage_latency.labels(stage)
         for outcome in ("scored", "warmup", "off_grid", "rejected"):
@@ -116,11 +127,19 @@ class ServerMetrics:
         for code in ERROR_CODES:  # so error-rate queries have series before the first error
             self.errors.labels(code)
 
+    def register_tasks(self, names: Iterable[str]) -> None:
+        self._names = self._names | frozenset(names)
+
     def task_label(self, task: str) -> str:
-        """Bounded label cardinality: the first `max_task_labels` tasks, then 'other'."""
-        if task in self._tasks:
-            return task
-        if len(self._tasks) < self._max_tasks:
-            self._tasks.add(task)
-            return task
+        """The task's label on the reward histogram: the text itself if it is a registered
+        name, else `t-` and 12 hex digits of its SHA-256; the first `max_task_labels`
+        distinct labels, then 'other' (bounded cardinality, no client text in /metrics)."""
+        label = (
+            task if task in self._names else "t-" + hashlib.sha256(task.encode()).hexdigest()[:12]
+        )
+        if label in self._labels:
+            return label
+        if len(self._labels) < self._max_tasks:
+            self._labels.add(label)
+            return label
         return "other"

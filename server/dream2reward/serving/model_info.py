@@ -9,6 +9,7 @@ import torch
 from dream2reward import __version__
 from dream2reward.model.reward_model import RewardModel
 from dream2reward.numerics import RowSizes
+from dream2reward.serving.limits import RequestLimits
 from dream2reward.serving.settings import ServerSettings
 from dream2reward_client._proto.dream2reward.v1 import reward_pb2 as pb
 
@@ -41,15 +42,7 @@ def model_info(model: RewardModel, s: ServerSettings) -> pb.ModelInfo:
         field_call_sizes=_sizes(model.engine.field_sizes()),
         encoder_call_sizes=_sizes(model.engine.encoder_sizes()),
         torch_version=torch.__version__,
-        limits=pb.Limits(
-            max_frame_bytes=s.max_frame_bytes,
-            max_pixels=s.max_pixels,
-            max_sessions=s.max_sessions,
-            session_ttl_s=s.session_ttl_s,
-            max_batch_size=s.max_batch_size,
-            max_message_bytes=s.max_message_bytes,
-            max_episode_frames=s.max_episode_frames,
-        ),
+        limits=RequestLimits(s, cfg.fps).to_proto(),
     )
 
 

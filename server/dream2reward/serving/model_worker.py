@@ -5,10 +5,12 @@ frame, gathers more until `max_batch_size`, or `max_queue_delay_ms`, or as many 
 there are recently active sessions (a lone stream never waits for batch-mates), then for the
 whole batch:
 
-1. places frames on each session's grid (in arrival order, so a session's frames stay ordered)
+1. places frames on a provisional copy of each session's grid clock (in arrival order, so a
+   session's frames stay ordered)
 2. encodes every on-grid frame in one encoder batch (its calls shared with the field lane
    when that is idle: `FieldLane.share`)
-3. pushes latents into each session's ring buffer and captures the contexts it now needs
+3. commits each placement to its session's clock, pushes latents into the session's ring
+   buffer and captures the contexts it now needs
 4. reads out every frame whose prediction already exists and answers it at once
 5. integrates the field for contexts needed right now (the first steps of an episode, or
    everything when precompute is off) and answers those frames
@@ -20,6 +22,14 @@ The encoder lane does not take field work when it is idle: with verified call si
 lane is the faster of the two for the default model (4.6 vs 5.2 ms a frame at 32 streams), and
 a stolen prediction (a small, dear call: one row costs as much as two) made the next frames
 wait behind it (32 streams: 145-161 frames/s with stealing, 175-181 without).
+
+Tenant isolation: a failure while handling one frame is that frame's answer (an outcome with
+`error`), never the batch's. A failing encoder batch, readout or field call is run again row
+by row (rows do not depend on the call size, so the others get the same bits) and only the
+failing rows fail. A session's state changes only after the step that can fail: placements
+are committed once the frame's latent exists, so a rejected frame leaves its session as it
+was, and a later frame of the same session in the same batch fails with it (its placement
+assumed the failed frame).
 
 Every engine operation is batch-invariant, so rewards do not depend on the batching.
 The event loop never runs model code; it awaits futures resolved from these threads.
@@ -36,8 +46,8 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import torch
 
-from dream2reward.errors import InputError
 from dream2reward.model.engine import RewardEngine
+from dream2reward.model.grid import GridClock, Placement
 from dream2reward.model.reward import RewardTerms
 from dream2reward.serving.field_lane import FieldLane, FieldRequest
 
@@ -47,7 +57,7 @@ ACTIVE_S = 1.0
 
 @dataclass
 class FrameJob:
-    session: object  # serving.session_store.Session
+    session: object  # serving.session_store.Session (anything with .state: EpisodeState)
     frame: np.ndarray
     timestamp: float
     received: float
@@ -63,17 +73,15 @@ class FrameOutcome:
     angular: float = float("nan")
     magnitude: float = float("nan")
     log_ratio: float = float("nan")
-    error: str | None = None  # OUT_OF_ORDER timestamps
+    # why the frame was not scored: an InputError from the grid clock (its timestamp), or
+    # whatever failed while handling it; the session is unchanged by a frame with an error
+    error: Exception | None = None
     queue_ms: float = 0.0
     compute_ms: float = 0.0
 
 
-@dataclass
-class CallJob:
-    """Any other model work (ScoreEpisode), run between batches on the worker thread."""
-
-    fn: object
-    future: Future = field(default_factory=Future)
+class EarlierFrameFailed(RuntimeError):
+    """A frame whose session had an earlier frame fail in the same batch."""
 
 
 class ModelWorker:
@@ -95,6 +103,7 @@ class ModelWorker:
         self._thread = threading.Thread(target=self._run, name="d2r-model", daemon=True)
         self.field = FieldLane(engine, metrics, self.max_batch)
         self._seen: dict[int, float] = {}  # session -> last submit (perf_counter)
+        self.busy_since: float | None = None  # start of the batch in hand (health watchdog)
 
     def start(self) -> None:
         self._thread.start()
@@ -106,9 +115,8 @@ class ModelWorker:
         self.field.stop()
         self._thread.join(timeout=10)
 
-    def submit(self, job: FrameJob | CallJob) -> Future:
-        if isinstance(job, FrameJob):
-            self._seen[id(job.session)] = job.submitted
+    def submit(self, job: FrameJob) -> Future:
+        self._seen[id(job.session)] = job.submitted
         self.queue.put(job)
         self.metrics.queue_depth.set(self.queue.qsize())
         return job.future
@@ -117,23 +125,27 @@ class ModelWorker:
     def depth(self) -> int:
         return self.queue.qsize()
 
+    def busy_for(self) -> float:
+        """Seconds the batch in hand has been running (0 when idle)."""
+        since = self.busy_since
+        return 0.0 if since is None else time.perf_counter() - since
+
     # -- the encoder lane ---------------------------------------------------------------
     def _run(self) -> None:
         while not self._stop.is_set():
             job = self.queue.get()
             if job is None:
                 break
-            if isinstance(job, CallJob):
-                self._call(job)
-                continue
             batch = self._gather(job)
             self.metrics.queue_depth.set(self.queue.qsize())
+            self.busy_since = time.perf_counter()
             try:
                 self._process(batch)
-            except Exception as e:  # never leave a stream hanging
+            except Exception as e:  # a bug here: still an answer per frame, never a hang
                 for j in batch:
-                    if not j.future.done():
-                        j.future.set_exception(e)
+                    self._fail(j, e, self.busy_since)
+            finally:
+                self.busy_since = None
 
     def _gather(self, first: FrameJob) -> list[FrameJob]:
         """`first` plus frames arriving within the batching window, while more sessions are
@@ -147,8 +159,8 @@ class ModelWorker:
                 nxt = self.queue.get(timeout=wait) if wait > 0 else self.queue.get_nowait()
             except queue.Empty:
                 break
-            if nxt is None or isinstance(nxt, CallJob):
-                self.queue.put(nxt)  # handle after this batch, in order
+            if nxt is None:
+                self.queue.put(nxt)  # stop after this batch
                 break
             batch.append(nxt)
         return batch
@@ -160,82 +172,110 @@ class ModelWorker:
             self._seen.pop(k, None)
         return len(self._seen)
 
-    def _call(self, job: CallJob) -> None:
-        try:
-            job.future.set_result(job.fn())
-        except Exception as e:
-            job.future.set_exception(e)
-
     @torch.no_grad()
     def _process(self, batch: list[FrameJob]) -> None:
-        eng, m, lane = self.engine, self.metrics, self.field
+        m, lane = self.metrics, self.field
         t0 = time.perf_counter()
         for j in batch:
             m.stage_latency.labels("queue").observe(t0 - j.submitted)
-        # 1. grid placement, in arrival order
-        placed, on_grid = [], []
+        # 1. grid placement, in arrival order, on provisional clocks (committed in 3)
+        clocks: dict[int, GridClock] = {}
+        placed: list[Placement | None] = []
         for j in batch:
+            clock = clocks.get(id(j.session))
+            if clock is None:
+                clock = clocks[id(j.session)] = j.session.state.clock.copy()
             try:
-                p = j.session.state.place(j.timestamp)
-            except InputError as e:
+                placed.append(clock.place(j.timestamp))
+            except Exception as e:  # this frame only: its clock copy is unchanged
                 placed.append(None)
-                self._answer(j, FrameOutcome(-1, False, error=str(e)), t0)
-                continue
-            placed.append(p)
-            if p.step is not None:
-                on_grid.append(j)
+                self._fail(j, e, t0)
         # 2. one encoder batch
-        latents = {}
-        if on_grid:
-            te = time.perf_counter()
-            z = eng.encode([j.frame for j in on_grid], lane.share)
-            m.stage_latency.labels("encode").observe(time.perf_counter() - te)
-            m.batch_size.labels("encode").observe(len(on_grid))
-            latents = {id(j): z[i] for i, j in enumerate(on_grid)}
-        # 3. push and capture contexts / readout inputs
+        on_grid = [j for j, p in zip(batch, placed, strict=True) if p and p.step is not None]
+        latents = self._encode(on_grid, t0)
+        # 3. commit, push and capture contexts / readout inputs
         now_req: list[FieldRequest] = []  # needed by a frame of this batch
         ahead_req: list[tuple[object, int, torch.Tensor]] = []  # for frames still to come
         waiting: list[tuple[FrameJob, int, torch.Tensor, torch.Tensor]] = []
         ready: list[tuple[FrameJob, int, torch.Tensor, torch.Tensor, torch.Tensor]] = []
         in_lane: list[tuple[FrameJob, int, torch.Tensor, torch.Tensor, Future]] = []
+        failed: set[int] = set()  # sessions with a failed frame in this batch
         for j, p in zip(batch, placed, strict=True):
-            if p is None or j.future.done():
-                continue
-            if p.step is None:
-                self._answer(j, FrameOutcome(-1, False), t0)
+            if p is None:
                 continue
             sess, st = j.session, j.session.state
-            with lane.lock:
-                new = st.push(p, latents[id(j)])
-                have = st.predictions.get(p.step)
-                pending = lane.pending(sess, p.step)
-            if self.precompute:
-                ahead_req += [(sess, t, st.history(t)) for t in st.ahead_targets(new)]
-            if have is None and pending is None and st.needs_prediction(p.step):
-                now_req.append(FieldRequest(sess, p.step, st.history(p.step)))
-                waiting.append((j, p.step, *self._ends(st, p.step)))
-                m.predictions.labels("now").inc()
-            elif have is not None:
-                ready.append((j, p.step, *self._ends(st, p.step), have))
-                m.predictions.labels("precomputed").inc()
-            elif pending is not None:
-                in_lane.append((j, p.step, *self._ends(st, p.step), pending))
-                m.predictions.labels("in_flight").inc()
-            else:
-                # warm-up steps, or (in a session rebuilt by replay) steps whose transition
-                # reaches before the replayed frames
-                self._answer(j, FrameOutcome(p.step, False), t0)
+            if id(sess) in failed:
+                self._fail(j, EarlierFrameFailed("an earlier frame of this session failed"), t0)
+                continue
+            if p.step is not None and id(j) not in latents:  # its encoding failed (answered)
+                failed.add(id(sess))
+                continue
+            try:
+                st.clock.commit(p)
+                if p.step is None:
+                    self._answer(j, FrameOutcome(-1, False), t0)
+                    continue
+                with lane.lock:
+                    new = st.push(p, latents[id(j)])
+                    have = st.predictions.get(p.step)
+                    pending = lane.pending(sess, p.step)
+                if self.precompute:
+                    ahead_req += [(sess, t, st.history(t)) for t in st.ahead_targets(new)]
+                if have is None and pending is None and st.needs_prediction(p.step):
+                    now_req.append(FieldRequest(sess, p.step, st.history(p.step)))
+                    waiting.append((j, p.step, *self._ends(st, p.step)))
+                    m.predictions.labels("now").inc()
+                elif have is not None:
+                    ready.append((j, p.step, *self._ends(st, p.step), have))
+                    m.predictions.labels("precomputed").inc()
+                elif pending is not None:
+                    in_lane.append((j, p.step, *self._ends(st, p.step), pending))
+                    m.predictions.labels("in_flight").inc()
+                else:
+                    # warm-up steps, or (in a session rebuilt by replay) steps whose transition
+                    # reaches before the replayed frames
+                    self._answer(j, FrameOutcome(p.step, False), t0)
+            except Exception as e:
+                failed.add(id(sess))
+                self._fail(j, e, t0)
         # 4. answer what can be answered now
         self._readout(ready, t0)
         # 5. integrate what is needed now, here
         if now_req:
-            x1 = lane.integrate(now_req)
-            self._readout([(*w, x) for w, x in zip(waiting, x1, strict=True)], t0)
+            x1 = lane.integrate_each(now_req)
+            done = []
+            for w, x in zip(waiting, x1, strict=True):
+                if isinstance(x, Exception):
+                    self._fail(w[0], x, t0)
+                else:
+                    done.append((*w, x))
+            self._readout(done, t0)
         # 6. hand future targets to the field lane; frames waiting on it are answered there
         for sess, target, hist in ahead_req:
             lane.submit(sess, target, hist)
         for j, s_, zt, zs, fut in in_lane:
             fut.add_done_callback(lambda f, item=(j, s_, zt, zs): self._late(item, f, t0))
+
+    def _encode(self, jobs: list[FrameJob], t0: float) -> dict[int, torch.Tensor]:
+        """Latents by id(job), in one encoder batch; if that fails, frame by frame, failing
+        only the frames that fail alone (rows are call-size invariant: the same bits)."""
+        if not jobs:
+            return {}
+        eng, m = self.engine, self.metrics
+        te = time.perf_counter()
+        try:
+            z = eng.encode([j.frame for j in jobs], self.field.share)
+            out = {id(j): z[i] for i, j in enumerate(jobs)}
+        except Exception:
+            out = {}
+            for j in jobs:
+                try:
+                    out[id(j)] = eng.encode([j.frame])[0]
+                except Exception as e:
+                    self._fail(j, e, t0)
+        m.stage_latency.labels("encode").observe(time.perf_counter() - te)
+        m.batch_size.labels("encode").observe(len(jobs))
+        return out
 
     def _ends(self, st, step: int) -> tuple[torch.Tensor, torch.Tensor]:
         """(z_t, z_{t-h}) of the transition ending at `step`."""
@@ -243,22 +283,32 @@ class ModelWorker:
 
     def _late(self, item: tuple, fut: Future, t0: float) -> None:
         """Answer a frame whose prediction the field lane just finished."""
-        job = item[0]
         try:
-            self._readout([(*item, fut.result())], t0)
+            x1 = fut.result()
         except Exception as e:
-            if not job.future.done():
-                job.future.set_exception(e)
+            self._fail(item[0], e, t0)
+            return
+        self._readout([(*item, x1)], t0)
 
     def _readout(self, items: list, t0: float) -> None:
+        """Read out and answer items (job, step, z_t, z_{t-h}, x_1); if the call fails, item
+        by item, so only a failing item fails."""
         if not items:
             return
         tr = time.perf_counter()
-        terms: RewardTerms = self.engine.readout(
-            torch.stack([i[2] for i in items]),
-            torch.stack([i[3] for i in items]),
-            torch.stack([i[4] for i in items]),
-        )
+        try:
+            terms: RewardTerms = self.engine.readout(
+                torch.stack([i[2] for i in items]),
+                torch.stack([i[3] for i in items]),
+                torch.stack([i[4] for i in items]),
+            )
+        except Exception as e:
+            if len(items) == 1:
+                self._fail(items[0][0], e, t0)
+                return
+            for it in items:
+                self._readout([it], t0)
+            return
         self.metrics.stage_latency.labels("readout").observe(time.perf_counter() - tr)
         for k, (j, step, *_rest) in enumerate(items):
             self._answer(
@@ -274,7 +324,12 @@ class ModelWorker:
                 t0,
             )
 
+    def _fail(self, job: FrameJob, e: Exception, t0: float) -> None:
+        self._answer(job, FrameOutcome(-1, False, error=e), t0)
+
     def _answer(self, job: FrameJob, out: FrameOutcome, t0: float) -> None:
+        if job.future.done():  # answered already (a failure after its answer): keep the first
+            return
         now = time.perf_counter()
         out = replace(out, queue_ms=(t0 - job.submitted) * 1e3, compute_ms=(now - t0) * 1e3)
         job.future.set_result(out)

@@ -1,10 +1,13 @@
 """Assembling and running the server: the servicer, health and reflection services, TLS and
 auth, keepalive and message limits, Prometheus, the session reaper, graceful shutdown.
 
+Ports: both are bound exclusively (no SO_REUSEPORT) before the model is loaded; a port in use
+is a one-line StartupError.
 Health: NOT_SERVING until the model is loaded and warmed up (every network traced at every
-call size it will see, RewardEngine.warm_up), SERVING after, NOT_SERVING again as soon as
-shutdown starts. Shutdown (SIGTERM): open streams finish the frame in hand and end with
-UNAVAILABLE ("reconnect and resume"), then the server stops after at most `shutdown_grace_s`.
+call size it will see, RewardEngine.warm_up), SERVING after, NOT_SERVING while the model
+worker has been stuck on one batch for `health_stall_s`, and again as soon as shutdown
+starts. Shutdown (SIGTERM): open streams finish the frame in hand and end with UNAVAILABLE
+("reconnect and resume"), then the server stops after at most `shutdown_grace_s`.
 """
 
 from __future__ import annotations
@@ -23,8 +26,12 @@ from grpc_reflection.v1alpha import reflection
 
 from dream2reward.model.reward_model import RewardModel
 from dream2reward.serving.auth import BearerTokenInterceptor
+from dream2reward.serving.errors import StartupError
 from dream2reward.serving.metrics import ServerMetrics
+from dream2reward.serving.metrics_http import MetricsHTTP
 from dream2reward.serving.model_worker import ModelWorker
+from dream2reward.serving.ports import check_free
+from dream2reward.serving.reporting import ErrorReporter
 from dream2reward.serving.service import RewardServicer
 from dream2reward.serving.session_store import SessionStore
 from dream2reward.serving.settings import ServerSettings
@@ -41,19 +48,25 @@ class RewardServer:
     def __init__(self, settings: ServerSettings, model: RewardModel | None = None):
         self.settings = settings
         self.model = model
-        self.metrics = ServerMetrics(settings.reward_metric_tasks)
+        self.metrics = ServerMetrics(settings.reward_metric_tasks, settings.metric_task_names)
+        self.report = ErrorReporter(self.metrics)
         self.port = settings.port
         self.metrics_port: int | None = None
         self._server: grpc.aio.Server | None = None
-        self._reaper: asyncio.Task | None = None
-        self._http = None
+        self._tasks: list[asyncio.Task] = []
+        self._http: MetricsHTTP | None = None
+
+    def _denied(self, method: str, session: str | None) -> None:
+        self.report("UNAUTHENTICATED", f"refused {method}: missing or invalid token", session)
 
     async def start(self) -> None:
         s = self.settings
-        interceptors = [BearerTokenInterceptor(s.auth_tokens)] if s.auth_tokens else []
+        deny = self._denied
+        interceptors = [BearerTokenInterceptor(s.auth_tokens, deny)] if s.auth_tokens else []
         self._server = grpc.aio.server(
             interceptors=interceptors,
             options=[
+                ("grpc.so_reuseport", 0),  # a second server on this port fails, not shares
                 ("grpc.max_receive_message_length", s.max_message_bytes),
                 ("grpc.max_send_message_length", s.max_message_bytes),
                 ("grpc.keepalive_time_ms", int(s.keepalive_time_s * 1000)),
@@ -73,23 +86,17 @@ class RewardServer:
             ),
             self._server,
         )
-        address = f"{s.host}:{s.port}"
-        self.port = (
-            self._server.add_secure_port(address, self._credentials())
-            if s.tls
-            else self._server.add_insecure_port(address)
-        )
-        if s.metrics_port >= 0:
-            from prometheus_client import start_http_server
-
-            self._http, _ = start_http_server(
-                s.metrics_port, addr=s.host, registry=self.metrics.registry
-            )
-            self.metrics_port = self._http.server_port
+        try:
+            self._bind()
+        except StartupError:
+            await self._server.stop(None)  # release a port already bound
+            raise
         # loading and warm-up happen off the event loop, before SERVING
         loop = asyncio.get_running_loop()
         if self.model is None:
             self.model = await loop.run_in_executor(None, RewardModel.load, s.model)
+        # calibrated tasks are registered names too: their text may appear as a label
+        self.metrics.register_tasks(t for t in self.model.engine.calibration.stats if t != "*")
         # reported in ModelInfo: rewards are bitwise reproducible for a given thread count
         self.model.engine.threads = s.torch_threads
         torch.set_num_threads(s.torch_threads)
@@ -105,12 +112,14 @@ class RewardServer:
         # probe the batch-invariant call sizes off the event loop (ModelInfo reports them)
         await loop.run_in_executor(None, self.model.engine.field_sizes)
         await loop.run_in_executor(None, self.model.engine.encoder_sizes)
-        self.servicer = RewardServicer(self.model, self.worker, self.store, s, self.metrics)
+        self.servicer = RewardServicer(
+            self.model, self.worker, self.store, s, self.metrics, self.report
+        )
         pb_grpc.add_RewardServiceServicer_to_server(self.servicer, self._server)
         await self._server.start()
         await loop.run_in_executor(None, self._warm_up)
         self.worker.start()
-        self._reaper = asyncio.create_task(self._reap())
+        self._tasks = [asyncio.create_task(self._reap()), asyncio.create_task(self._watch())]
         await self._set_health(health_pb2.HealthCheckResponse.SERVING)
         log.info(
             "serving %s on %s (metrics :%s)",
@@ -119,13 +128,40 @@ class RewardServer:
             self.metrics_port,
         )
 
+    def _bind(self) -> None:
+        """Both ports, exclusively, or a one-line StartupError (before the model loads)."""
+        s = self.settings
+        check_free(s.host, s.port, "port")
+        address = f"{s.host}:{s.port}"
+        try:
+            self.port = (
+                self._server.add_secure_port(address, self._credentials())
+                if s.tls
+                else self._server.add_insecure_port(address)
+            )
+        except RuntimeError:
+            raise StartupError(
+                f"cannot listen on {address} (in use, or not an address of this machine); "
+                "choose another --port or --host"
+            ) from None
+        if s.metrics_port >= 0:
+            tokens = s.auth_tokens if s.metrics_auth else None
+            deny = lambda: self._denied("/metrics", None)  # noqa: E731
+            self._http = MetricsHTTP(
+                self.metrics.registry, s.metrics_host or s.host, s.metrics_port, tokens, deny
+            )
+            self.metrics_port = self._http.port
+
     def _warm_up(self) -> None:
         self.model.engine.warm_up()  # probes and traces every call size
 
     def _credentials(self) -> grpc.ServerCredentials:
         s = self.settings
-        key, cert = s.tls_key.read_bytes(), s.tls_cert.read_bytes()
-        ca = s.tls_client_ca.read_bytes() if s.tls_client_ca else None
+        try:
+            key, cert = s.tls_key.read_bytes(), s.tls_cert.read_bytes()
+            ca = s.tls_client_ca.read_bytes() if s.tls_client_ca else None
+        except (OSError, AttributeError) as e:
+            raise StartupError(f"cannot read the TLS files (tls_cert, tls_key): {e}") from None
         return grpc.ssl_server_credentials(
             [(key, cert)], root_certificates=ca, require_client_auth=ca is not None
         )
@@ -140,6 +176,23 @@ class RewardServer:
             await asyncio.sleep(interval)
             self.store.reap()
 
+    async def _watch(self) -> None:
+        """Health tells the truth about the model worker: NOT_SERVING while one batch has run
+        longer than `health_stall_s`, SERVING again once it is done."""
+        limit = self.settings.health_stall_s
+        stalled = False
+        while True:
+            await asyncio.sleep(min(1.0, limit / 4))
+            busy = self.worker.busy_for()
+            if not stalled and busy > limit:
+                stalled = True
+                self.report("STALLED", f"model batch running for {busy:.1f}s; NOT_SERVING")
+                await self._set_health(health_pb2.HealthCheckResponse.NOT_SERVING)
+            elif stalled and busy <= limit and not self.servicer.shutting_down.is_set():
+                stalled = False
+                log.warning("model worker recovered; SERVING")
+                await self._set_health(health_pb2.HealthCheckResponse.SERVING)
+
     async def stop(self, grace: float | None = None) -> None:
         """Graceful: NOT_SERVING, tell open streams, drain, stop."""
         grace = self.settings.shutdown_grace_s if grace is None else grace
@@ -147,12 +200,14 @@ class RewardServer:
             await self._set_health(health_pb2.HealthCheckResponse.NOT_SERVING)
         if hasattr(self, "servicer"):
             self.servicer.shutting_down.set()
-        if self._reaper:
-            self._reaper.cancel()
+        for task in self._tasks:
+            task.cancel()
         if self._server:
             await self._server.stop(grace)
         if hasattr(self, "worker"):
             self.worker.stop()
+        if hasattr(self, "servicer"):
+            self.servicer.goals.close()
         if self._http:
             self._http.shutdown()
 

@@ -1,16 +1,27 @@
 """Sessions keyed by session id: the per-episode state, its owner stream, idle-TTL eviction.
 
 One owner frees a session: `close` (EpisodeEnd or eviction) is the only path that removes
-it, and it runs on the event loop. A stream that reattaches to a session (resume) becomes
-its owner; the previous stream, if still alive, sees the change and ends with ABORTED.
+it, and it runs on the event loop.
+
+One owner uses a session: a stream attaches to it (opening or resuming) and detaches when it
+ends. While it is attached, another stream may take it over only by showing the owner's
+token (`EpisodeStart.owner_token`: the same client stream reconnecting, whose old connection
+the server has not seen drop yet); any other stream waits up to TAKEOVER_WAIT_S for the
+owner to detach (a connection that has just dropped) and is then refused with ALREADY_EXISTS,
+so two clients can never interleave frames of one episode. The stream taken over, if still
+alive, sees the change and ends with ABORTED. A detached session may be resumed by anyone
+(that is how a session moves to a new client object after a disconnect).
+
 Evicted ids are remembered for a while so a late client is told "expired, resume by
 replaying" rather than "unknown".
 """
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
+import hmac
 import time
-import uuid
 from collections import OrderedDict
 from dataclasses import dataclass, field
 
@@ -18,6 +29,9 @@ import grpc
 
 from dream2reward.model.episode_state import EpisodeState
 from dream2reward.serving.errors import ServingError
+
+# how long a stream that wants an attached session waits for its owner to detach
+TAKEOVER_WAIT_S = 1.0
 
 
 @dataclass(eq=False)
@@ -27,17 +41,21 @@ class Session:
     fps: float  # stream rate for frames without timestamps
     normalized: bool
     state: EpisodeState
+    label: str = "other"  # the task's label on the reward histogram (bounded cardinality)
     last_seen: float = field(default_factory=time.monotonic)
     next_index: int = 0
-    owner: int = 0
-    # Responses by frame index, so a client that resends after a reconnect gets the same answer.
+    owner: int = 0  # the attached stream, 0 when none
+    owner_token: str = ""
+    # (image fingerprint, response) by frame index, so a resend after a reconnect gets the
+    # same answer and a different image under a used index is told so.
     results: OrderedDict = field(default_factory=OrderedDict)
-    # Frames being processed, by index: a resend of one of them waits for the same answer.
+    # (image fingerprint, task) of frames being processed, by index: a resend waits for it.
     inflight: dict = field(default_factory=dict)
     closed: bool = False
+    released: asyncio.Event = field(default_factory=asyncio.Event)  # set when detached
 
-    def remember(self, index: int, response: object, keep: int = 64) -> None:
-        self.results[index] = response
+    def remember(self, index: int, fingerprint: int, response: object, keep: int = 64) -> None:
+        self.results[index] = (fingerprint, response)
         while len(self.results) > keep:
             self.results.popitem(last=False)
 
@@ -51,9 +69,8 @@ class SessionStore:
         self._owners = 0
         metrics.max_sessions.set(max_sessions)
 
-    def create(
-        self, session_id: str, make_state, task: str, fps: float, normalized: bool
-    ) -> Session:
+    def check_new(self, session_id: str) -> None:
+        """Raise unless a new session under this id (or a fresh one) could be added now."""
         if session_id in self.sessions:
             raise ServingError(
                 grpc.StatusCode.ALREADY_EXISTS,
@@ -66,10 +83,11 @@ class SessionStore:
                 f"server holds {self.max_sessions} sessions (its limit); end "
                 "finished episodes with EpisodeEnd, or retry later",
             )
-        sid = session_id or uuid.uuid4().hex
-        s = Session(sid, task, fps, normalized, make_state())
-        self.sessions[sid] = s
-        self.expired.pop(sid, None)
+
+    def add(self, s: Session) -> Session:
+        self.check_new(s.id)
+        self.sessions[s.id] = s
+        self.expired.pop(s.id, None)
         self.metrics.active_sessions.set(len(self.sessions))
         return s
 
@@ -91,10 +109,31 @@ class SessionStore:
         s.last_seen = time.monotonic()
         return s
 
-    def attach(self, s: Session) -> int:
+    async def attach(self, s: Session, token: str) -> int:
+        """Make the calling stream the session's owner; returns its owner id."""
+        deadline = time.monotonic() + TAKEOVER_WAIT_S
+        while s.owner and not (token and hmac.compare_digest(token, s.owner_token)):
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise ServingError(
+                    grpc.StatusCode.ALREADY_EXISTS,
+                    f"session {s.id!r} is attached to another client's stream (a session "
+                    "has one owner at a time); use another session id, or resume this one "
+                    "after that stream has ended",
+                )
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(s.released.wait(), left)
+        if s.closed:
+            self.resume(s.id)  # raises NOT_FOUND with the expiry message
         self._owners += 1
-        s.owner = self._owners
+        s.owner, s.owner_token = self._owners, token
+        s.released.clear()
         return s.owner
+
+    def detach(self, s: Session, owner: int) -> None:
+        if s.owner == owner:
+            s.owner = 0
+            s.released.set()
 
     def close(self, s: Session, reason: str) -> None:
         if self.sessions.get(s.id) is s:

@@ -1,0 +1,202 @@
+"""One frame through the server: receive, check, decode, score on the model worker, answer.
+
+Used by both RPCs: Score (`score`: with the per-session resend cache) and ScoreEpisode
+(`prepare` then `finish`). A bad frame is answered with a FrameError naming what was wrong
+and what to send instead; it never changes its session (the model worker commits a frame's
+placement only once it has been scored), and never touches another session.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from concurrent.futures import Future
+
+import grpc
+import numpy as np
+
+from dream2reward.errors import InputError
+from dream2reward.model.reward_model import RewardModel
+from dream2reward.serving.codec import FrameRejected, decode_image, decodes_cheaply, fingerprint
+from dream2reward.serving.errors import ServingError
+from dream2reward.serving.limits import RequestLimits
+from dream2reward.serving.model_worker import FrameJob, FrameOutcome, ModelWorker
+from dream2reward.serving.reporting import ErrorReporter
+from dream2reward.serving.session_store import Session
+from dream2reward_client._proto.dream2reward.v1 import reward_pb2 as pb
+
+Code = pb.FrameError.Code
+NAN = float("nan")
+
+
+class FrameScorer:
+    def __init__(
+        self,
+        model: RewardModel,
+        worker: ModelWorker,
+        limits: RequestLimits,
+        metrics,
+        report: ErrorReporter,
+    ):
+        self.model, self.worker, self.limits = model, worker, limits
+        self.metrics, self.report = metrics, report
+
+    async def score(self, session: Session, frame: pb.Frame) -> pb.FrameScore:
+        """A Score stream's frame. A resend of an answered or in-flight index (after a
+        reconnect) gets the same answer; a different image under that index gets
+        INDEX_CONFLICT."""
+        session.last_seen = time.monotonic()
+        fp = fingerprint(frame.image)
+        seen = session.results.get(frame.index) or session.inflight.get(frame.index)
+        if seen is None:
+            # a task of its own: if this stream is cancelled mid-frame (a dropped connection),
+            # the frame still completes and is cached, so a resend gets the same answer
+            task = asyncio.ensure_future(self._process(session, frame, fp))
+            session.inflight[frame.index] = (fp, task)
+            task.add_done_callback(lambda _t, i=frame.index: session.inflight.pop(i, None))
+            return await asyncio.shield(task)
+        if seen[0] != fp:
+            return self.reject(
+                session,
+                frame.index,
+                Code.INDEX_CONFLICT,
+                f"frame index {frame.index} was already sent with a different image; send "
+                "each new frame under the next index (a resend must repeat the same image)",
+                time.perf_counter(),
+            )
+        answer = seen[1]
+        return answer if isinstance(answer, pb.FrameScore) else await asyncio.shield(answer)
+
+    async def _process(self, session: Session, frame: pb.Frame, fp: int) -> pb.FrameScore:
+        ready = await self.prepare(session, frame.index, frame)
+        if isinstance(ready, pb.FrameScore):
+            return ready
+        ts, pixels, received, decoded = ready
+        future = self.submit(session, pixels, ts, received)
+        score = await self.finish(session, frame.index, future, received, decoded)
+        if not score.HasField("error"):
+            session.remember(frame.index, fp, score)
+        return score
+
+    async def prepare(
+        self, session: Session, index: int, frame: pb.Frame
+    ) -> tuple[float, np.ndarray, float, float] | pb.FrameScore:
+        """(timestamp, pixels, received, decoded) of a frame to submit, or its rejection."""
+        received = time.perf_counter()
+        if index < session.next_index:
+            return self.reject(
+                session,
+                index,
+                Code.OUT_OF_ORDER,
+                f"frame index {index} is not after the last one "
+                f"({session.next_index - 1}); indices must increase",
+                received,
+            )
+        if self.worker.depth >= self.limits.settings.max_pending_frames:
+            raise ServingError(
+                grpc.StatusCode.RESOURCE_EXHAUSTED,
+                f"{self.worker.depth} frames are queued (limit max_pending_frames="
+                f"{self.limits.settings.max_pending_frames}); slow down and resume",
+            )
+        try:
+            ts = self.limits.frame_time(frame, index, session.fps)
+            pixels = await self.decode(frame.image)
+        except FrameRejected as e:
+            return self.reject(session, index, e.code, e.message, received)
+        decoded = time.perf_counter()
+        self.metrics.stage_latency.labels("decode").observe(decoded - received)
+        return ts, pixels, received, decoded
+
+    def submit(self, session: Session, pixels: np.ndarray, ts: float, received: float) -> Future:
+        """Hand a prepared frame to the model worker (in call order: a session's frames stay
+        ordered)."""
+        return self.worker.submit(FrameJob(session, pixels, ts, received))
+
+    async def finish(
+        self, session: Session, index: int, future: Future, received: float, decoded: float
+    ) -> pb.FrameScore:
+        out: FrameOutcome = await asyncio.wrap_future(future)
+        if out.error is not None:
+            return self._failed(session, index, out.error, received)
+        session.next_index = index + 1
+        return self._frame_score(session, index, out, received, decoded)
+
+    def _failed(self, session: Session, index: int, e: Exception, received: float):
+        if isinstance(e, InputError):  # the grid clock refused its timestamp
+            r = self.limits.grid_rejection(e)
+            return self.reject(session, index, r.code, r.message, received)
+        ref = self.report.internal(e, session.id, f"frame {index}")
+        return self.reject(
+            session,
+            index,
+            Code.INTERNAL,
+            f"the server failed on this frame ({type(e).__name__}, logged as ref={ref}); "
+            "other sessions are unaffected: send the next frame, or resend this one",
+            received,
+            counted=True,
+        )
+
+    def _frame_score(
+        self, session: Session, index: int, out: FrameOutcome, received: float, decoded: float
+    ) -> pb.FrameScore:
+        m = self.metrics
+        total = time.perf_counter() - received
+        m.frame_latency.observe(total)
+        if out.ready:
+            m.frames.labels("scored").inc()
+            m.reward.labels(session.label).observe(out.raw)
+        else:
+            m.frames.labels("off_grid" if out.grid_step < 0 else "warmup").inc()
+        normalized = NAN
+        if out.ready and session.normalized:
+            normalized = float(
+                self.model.engine.calibration.apply(session.task, np.array([out.raw]))[0]
+            )
+        return pb.FrameScore(
+            index=index,
+            ready=out.ready,
+            raw=out.raw,
+            angular=out.angular,
+            magnitude=out.magnitude,
+            log_ratio=out.log_ratio,
+            normalized=normalized,
+            grid_step=out.grid_step,
+            timing=pb.Timing(
+                queue_ms=out.queue_ms,
+                decode_ms=(decoded - received) * 1e3,
+                compute_ms=out.compute_ms,
+                total_ms=total * 1e3,
+            ),
+        )
+
+    def reject(
+        self,
+        session: Session,
+        index: int,
+        code: int,
+        message: str,
+        received: float,
+        counted: bool = False,
+    ) -> pb.FrameScore:
+        self.metrics.frames.labels("rejected").inc()
+        if not counted:
+            self.report(Code.Name(code), f"frame {index}: {message}", session.id)
+        return pb.FrameScore(
+            index=index,
+            ready=False,
+            raw=NAN,
+            angular=NAN,
+            magnitude=NAN,
+            log_ratio=NAN,
+            normalized=NAN,
+            grid_step=-1,
+            error=pb.FrameError(code=code, message=message),
+            timing=pb.Timing(total_ms=(time.perf_counter() - received) * 1e3),
+        )
+
+    async def decode(self, image: pb.Image) -> np.ndarray:
+        """Pixels of a frame (FrameRejected if invalid); off the event loop unless cheap."""
+        s = self.limits.settings
+        if decodes_cheaply(image):
+            return decode_image(image, s.max_frame_bytes, s.max_pixels)
+        return await asyncio.to_thread(decode_image, image, s.max_frame_bytes, s.max_pixels)
