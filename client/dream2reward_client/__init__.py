@@ -9,8 +9,9 @@ Depends only on grpcio, protobuf and numpy; importing it never imports torch.
 """
 
 from dream2reward_client.aio import AsyncRewardClient, AsyncScoreStream
-from dream2reward_client.client import TLS, Retry, RewardClient, ScoreStream
+from dream2reward_client.client import TLS, RewardClient, ScoreStream
 from dream2reward_client.image import ImageEncoding
+from dream2reward_client.retry import Retry
 from dream2reward_client.types import (
     Episode,
     EpisodeResult,

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import random
 from collections.abc import AsyncIterator, Iterable
 
 import grpc
@@ -19,9 +18,10 @@ import grpc.aio
 import numpy as np
 
 from dream2reward_client._proto.dream2reward.v1 import reward_pb2 as pb
-from dream2reward_client.client import RETRYABLE, ClientBase
+from dream2reward_client.client import ClientBase
 from dream2reward_client.convert import frame_result, model_info
 from dream2reward_client.image import ImageEncoding
+from dream2reward_client.retry import GONE, RETRYABLE, acall_with_retry, server_error
 from dream2reward_client.session import StreamCore, episode_requests
 from dream2reward_client.types import (
     Episode,
@@ -45,13 +45,14 @@ class AsyncRewardClient(ClientBase):
         await self.close()
 
     async def info(self, refresh: bool = False) -> ModelInfo:
+        """The handshake (retried within the retry budget while the server is unreachable)."""
         if self._info is None or refresh:
-            try:
-                m = await self._stub.GetModelInfo(
+            m = await acall_with_retry(
+                lambda: self._stub.GetModelInfo(
                     pb.GetModelInfoRequest(), metadata=self._metadata, timeout=self.timeout_s
-                )
-            except grpc.aio.AioRpcError as e:
-                raise RewardServerError(e.code(), e.details() or "") from None
+                ),
+                self.retry,
+            )
             self._info = model_info(m)
         return self._info
 
@@ -74,8 +75,8 @@ class AsyncRewardClient(ClientBase):
         )
         try:
             resp = await self._stub.ScoreEpisode(iter(reqs), metadata=self._metadata)
-        except grpc.aio.AioRpcError as e:
-            raise RewardServerError(e.code(), e.details() or "") from None
+        except grpc.RpcError as e:
+            raise server_error(e) from None
         return EpisodeResult([frame_result(s) for s in resp.scores], resp.mean_raw)
 
 
@@ -84,6 +85,7 @@ class AsyncScoreStream:
         self._client, self._episode = client, episode
         self._core: StreamCore | None = None
         self._call = None
+        self._opened = False  # the server has seen this session: reconnects resume it
         self.reconnects = 0
 
     @property
@@ -94,19 +96,15 @@ class AsyncScoreStream:
         self._core = StreamCore(
             self._episode, await self._client.info(), await self._client.encoding()
         )
-        if self._core.named:  # a named session: continue it if the server still has it
-            try:
-                await self._open(resume=True)
-                return self
-            except RewardServerError as e:
-                if e.code != grpc.StatusCode.NOT_FOUND:
-                    raise
-                self._call.cancel()
-        await self._open(resume=False)
+        await self._connect()
         return self
 
     async def __aexit__(self, *exc: object) -> None:
-        await self.close()
+        if exc[0] is None:
+            await self.close()
+        else:  # the caller's error matters more than a failed EpisodeEnd
+            with contextlib.suppress(RewardServerError):
+                await self.close()
 
     async def score(self, frame: np.ndarray | bytes, timestamp: float | None = None) -> FrameResult:
         await self.send(frame, timestamp)
@@ -127,6 +125,8 @@ class AsyncScoreStream:
             yield await self.result()
 
     async def send(self, frame: np.ndarray | bytes, timestamp: float | None = None) -> int:
+        if self._call is None:
+            raise _not_open()
         req = self._core.frame_request(frame, timestamp)
         # on failure the read side reports it and recovers; the frame stays pending
         with contextlib.suppress(grpc.aio.AioRpcError, asyncio.InvalidStateError):
@@ -135,67 +135,104 @@ class AsyncScoreStream:
 
     async def result(self) -> FrameResult:
         while True:
+            if self._call is None:
+                raise _not_open()
             try:
                 resp = await self._call.read()
-            except grpc.aio.AioRpcError as e:
-                await self._recover(RewardServerError(e.code(), e.details() or ""))
+            except grpc.RpcError as e:
+                await self._recover(server_error(e))
                 continue
             if resp is grpc.aio.EOF:
-                await self._recover(RewardServerError(grpc.StatusCode.UNAVAILABLE, "stream ended"))
+                await self._recover(await self._ended())
                 continue
             r = self._core.result(resp)
             if r is not None:
                 return r
 
     async def close(self) -> None:
-        if self._call is not None:
-            try:
-                await self._call.write(self._core.end_request())
-                await self._call.done_writing()
-                while await self._call.read() is not grpc.aio.EOF:
-                    pass
-            except grpc.aio.AioRpcError:
+        """End the episode (EpisodeEnd). A connection already gone is not an error: the
+        server frees the session after its TTL."""
+        call, self._call = self._call, None
+        if call is None:
+            return
+        try:
+            await call.write(self._core.end_request())
+            await call.done_writing()
+            while await call.read() is not grpc.aio.EOF:
                 pass
-            self._call = None
+        except asyncio.InvalidStateError:
+            return
+        except grpc.RpcError as e:
+            err = server_error(e)
+            if err.code not in GONE:
+                raise err from None
+
+    async def _connect(self) -> None:
+        """As ScoreStream._connect: resume if the server has the session, else open it anew
+        and replay, retrying within the budget."""
+        waits = self._client.retry.waits()
+        while True:
+            try:
+                if self._opened or self._core.named:
+                    try:
+                        started = await self._open(resume=True)
+                        await self._resend(started.next_index)
+                        return
+                    except RewardServerError as e:
+                        if e.code != grpc.StatusCode.NOT_FOUND:
+                            raise
+                self._opened = True
+                await self._open(resume=False)
+                await self._resend(None)
+                return
+            except RewardServerError as e:
+                self._abandon()
+                wait = next(waits, None) if e.code in RETRYABLE else None
+                if wait is None:
+                    raise
+            await asyncio.sleep(wait)
+
+    async def _resend(self, next_index: int | None) -> None:
+        try:
+            for req in self._core.resend(next_index):
+                await self._call.write(req)
+        except grpc.RpcError as e:
+            raise server_error(e) from None
 
     async def _open(self, resume: bool) -> pb.SessionStarted:
+        self._abandon()
         self._call = self._client._stub.Score(metadata=self._core.metadata(self._client._metadata))
         try:
             await self._call.write(self._core.start_request(resume))
             resp = await self._call.read()
-        except grpc.aio.AioRpcError as e:
-            raise RewardServerError(e.code(), e.details() or "") from None
+        except grpc.RpcError as e:
+            raise server_error(e) from None
         if resp is grpc.aio.EOF:
-            code = await self._call.code()
-            raise RewardServerError(code, await self._call.details() or "")
+            raise await self._ended()
         return self._core.started(resp)
+
+    async def _ended(self) -> RewardServerError:
+        """The status a call that ended without an error status ended with."""
+        code = await self._call.code()
+        if code == grpc.StatusCode.OK:
+            return RewardServerError(grpc.StatusCode.UNAVAILABLE, "stream ended")
+        return RewardServerError(code, await self._call.details() or "")
 
     async def _recover(self, err: RewardServerError) -> None:
         if err.code not in RETRYABLE:
+            self._abandon()
             raise err
-        retry, last = self._client.retry, err
-        for attempt in range(retry.attempts):
-            await asyncio.sleep(
-                min(retry.max_backoff_s, retry.initial_backoff_s * 2**attempt)
-                * random.uniform(0.5, 1.0)
-            )
-            if self._call is not None:
-                self._call.cancel()
-            try:
-                try:
-                    next_index = (await self._open(resume=True)).next_index
-                except RewardServerError as e:
-                    if e.code != grpc.StatusCode.NOT_FOUND:
-                        raise
-                    self._call.cancel()
-                    await self._open(resume=False)
-                    next_index = None
-                for req in self._core.resend(next_index):
-                    await self._call.write(req)
-                self.reconnects += 1
-                return
-            except RewardServerError as e:
-                last = e
-                if e.code not in RETRYABLE:
-                    raise
-        raise last
+        await self._connect()
+        self.reconnects += 1
+
+    def _abandon(self) -> None:
+        if self._call is not None:
+            self._call.cancel()
+        self._call = None
+
+
+def _not_open() -> RewardServerError:
+    return RewardServerError(
+        grpc.StatusCode.FAILED_PRECONDITION,
+        "the stream is not open; use `async with client.stream(episode) as s:`",
+    )

@@ -8,15 +8,16 @@
     client.score_episode(frames, task="open the door")   # whole episode, one call
     client.info()                                        # the handshake: grid, H, h, limits
 
-On a dropped connection or an expired session the stream reconnects (exponential backoff
-with jitter) and replays its recent grid frames, so the reward stream continues with the
-same values, on the same server or a new one.
+On a dropped connection, an expired session or a restarted server the stream reconnects
+(exponential backoff with jitter, for up to `Retry.budget_s`: 60 s by default) and replays its
+recent grid frames, so the reward stream continues with the same values, on the same server
+or a new one. Every error the client raises is a RewardServerError.
 """
 
 from __future__ import annotations
 
+import contextlib
 import queue
-import random
 import threading
 import time
 from collections.abc import Iterable, Iterator
@@ -29,6 +30,7 @@ from dream2reward_client._proto.dream2reward.v1 import reward_pb2 as pb
 from dream2reward_client._proto.dream2reward.v1 import reward_pb2_grpc as pb_grpc
 from dream2reward_client.convert import frame_result, model_info
 from dream2reward_client.image import ImageEncoding
+from dream2reward_client.retry import GONE, RETRYABLE, Retry, call_with_retry, server_error
 from dream2reward_client.session import StreamCore, episode_requests
 from dream2reward_client.types import (
     Episode,
@@ -38,14 +40,7 @@ from dream2reward_client.types import (
     RewardServerError,
 )
 
-# Failures a reconnect can fix. Everything else (bad arguments, auth) is raised at once.
-RETRYABLE = (
-    grpc.StatusCode.UNAVAILABLE,
-    grpc.StatusCode.NOT_FOUND,
-    grpc.StatusCode.ABORTED,
-    grpc.StatusCode.DEADLINE_EXCEEDED,
-    grpc.StatusCode.INTERNAL,
-)
+__all__ = ["RETRYABLE", "TLS", "Retry", "RewardClient", "ScoreStream"]
 
 
 @dataclass(frozen=True)
@@ -59,20 +54,19 @@ class TLS:
     server_name: str | None = None  # override the name checked against the certificate
 
 
-@dataclass(frozen=True)
-class Retry:
-    attempts: int = 6
-    initial_backoff_s: float = 0.1
-    max_backoff_s: float = 5.0
-
-
-def channel_options(tls: TLS | None, max_message_bytes: int) -> list[tuple[str, object]]:
+def channel_options(
+    tls: TLS | None, max_message_bytes: int, retry: Retry = Retry()
+) -> list[tuple[str, object]]:
     opts = [
         ("grpc.max_receive_message_length", max_message_bytes),
         ("grpc.max_send_message_length", max_message_bytes),
         ("grpc.keepalive_time_ms", 20000),
         ("grpc.keepalive_timeout_ms", 10000),
         ("grpc.keepalive_permit_without_calls", 1),
+        # the channel's own reconnect backoff (default 1 s growing to 120 s) would leave a
+        # restarted server unseen long after it is back: keep it within our own backoff
+        ("grpc.initial_reconnect_backoff_ms", int(retry.initial_backoff_s * 1000)),
+        ("grpc.max_reconnect_backoff_ms", int(retry.max_backoff_s * 1000)),
     ]
     if tls and tls.server_name:
         opts.append(("grpc.ssl_target_name_override", tls.server_name))
@@ -103,7 +97,7 @@ class ClientBase:
     ):
         self.target, self.retry, self.timeout_s = target, retry, timeout_s
         self._metadata = (("authorization", f"Bearer {token}"),) if token else ()
-        opts = channel_options(tls, max_message_bytes)
+        opts = channel_options(tls, max_message_bytes, retry)
         self._channel = (
             self._grpc.secure_channel(target, credentials(tls), opts)
             if tls
@@ -133,8 +127,16 @@ class RewardClient(ClientBase):
         self.close()
 
     def info(self, refresh: bool = False) -> ModelInfo:
+        """The handshake (retried within the retry budget while the server is unreachable)."""
         if self._info is None or refresh:
-            self._info = model_info(self._call(self._stub.GetModelInfo, pb.GetModelInfoRequest()))
+            self._info = model_info(
+                call_with_retry(
+                    lambda: self._stub.GetModelInfo(
+                        pb.GetModelInfoRequest(), metadata=self._metadata, timeout=self.timeout_s
+                    ),
+                    self.retry,
+                )
+            )
         return self._info
 
     @property
@@ -154,18 +156,11 @@ class RewardClient(ClientBase):
     ) -> EpisodeResult:
         """Score a whole episode in one client-streaming call (offline labelling)."""
         requests = episode_requests(frames, task, fps, timestamps, normalized, self.encoding)
-        resp = self._call(self._stub.ScoreEpisode, requests, timeout=None)
-        return EpisodeResult([frame_result(s) for s in resp.scores], resp.mean_raw)
-
-    def _call(self, method, request, timeout: float | None = -1.0):
         try:
-            return method(
-                request,
-                metadata=self._metadata,
-                timeout=self.timeout_s if timeout == -1.0 else timeout,
-            )
+            resp = self._stub.ScoreEpisode(requests, metadata=self._metadata)
         except grpc.RpcError as e:
-            raise RewardServerError(e.code(), e.details() or "") from None
+            raise server_error(e) from None
+        return EpisodeResult([frame_result(s) for s in resp.scores], resp.mean_raw)
 
 
 _END = object()
@@ -180,6 +175,7 @@ class ScoreStream:
         self._requests: queue.Queue | None = None
         self._responses: Iterator[pb.ScoreResponse] | None = None
         self._call = None
+        self._opened = False  # the server has seen this session: reconnects resume it
         self.reconnects = 0
         self._lock = threading.Lock()
 
@@ -188,19 +184,15 @@ class ScoreStream:
         return self._core.session_id
 
     def __enter__(self) -> ScoreStream:
-        if self._core.named:  # a named session: continue it if the server still has it
-            try:
-                self._open(resume=True)
-                return self
-            except RewardServerError as e:
-                if e.code != grpc.StatusCode.NOT_FOUND:
-                    raise
-                self._abandon()
-        self._open(resume=False)
+        self._connect()
         return self
 
     def __exit__(self, *exc: object) -> None:
-        self.close()
+        if exc[0] is None:
+            self.close()
+        else:  # the caller's error matters more than a failed EpisodeEnd
+            with contextlib.suppress(RewardServerError):
+                self.close()
 
     def score(self, frame: np.ndarray | bytes, timestamp: float | None = None) -> FrameResult:
         """Send one frame and wait for its result (a rejected frame comes back with `error`)."""
@@ -223,6 +215,8 @@ class ScoreStream:
             yield self.result()
 
     def send(self, frame: np.ndarray | bytes, timestamp: float | None = None) -> int:
+        if self._requests is None:
+            raise _not_open()
         req = self._core.frame_request(frame, timestamp)
         self._requests.put(req)
         return req.frame.index
@@ -230,29 +224,69 @@ class ScoreStream:
     def result(self) -> FrameResult:
         """The next frame result, in order (reconnecting and replaying when needed)."""
         while True:
+            if self._responses is None:
+                raise _not_open()
             try:
                 resp = next(self._responses)
             except StopIteration:
                 self._recover(RewardServerError(grpc.StatusCode.UNAVAILABLE, "stream ended"))
                 continue
             except grpc.RpcError as e:
-                self._recover(RewardServerError(e.code(), e.details() or ""))
+                self._recover(server_error(e))
                 continue
             r = self._core.result(resp)
             if r is not None:
                 return r
 
     def close(self) -> None:
+        """End the episode (EpisodeEnd). A connection already gone is not an error: the
+        server frees the session after its TTL."""
         if self._requests is not None:
             self._requests.put(self._core.end_request())
             self._requests.put(_END)
             self._requests = None
-            if self._call is not None:
-                for _ in self._responses:  # drain until the server ends the call
+            try:
+                for _ in self._responses or ():  # drain until the server ends the call
                     pass
+            except grpc.RpcError as e:
+                err = server_error(e)
+                if err.code not in GONE:
+                    raise err from None
+            finally:
+                self._call = self._responses = None
 
     # -- connection management -------------------------------------------------------------
+    def _connect(self) -> None:
+        """Open the stream, retrying within the budget: resume the session if the server has
+        it (resending unanswered frames), else open it anew (replaying recent grid frames)."""
+        waits = self._client.retry.waits()
+        while True:
+            try:
+                if self._opened or self._core.named:
+                    try:
+                        started = self._open(resume=True)
+                        self._resend(started.next_index)
+                        return
+                    except RewardServerError as e:
+                        if e.code != grpc.StatusCode.NOT_FOUND:
+                            raise
+                self._opened = True  # from here on a retry resumes (the open may have landed)
+                self._open(resume=False)  # new, or lost: rebuild it under the same session id
+                self._resend(None)
+                return
+            except RewardServerError as e:
+                self._abandon()
+                wait = next(waits, None) if e.code in RETRYABLE else None
+                if wait is None:
+                    raise
+            time.sleep(wait)
+
+    def _resend(self, next_index: int | None) -> None:
+        for req in self._core.resend(next_index):
+            self._requests.put(req)
+
     def _open(self, resume: bool) -> pb.SessionStarted:
+        self._abandon()
         q: queue.Queue = queue.Queue()
         q.put(self._core.start_request(resume))
         self._requests = q
@@ -263,37 +297,18 @@ class ScoreStream:
         try:
             return self._core.started(next(self._responses))
         except grpc.RpcError as e:
-            raise RewardServerError(e.code(), e.details() or "") from None
+            raise server_error(e) from None
+        except StopIteration:
+            raise RewardServerError(
+                grpc.StatusCode.UNAVAILABLE, "the stream ended before the episode started"
+            ) from None
 
     def _recover(self, err: RewardServerError) -> None:
         if err.code not in RETRYABLE:
-            raise err
-        retry, last = self._client.retry, err
-        for attempt in range(retry.attempts):
-            time.sleep(
-                min(retry.max_backoff_s, retry.initial_backoff_s * 2**attempt)
-                * random.uniform(0.5, 1.0)
-            )
             self._abandon()
-            try:
-                try:
-                    started = self._open(resume=True)
-                    next_index = started.next_index
-                except RewardServerError as e:
-                    if e.code != grpc.StatusCode.NOT_FOUND:
-                        raise
-                    self._abandon()
-                    self._open(resume=False)  # lost: rebuild under the same session id
-                    next_index = None
-                for req in self._core.resend(next_index):
-                    self._requests.put(req)
-                self.reconnects += 1
-                return
-            except RewardServerError as e:
-                last = e
-                if e.code not in RETRYABLE:
-                    raise
-        raise last
+            raise err
+        self._connect()
+        self.reconnects += 1
 
     def _abandon(self) -> None:
         if self._requests is not None:
@@ -301,3 +316,10 @@ class ScoreStream:
         if self._call is not None:
             self._call.cancel()
         self._requests = self._call = self._responses = None
+
+
+def _not_open() -> RewardServerError:
+    return RewardServerError(
+        grpc.StatusCode.FAILED_PRECONDITION,
+        "the stream is not open; use `with client.stream(episode) as s:`",
+    )

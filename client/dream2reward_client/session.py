@@ -6,6 +6,10 @@ per-session cache) and the recent on-grid frames that rebuild a session from scr
 server that lost it (the last H + h grid steps, plus the frame before them, so interpolated
 gap steps are rebuilt too). Replayed frames are placed on the same grid steps because the new
 session is opened with the episode's original first timestamp.
+
+Each stream carries a random owner token: the server lets a reconnect of this stream take
+its session over from a connection it has not yet seen drop, and refuses any other client
+that names the same session while this one is attached (ALREADY_EXISTS, never retried).
 """
 
 from __future__ import annotations
@@ -14,12 +18,13 @@ import uuid
 from collections import OrderedDict, deque
 from dataclasses import dataclass
 
+import grpc
 import numpy as np
 
 from dream2reward_client._proto.dream2reward.v1 import reward_pb2 as pb
 from dream2reward_client.convert import frame_result
 from dream2reward_client.image import ImageEncoding, to_proto
-from dream2reward_client.types import Episode, FrameResult, ModelInfo
+from dream2reward_client.types import Episode, FrameResult, ModelInfo, RewardServerError
 
 
 @dataclass
@@ -36,6 +41,14 @@ class StreamCore:
         # from the first call on; only a user-given id is resumed on open
         self.named = episode.session_id is not None
         self.session_id = episode.session_id or uuid.uuid4().hex
+        self.token = uuid.uuid4().hex  # this stream's claim on its session
+        _check_size(episode.task, info.limits.get("max_task_bytes"), "task", "max_task_bytes")
+        _check_size(
+            self.session_id,
+            info.limits.get("max_session_id_bytes"),
+            "session_id",
+            "max_session_id_bytes",
+        )
         self.fps = episode.fps or info.fps
         self.next_index = 0
         self.origin: float | None = None
@@ -52,6 +65,7 @@ class StreamCore:
             fps=self.fps,
             resume=resume,
             return_normalized=self.episode.normalized,
+            owner_token=self.token,
         )
         if self.origin is not None and not resume:
             start.origin_timestamp = self.origin
@@ -79,7 +93,9 @@ class StreamCore:
     # -- responses ------------------------------------------------------------------------
     def started(self, resp: pb.ScoreResponse) -> pb.SessionStarted:
         if resp.WhichOneof("kind") != "started":
-            raise RuntimeError("server did not acknowledge the episode start")
+            raise RewardServerError(
+                grpc.StatusCode.UNKNOWN, "server did not acknowledge the episode start"
+            )
         st = resp.started
         self.session_id = st.session_id
         if st.resumed and self.next_index == 0 and st.next_index > 0:
@@ -121,6 +137,17 @@ class StreamCore:
     @property
     def in_flight(self) -> int:
         return len(self.pending) + len(self.replaying)
+
+
+def _check_size(text: str, limit: int | None, what: str, setting: str) -> None:
+    """The server's limit, checked before sending (an over-long session id would not even
+    fit in the request metadata)."""
+    size = len(text.encode())
+    if limit and size > limit:
+        raise RewardServerError(
+            grpc.StatusCode.INVALID_ARGUMENT,
+            f"{what} is {size} bytes; the server takes at most {limit} ({setting})",
+        )
 
 
 def _request(sent: _Sent) -> pb.ScoreRequest:
