@@ -1,8 +1,14 @@
-"""Fuzzing frame decoding and request validation: no crash, only typed rejections."""
+"""Fuzzing frame decoding and request validation: no crash, only typed rejections; the size
+checked before decoding is the size the decoder produces."""
 
 from __future__ import annotations
 
+import io
+import struct
+
+import cv2
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -12,6 +18,82 @@ from dream2reward_client.image import encode_png
 
 PNG = encode_png(np.random.default_rng(0).integers(0, 255, (12, 10, 3), dtype=np.uint8))
 LIMITS = {"max_bytes": 1 << 16, "max_pixels": 64 * 64}
+
+
+def small_jpeg(h: int = 16, w: int = 16) -> bytes:
+    from PIL import Image
+
+    buf = io.BytesIO()
+    Image.fromarray(np.full((h, w, 3), 128, np.uint8)).save(buf, "JPEG")
+    return buf.getvalue()
+
+
+def sized_jpeg(w: int, h: int) -> bytes:
+    """A small JPEG whose frame header claims w x h: libjpeg decodes it to that size (the
+    missing data grey), so a few hundred bytes can become any number of pixels."""
+    d = bytearray(small_jpeg())
+    i = d.index(b"\xff\xc0")
+    d[i + 5 : i + 9] = struct.pack(">HH", h, w)
+    return bytes(d)
+
+
+def disguised_jpeg(w: int, h: int) -> bytes:
+    """`sized_jpeg(w, h)` behind a fill byte: FF FF 01 is, to libjpeg, a fill byte and a TEM
+    marker, then a comment hiding a fake 16x16 frame header, then the real w x h one. A
+    header walk that took the fill byte for a marker read the fake one (16x16)."""
+    fake_sof = b"\xff\xc0\x00\x11\x08\x00\x10\x00\x10\x03\x01\x22\x00\x02\x11\x01\x03\x11\x01"
+    head = b"\xff\xd8\xff\xff\x01"
+    payload = b"\x00" * (515 - len(head) - 4) + fake_sof + b"\x00" * 4
+    com = b"\xff\xfe" + struct.pack(">H", len(payload) + 2) + payload
+    return head + com + sized_jpeg(w, h)[2:]
+
+
+def test_a_fill_byte_does_not_hide_the_real_jpeg_size():
+    big = disguised_jpeg(8000, 8000)
+    assert image_size(big) == (8000, 8000)  # what libjpeg will produce, not the fake 16x16
+    with pytest.raises(FrameRejected) as e:
+        decode_image(pb.Image(encoded=big), 1 << 20, 2048 * 2048)
+    assert pb.FrameError.Code.Name(e.value.code) == "TOO_LARGE" and "8000x8000" in e.value.message
+    ok = disguised_jpeg(40, 30)  # small enough: decoded, at the size the header said
+    assert image_size(ok) == (40, 30)
+    assert decode_image(pb.Image(encoded=ok), 1 << 20, 64 * 64).shape == (30, 40, 3)
+
+
+def _jpeg_segments(data: bytes) -> list[bytes]:
+    """SOI, then the marker segments up to and including the frame header, then the rest."""
+    out, i = [data[:2]], 2
+    while True:
+        marker, (length,) = data[i + 1], struct.unpack(">H", data[i + 2 : i + 4])
+        out.append(data[i : i + 2 + length])
+        i += 2 + length
+        if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
+            out.append(data[i:])
+            return out
+
+
+JPEG_SEGMENTS = _jpeg_segments(small_jpeg(12, 20))
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.lists(
+        st.tuples(
+            st.integers(1, len(JPEG_SEGMENTS) - 1),
+            st.sampled_from([b"\xff", b"\xff\xff", b"\x00", b"\x17\x2a", b"\xff\x00", b"\xff\x01"]),
+        ),
+        max_size=4,
+    )
+)
+def test_the_checked_size_is_the_decoded_size(inserts):
+    """Fill bytes, stray bytes, stuffed zeros and TEM markers between segments: whenever the
+    decoder produces an image, the header walk said its size."""
+    segs = list(JPEG_SEGMENTS)
+    for pos, junk in sorted(inserts, reverse=True):
+        segs.insert(pos, junk)
+    data = b"".join(segs)
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    if img is not None:
+        assert image_size(data) == (img.shape[1], img.shape[0])
 
 
 def _decode(img: pb.Image) -> None:
