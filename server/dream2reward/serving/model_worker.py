@@ -28,8 +28,8 @@ Tenant isolation: a failure while handling one frame is that frame's answer (an 
 by row (rows do not depend on the call size, so the others get the same bits) and only the
 failing rows fail. A session's state changes only after the step that can fail: placements
 are committed once the frame's latent exists, so a rejected frame leaves its session as it
-was, and a later frame of the same session in the same batch fails with it (its placement
-assumed the failed frame).
+was; later frames of that session in the same batch are placed again on the clock as
+committed, exactly as if the failed frame had never been sent.
 
 Every engine operation is batch-invariant, so rewards do not depend on the batching.
 The event loop never runs model code; it awaits futures resolved from these threads.
@@ -78,10 +78,6 @@ class FrameOutcome:
     error: Exception | None = None
     queue_ms: float = 0.0
     compute_ms: float = 0.0
-
-
-class EarlierFrameFailed(RuntimeError):
-    """A frame whose session had an earlier frame fail in the same batch."""
 
 
 class ModelWorker:
@@ -199,18 +195,19 @@ class ModelWorker:
         waiting: list[tuple[FrameJob, int, torch.Tensor, torch.Tensor]] = []
         ready: list[tuple[FrameJob, int, torch.Tensor, torch.Tensor, torch.Tensor]] = []
         in_lane: list[tuple[FrameJob, int, torch.Tensor, torch.Tensor, Future]] = []
-        failed: set[int] = set()  # sessions with a failed frame in this batch
+        redo: set[int] = set()  # sessions whose provisional placements assumed a failed frame
         for j, p in zip(batch, placed, strict=True):
             if p is None:
                 continue
             sess, st = j.session, j.session.state
-            if id(sess) in failed:
-                self._fail(j, EarlierFrameFailed("an earlier frame of this session failed"), t0)
-                continue
-            if p.step is not None and id(j) not in latents:  # its encoding failed (answered)
-                failed.add(id(sess))
-                continue
             try:
+                if id(sess) in redo:  # placed again, on the clock as committed so far
+                    p = st.clock.peek(j.timestamp)
+                    if p.step is not None and id(j) not in latents:
+                        latents.update(self._encode([j], t0))
+                if p.step is not None and id(j) not in latents:  # its encoding failed
+                    redo.add(id(sess))
+                    continue
                 st.clock.commit(p)
                 if p.step is None:
                     self._answer(j, FrameOutcome(-1, False), t0)
@@ -236,7 +233,7 @@ class ModelWorker:
                     # reaches before the replayed frames
                     self._answer(j, FrameOutcome(p.step, False), t0)
             except Exception as e:
-                failed.add(id(sess))
+                redo.add(id(sess))
                 self._fail(j, e, t0)
         # 4. answer what can be answered now
         self._readout(ready, t0)

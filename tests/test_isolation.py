@@ -1,0 +1,257 @@
+"""No client can hurt another: a frame that fails affects its own session only (the model
+worker, then a real server), a session has one owner, Health tells the truth."""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+import urllib.error
+import urllib.request
+
+import grpc
+import numpy as np
+import pytest
+from grpc_health.v1 import health_pb2, health_pb2_grpc
+
+from conftest import moving_square, running_server
+from dream2reward.model.episode_state import EpisodeState
+from dream2reward.serving.metrics import ServerMetrics
+from dream2reward.serving.model_worker import FrameJob, ModelWorker
+from dream2reward_client import AsyncRewardClient, Episode, RewardClient, RewardServerError
+from dream2reward_client._proto.dream2reward.v1 import reward_pb2 as pb
+from dream2reward_client._proto.dream2reward.v1 import reward_pb2_grpc as pb_grpc
+from dream2reward_client.image import encode_png
+
+MARK = (1, 2, 3)  # a pixel value that makes the patched encoder fail
+
+
+def same(a, b) -> bool:
+    return np.array_equal(np.asarray(a, float), np.asarray(b, float), equal_nan=True)
+
+
+def marked(frame: np.ndarray) -> np.ndarray:
+    f = frame.copy()
+    f[0, 0] = MARK
+    return f
+
+
+@pytest.fixture
+def faulty_encoder(tiny_model, monkeypatch):
+    """The engine's encoder raises for any batch holding a marked frame."""
+    eng = tiny_model.engine
+    real = eng.encode
+
+    def encode(frames, run_calls=None):
+        if any(tuple(f[0, 0]) == MARK for f in frames):
+            raise RuntimeError("simulated encoder failure")
+        return real(frames, run_calls)
+
+    monkeypatch.setattr(eng, "encode", encode)
+    return eng
+
+
+class _Session:  # what the worker needs of a session
+    def __init__(self, model, task, sid):
+        self.id, self.state = sid, EpisodeState(model.config, model.engine.goal(task), 50)
+
+
+def test_a_failing_frame_fails_alone_in_its_batch(tiny_model, faulty_encoder):
+    """Good sessions batched with a hostile one (frames the encoder chokes on, timestamps
+    that overflow the grid, NaN) get exactly their offline rewards; the hostile session's
+    other frames too, as if its failed frames had never been sent."""
+    fps = tiny_model.config.fps
+    worker = ModelWorker(tiny_model.engine, ServerMetrics(), max_queue_delay_ms=20)
+    worker.start()
+    clips = {i: moving_square(10, seed=i) for i in range(4)}
+    good: dict[int, list] = {}
+    try:
+        sessions = {i: _Session(tiny_model, f"task {i}", f"good-{i}") for i in clips}
+        bad = _Session(tiny_model, "task x", "hostile")
+        bad_clip = moving_square(10, seed=9)
+        outs: dict[int, list] = {i: [] for i in clips}
+        hostile: list = []
+        for k in range(10):  # each round: one frame per session, submitted together
+            futs = {
+                i: worker.submit(FrameJob(sessions[i], clips[i][k], k / fps, 0.0)) for i in clips
+            }
+            attack = [marked(bad_clip[k]), 1e307, float("nan")][k % 3]
+            if isinstance(attack, np.ndarray):
+                hostile.append(worker.submit(FrameJob(bad, attack, k / fps, 0.0)))
+            else:
+                hostile.append(worker.submit(FrameJob(bad, bad_clip[k], attack, 0.0)))
+            hostile.append(worker.submit(FrameJob(bad, bad_clip[k], k / fps + 0.01, 0.0)))
+            for i, f in futs.items():
+                outs[i].append(f.result(60))
+        hostile_out = [f.result(60) for f in hostile]
+    finally:
+        worker.stop()
+    for i, clip in clips.items():
+        assert all(o.error is None for o in outs[i])
+        good[i] = [o.raw for o in outs[i]]
+        assert same(good[i], tiny_model.score_episode(clip, f"task {i}").raw), i
+    attacks, follow = hostile_out[0::2], hostile_out[1::2]
+    assert all(o.error is not None for o in attacks)
+    assert all(o.error is None for o in follow)
+    ts = np.arange(10) / fps + 0.01
+    ref = tiny_model.score_episode(bad_clip, "task x", timestamps=ts)
+    assert same([o.raw for o in follow], ref.raw)
+
+
+def test_a_failing_field_call_fails_only_its_request(tiny_model):
+    worker = ModelWorker(tiny_model.engine, ServerMetrics(), precompute=False)
+    lane, integrate = worker.field, worker.field.integrate
+    bad = _Session(tiny_model, "bad", "hostile")
+
+    def flaky(reqs):
+        if any(r.session is bad for r in reqs):
+            raise RuntimeError("simulated field failure")
+        return integrate(reqs)
+
+    lane.integrate = flaky
+    worker.start()
+    clip = moving_square(8)
+    try:
+        good = _Session(tiny_model, "push", "good")
+        raws, errors = [], []
+        for k, f in enumerate(clip):
+            a = worker.submit(FrameJob(good, f, k / 10, 0.0))
+            b = worker.submit(FrameJob(bad, f, k / 10, 0.0))
+            raws.append(a.result(60).raw)
+            errors.append(b.result(60).error)
+    finally:
+        worker.stop()
+    assert same(raws, tiny_model.score_episode(clip, "push").raw)
+    assert sum(e is not None for e in errors) == 6  # every scorable frame of the bad session
+
+
+def test_an_internal_failure_is_a_frame_error_logged_with_the_session(
+    tiny_model, faulty_encoder, caplog
+):
+    with running_server(tiny_model) as srv:
+        c = RewardClient(f"localhost:{srv.port}")
+        clip = moving_square(6)
+        with (
+            caplog.at_level(logging.WARNING),
+            c.stream(Episode(task="push", session_id="s-int")) as s,
+        ):
+            rs = [s.score(marked(f) if k == 3 else f) for k, f in enumerate(clip)]
+        assert rs[3].error_code == "INTERNAL" and "ref=" in rs[3].error
+        ref = rs[3].error.split("ref=")[1].split(")")[0]
+        line = next(r for r in caplog.records if ref in r.getMessage())
+        assert "s-int" in line.getMessage() and line.exc_info is not None
+        assert all(r.error is None for k, r in enumerate(rs) if k != 3)
+        text = urllib.request.urlopen(f"http://localhost:{srv.metrics_port}/metrics").read()
+        assert b'd2r_errors_total{code="INTERNAL"} 1.0' in text
+        c.close()
+
+
+def test_two_clients_one_session_id(tiny_model):
+    """The second client is refused with a typed error; the first keeps its exact rewards."""
+    clip = moving_square(10)
+    off = tiny_model.score_episode(clip, "push").raw
+    with running_server(tiny_model) as srv:
+        target = f"localhost:{srv.port}"
+        a, b = RewardClient(target), RewardClient(target)
+        with a.stream(Episode(task="push", session_id="shared")) as sa:
+            first = [sa.score(f).raw for f in clip[:5]]
+            t0 = time.monotonic()
+            with pytest.raises(RewardServerError) as e:
+                b.stream(Episode(task="push", session_id="shared")).__enter__()
+            assert e.value.code == grpc.StatusCode.ALREADY_EXISTS and "owner" in e.value.message
+            assert time.monotonic() - t0 < 10  # refused, not retried into a ping-pong
+
+            async def async_b():
+                async with (
+                    AsyncRewardClient(target) as ab,
+                    ab.stream(Episode(task="push", session_id="shared")),
+                ):
+                    pass
+
+            import asyncio
+
+            with pytest.raises(RewardServerError) as e:
+                asyncio.run(async_b())
+            assert e.value.code == grpc.StatusCode.ALREADY_EXISTS
+            rest = [sa.score(f).raw for f in clip[5:]]
+        assert same(first + rest, off)
+        with b.stream(Episode(task="push", session_id="shared")) as sb:  # ended: free again
+            assert same([sb.score(f).raw for f in clip], off)
+        a.close()
+        b.close()
+
+
+def test_the_owner_token_takes_over_a_stale_connection(tiny_model):
+    png = [encode_png(f) for f in moving_square(4)]
+    with running_server(tiny_model) as srv:
+        stub = pb_grpc.RewardServiceStub(grpc.insecure_channel(f"localhost:{srv.port}"))
+
+        def req_iter(start, frames, hold: threading.Event | None = None):
+            yield pb.ScoreRequest(start=start)
+            for i, p in frames:
+                yield pb.ScoreRequest(frame=pb.Frame(index=i, image=pb.Image(encoded=p)))
+            if hold is not None:
+                hold.wait(30)
+
+        hold = threading.Event()
+        old = stub.Score(
+            req_iter(
+                pb.EpisodeStart(task="push", session_id="tok", owner_token="T1"),
+                [(0, png[0])],
+                hold,
+            )
+        )
+        assert next(old).started.session_id == "tok" and next(old).score.index == 0
+        start = pb.EpisodeStart(task="push", session_id="tok", resume=True, owner_token="T2")
+        t0 = time.monotonic()
+        with pytest.raises(grpc.RpcError) as e:  # another token, while attached
+            list(stub.Score(req_iter(start, [])))
+        assert e.value.code() == grpc.StatusCode.ALREADY_EXISTS and time.monotonic() - t0 >= 0.9
+        start.owner_token = "T1"  # the same stream reconnecting: takes over at once
+        new = list(stub.Score(req_iter(start, [(1, png[1])])))
+        assert new[0].started.next_index == 1 and new[1].score.index == 1
+        hold.set()
+        old.cancel()
+
+
+def test_health_says_not_serving_while_the_model_is_stuck(tiny_model, monkeypatch):
+    eng = tiny_model.engine
+    real = eng.encode
+
+    def encode(frames, run_calls=None):
+        if any(tuple(f[0, 0]) == MARK for f in frames):
+            time.sleep(2.5)
+        return real(frames, run_calls)
+
+    monkeypatch.setattr(eng, "encode", encode)
+    with running_server(tiny_model, health_stall_s=0.5) as srv:
+        health = health_pb2_grpc.HealthStub(grpc.insecure_channel(f"localhost:{srv.port}"))
+
+        def status():
+            return health.Check(health_pb2.HealthCheckRequest(), timeout=5).status
+
+        assert status() == health_pb2.HealthCheckResponse.SERVING
+        c = RewardClient(f"localhost:{srv.port}")
+        with c.stream(Episode(task="push")) as s:
+            s.send(marked(moving_square(1)[0]))
+            time.sleep(1.6)
+            assert status() == health_pb2.HealthCheckResponse.NOT_SERVING
+            assert s.result().error is None
+        time.sleep(1.2)
+        assert status() == health_pb2.HealthCheckResponse.SERVING
+        c.close()
+
+
+def test_metrics_on_its_own_host_behind_the_token(tiny_model):
+    with running_server(
+        tiny_model, auth_tokens=["s3cret"], metrics_auth=True, metrics_host="127.0.0.1"
+    ) as srv:
+        url = f"http://127.0.0.1:{srv.metrics_port}/metrics"
+        with pytest.raises(urllib.error.HTTPError) as e:
+            urllib.request.urlopen(url)
+        assert e.value.code == 401
+        with pytest.raises(RewardServerError):
+            RewardClient(f"localhost:{srv.port}").info()  # a refused gRPC call, counted too
+        req = urllib.request.Request(url, headers={"Authorization": "Bearer s3cret"})
+        text = urllib.request.urlopen(req).read().decode()
+        assert 'd2r_errors_total{code="UNAUTHENTICATED"} 2.0' in text
