@@ -81,3 +81,49 @@ def running_server(model, **settings):
         model, ServerSettings(**{"port": 0, "metrics_port": 0, **settings})
     ) as srv:
         yield srv
+
+
+def free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def d2r_serve(ckpt, port: int, log_path, *args: str, ready_s: float = 180):
+    """`d2r serve` (this venv's console script) in a subprocess on `port`, once SERVING."""
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    import grpc
+    from grpc_health.v1 import health_pb2, health_pb2_grpc
+
+    d2r = Path(sys.executable).parent / "d2r"
+    log = open(log_path, "a")  # noqa: SIM115 - lives as long as the server
+    cmd = [str(d2r), "serve", "--model", str(ckpt), "--port", str(port), *args]
+    proc = subprocess.Popen(
+        cmd, stdout=log, stderr=subprocess.STDOUT, env={**os.environ, "OMP_NUM_THREADS": "1"}
+    )
+    health = health_pb2_grpc.HealthStub(grpc.insecure_channel(f"localhost:{port}"))
+    deadline = time.time() + ready_s
+    while time.time() < deadline and proc.poll() is None:
+        try:
+            if health.Check(health_pb2.HealthCheckRequest(), timeout=1).status == 1:
+                return proc
+        except grpc.RpcError:
+            time.sleep(0.2)
+    proc.kill()
+    with open(log_path) as f:
+        raise AssertionError(f.read()[-5000:])
+
+
+def rss_mb(pid: int, field: str = "VmRSS") -> float:
+    """A process's resident set (VmRSS) or its peak so far (VmHWM), in MB."""
+    with open(f"/proc/{pid}/status") as f:
+        for line in f:
+            if line.startswith(field + ":"):
+                return int(line.split()[1]) / 1024
+    raise KeyError(field)
