@@ -1,14 +1,12 @@
 """Operations with real parts: Prometheus scraping a live server, promtool, grpcurl through
-reflection, and SIGTERM under load with clients resuming on a restarted server."""
+reflection, SIGKILL and SIGTERM with clients resuming on a restarted server, exclusive ports."""
 
 from __future__ import annotations
 
 import json
-import os
 import re
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -17,14 +15,12 @@ import urllib.parse
 import urllib.request
 from pathlib import Path
 
-import grpc
 import numpy as np
 import pytest
 import yaml
-from grpc_health.v1 import health_pb2, health_pb2_grpc
 
-from conftest import moving_square, running_server
-from dream2reward_client import Episode, Retry, RewardClient
+from conftest import d2r_serve, free_port, moving_square, running_server
+from dream2reward_client import Episode, RewardClient
 
 ROOT = Path(__file__).resolve().parents[1]
 DEPLOY = ROOT / "deploy"
@@ -32,12 +28,6 @@ needs_prometheus = pytest.mark.skipif(
     shutil.which("prometheus") is None,
     reason="needs Debian prometheus (apt-get install prometheus)",
 )
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _dashboard_queries() -> list[str]:
@@ -76,7 +66,7 @@ def test_every_dashboard_query_and_rule_returns_data(tiny_model, tmp_path):
         ]
         cfg["rule_files"] = [str(DEPLOY / "prometheus" / "alerts.yml")]
         (tmp_path / "prometheus.yml").write_text(yaml.safe_dump(cfg))
-        port = _free_port()
+        port = free_port()
         prom = subprocess.Popen(
             [
                 "prometheus",
@@ -137,74 +127,82 @@ def test_grpcurl_through_reflection(tiny_model):
         assert json.loads(run(target, "grpc.health.v1.Health/Check"))["status"] == "SERVING"
 
 
-def _serve(ckpt, port, tmp_path, name):
-    log = open(tmp_path / f"{name}.log", "w")  # noqa: SIM115 - lives as long as the server
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "dream2reward.cli.main",
-            "serve",
-            "--model",
-            str(ckpt),
-            "--port",
-            str(port),
-            "--metrics-port",
-            "-1",
-            "--shutdown-grace-s",
-            "3",
-        ],
-        stdout=log,
-        stderr=subprocess.STDOUT,
-        env={**os.environ, "OMP_NUM_THREADS": "1"},
-    )
-    health = health_pb2_grpc.HealthStub(grpc.insecure_channel(f"localhost:{port}"))
-    deadline = time.time() + 120
-    while time.time() < deadline:
-        try:
-            if health.Check(health_pb2.HealthCheckRequest(), timeout=1).status == 1:
-                return proc
-        except grpc.RpcError:
-            time.sleep(0.3)
-    proc.kill()
-    raise AssertionError((tmp_path / f"{name}.log").read_text())
-
-
-def test_sigterm_under_load_then_resume_on_a_restarted_server(tiny_ckpt, tiny_model, tmp_path):
-    port = _free_port()
-    first = _serve(tiny_ckpt, port, tmp_path, "first")
-    clips = {i: moving_square(24, seed=i) for i in range(6)}
-    results: dict[int, list] = {}
-    halfway = threading.Barrier(len(clips) + 1)
-    go_on = threading.Event()
+def test_sigkill_and_sigterm_then_restart_with_the_client_defaults(tiny_ckpt, tiny_model, tmp_path):
+    """Streams with RewardClient's default settings live through a SIGKILL and a SIGTERM of
+    `d2r serve`, each followed by a restart on the same port: every stream ends with the
+    offline rewards, bit for bit."""
+    port = free_port()
+    log = tmp_path / "server.log"
+    server = d2r_serve(tiny_ckpt, port, log, "--metrics-port", "-1", "--shutdown-grace-s", "3")
+    clips = {i: moving_square(36, seed=i) for i in range(4)}
+    results: dict[int, tuple] = {}
+    progress = {i: 0 for i in clips}
 
     def worker(i):
-        c = RewardClient(
-            f"localhost:{port}", retry=Retry(attempts=40, initial_backoff_s=0.1, max_backoff_s=1.0)
-        )
-        with c.stream(Episode(task=f"task {i % 2}")) as s:
-            out = [s.score(f).raw for f in clips[i][:12]]
-            halfway.wait(60)
-            go_on.wait(120)
-            out += [s.score(f).raw for f in clips[i][12:]]  # resumes on the new server
-            results[i] = (out, s.reconnects)
-        c.close()
+        try:
+            with (
+                RewardClient(f"localhost:{port}") as c,
+                c.stream(Episode(task=f"task {i % 2}")) as s,
+            ):
+                out = []
+                for f in clips[i]:
+                    out.append(s.score(f).raw)
+                    progress[i] += 1
+                    time.sleep(0.05)  # a camera-paced stream: the kills land mid-episode
+                results[i] = (out, s.reconnects)
+        except Exception as e:
+            results[i] = (repr(e), -1)
+
+    def wait_for(n):
+        deadline = time.time() + 120
+        while min(progress.values()) < n and time.time() < deadline:
+            time.sleep(0.05)
 
     threads = [threading.Thread(target=worker, args=(i,)) for i in clips]
     for t in threads:
         t.start()
-    halfway.wait(120)
-    first.send_signal(signal.SIGTERM)
-    assert first.wait(30) == 0  # drained and exited cleanly
-    assert "shutting down" in (tmp_path / "first.log").read_text()
-    second = _serve(tiny_ckpt, port, tmp_path, "second")
-    go_on.set()
+    downtime = []
+    for n, sig in ((8, signal.SIGKILL), (20, signal.SIGTERM)):
+        wait_for(n)
+        t0 = time.time()
+        server.send_signal(sig)
+        code = server.wait(30)
+        assert code == (0 if sig == signal.SIGTERM else -signal.SIGKILL)  # SIGTERM drains
+        server = d2r_serve(tiny_ckpt, port, log, "--metrics-port", "-1", "--shutdown-grace-s", "3")
+        downtime.append(time.time() - t0)
     for t in threads:
-        t.join(180)
-    second.send_signal(signal.SIGTERM)
-    second.wait(30)
+        t.join(240)
+    server.send_signal(signal.SIGTERM)
+    server.wait(30)
+    print(f"\nrestarts took {downtime[0]:.1f} s (SIGKILL) and {downtime[1]:.1f} s (SIGTERM)")
+    assert "shutting down" in log.read_text()
     assert len(results) == len(clips)
     for i, (raws, reconnects) in results.items():
         off = tiny_model.score_episode(clips[i], f"task {i % 2}").raw
-        assert np.array_equal(np.array(raws), off, equal_nan=True), i
-        assert reconnects >= 1
+        assert np.array_equal(np.array(raws), off, equal_nan=True), (i, raws)
+        assert reconnects >= 2
+
+
+def test_a_port_in_use_is_one_line_before_the_model_loads(tiny_model, tmp_path):
+    """A second `d2r serve` on a used port (gRPC or metrics) exits at once with one line."""
+    d2r = str(Path(sys.executable).parent / "d2r")
+    with running_server(tiny_model) as srv:
+        for args, port in (
+            (["--port", str(srv.port), "--metrics-port", "-1"], srv.port),
+            (
+                ["--port", str(free_port()), "--metrics-port", str(srv.metrics_port)],
+                srv.metrics_port,
+            ),
+        ):
+            t0 = time.time()
+            out = subprocess.run(
+                [d2r, "serve", "--model", str(tmp_path / "no-such-model"), *args],
+                capture_output=True,
+                text=True,
+                timeout=120,
+            )
+            lines = [line for line in out.stderr.splitlines() if line.strip()]
+            # the port is checked first: the missing checkpoint is never reached
+            assert out.returncode == 2 and len(lines) == 1, out.stderr
+            assert f"port {port}" in lines[0] and "in use" in lines[0], lines
+            print(f"\n{lines[0]}  ({time.time() - t0:.1f} s)")
