@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import datetime
+import os
+import subprocess
+import sys
 
 import grpc
 import pytest
@@ -81,3 +84,32 @@ def test_mutual_tls(tiny_model, pki):
         with pytest.raises(RewardServerError) as e:
             anon.info()
         assert e.value.code == grpc.StatusCode.UNAVAILABLE
+
+
+def _healthcheck(env: dict, port: int) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "dream2reward.healthcheck", "--target", f"localhost:{port}"],
+        capture_output=True,
+        text=True,
+        env={**os.environ, **env},
+        timeout=120,
+    )
+
+
+def test_the_container_healthcheck_follows_tls(tiny_model, pki):
+    """The Docker HEALTHCHECK command reads the server's D2R_TLS_* settings."""
+    d = pki["dir"]
+    tls = {"D2R_TLS_CERT": str(d / "server.pem"), "D2R_TLS_KEY": str(d / "server.key")}
+    with running_server(
+        tiny_model, tls_cert=d / "server.pem", tls_key=d / "server.key", tls_client_ca=d / "ca.pem"
+    ) as srv:
+        assert _healthcheck({}, srv.port).returncode == 1  # plaintext against TLS: unhealthy
+        ok = _healthcheck(
+            {
+                **tls,
+                "D2R_TLS_CLIENT_CA": str(d / "ca.pem"),
+                "D2R_HEALTHCHECK_CA": str(d / "ca.pem"),
+            },
+            srv.port,
+        )
+        assert ok.returncode == 0 and "SERVING" in ok.stdout, ok.stderr

@@ -6,5 +6,7 @@ rule_files:
   - alerts.yml
 scrape_configs:
   - job_name: dream2reward
+    # with `d2r serve --metrics-auth`, scrape with one of its bearer tokens:
+    # authorization: {type: Bearer, credentials_file: /etc/prometheus/d2r-token}
     static_configs:
       - targets: ["d2r:9090"]
