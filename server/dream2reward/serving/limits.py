@@ -36,29 +36,35 @@ class RequestLimits:
 
     # -- episode-level values (EpisodeStart, EpisodeHeader) ---------------------------------
     def task(self, text: str, field: str = "EpisodeStart.task") -> str:
-        limit = self.settings.max_task_bytes
-        size = len(text.encode())
-        if size > limit:
-            raise ServingError(
-                INVALID,
-                f"{field} is {size} bytes, more than max_task_bytes={limit}; send a short "
-                "goal text (the language encoder reads only its first few hundred tokens)",
-            )
+        self._bytes(
+            text,
+            self.settings.max_task_bytes,
+            field,
+            "max_task_bytes",
+            "send a short goal text (the language encoder reads only its first few hundred tokens)",
+        )
         task = text.strip()
         if not task:
             raise ServingError(INVALID, f"{field} is empty; send the goal text of the episode")
         return task
 
     def session_id(self, sid: str) -> str:
-        limit = self.settings.max_session_id_bytes
-        size = len(sid.encode())
+        self._bytes(
+            sid,
+            self.settings.max_session_id_bytes,
+            "session_id",
+            "max_session_id_bytes",
+            "use a shorter id (or none: the server assigns one)",
+        )
+        return sid
+
+    @staticmethod
+    def _bytes(text: str, limit: int, field: str, setting: str, advice: str) -> None:
+        size = len(text.encode())
         if size > limit:
             raise ServingError(
-                INVALID,
-                f"session_id is {size} bytes, more than max_session_id_bytes={limit}; "
-                "use a shorter id (or none: the server assigns one)",
+                INVALID, f"{field} is {size} bytes, more than {setting}={limit}; {advice}"
             )
-        return sid
 
     def stream_fps(self, fps: float, field: str = "EpisodeStart.fps") -> float:
         """The stream rate for frames without timestamps (0: the model's grid rate)."""

@@ -172,7 +172,7 @@ class RewardServicer(pb_grpc.RewardServiceServicer):
 
     def _check_owner(self, session: Session, owner: int) -> None:
         if session.closed:
-            self.store.resume(session.id)  # raises NOT_FOUND with the expiry message
+            raise self.store.missing(session.id)
         if session.owner != owner:
             raise ServingError(
                 grpc.StatusCode.ABORTED,

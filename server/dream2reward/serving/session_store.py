@@ -94,20 +94,23 @@ class SessionStore:
     def resume(self, session_id: str) -> Session:
         s = self.sessions.get(session_id)
         if s is None:
-            when = self.expired.get(session_id)
-            why = (
-                f"expired after {self.ttl_s:g}s idle"
-                if when is not None
-                else "unknown on this server"
-            )
-            raise ServingError(
-                grpc.StatusCode.NOT_FOUND,
-                f"session {session_id!r} is {why}; open it again with "
-                "resume=false and origin_timestamp, then replay its last H+h grid "
-                "frames (the dream2reward client does this automatically)",
-            )
+            raise self.missing(session_id)
         s.last_seen = time.monotonic()
         return s
+
+    def missing(self, session_id: str) -> ServingError:
+        """NOT_FOUND for a session this store does not hold (expired, ended or unknown)."""
+        why = (
+            f"expired after {self.ttl_s:g}s idle"
+            if session_id in self.expired
+            else "unknown on this server (or ended)"
+        )
+        return ServingError(
+            grpc.StatusCode.NOT_FOUND,
+            f"session {session_id!r} is {why}; open it again with "
+            "resume=false and origin_timestamp, then replay its last H+h grid "
+            "frames (the dream2reward client does this automatically)",
+        )
 
     async def attach(self, s: Session, token: str) -> int:
         """Make the calling stream the session's owner; returns its owner id."""
@@ -123,8 +126,8 @@ class SessionStore:
                 )
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(s.released.wait(), left)
-        if s.closed:
-            self.resume(s.id)  # raises NOT_FOUND with the expiry message
+        if s.closed:  # ended or evicted while we waited
+            raise self.missing(s.id)
         self._owners += 1
         s.owner, s.owner_token = self._owners, token
         s.released.clear()
