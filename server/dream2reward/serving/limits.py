@@ -60,7 +60,8 @@ class RequestLimits:
 
     @staticmethod
     def _bytes(text: str, limit: int, field: str, setting: str, advice: str) -> None:
-        size = len(text.encode())
+        # a str has at most as many characters as UTF-8 bytes: no 12 MB encode to refuse one
+        size = len(text) if len(text) > limit else len(text.encode())
         if size > limit:
             raise ServingError(
                 INVALID, f"{field} is {size} bytes, more than {setting}={limit}; {advice}"

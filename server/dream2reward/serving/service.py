@@ -9,6 +9,7 @@ logged with its session id by serving.reporting.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import uuid
 
 import grpc
@@ -27,6 +28,13 @@ from dream2reward.serving.session_store import Session, SessionStore
 from dream2reward.serving.settings import ServerSettings
 from dream2reward_client._proto.dream2reward.v1 import reward_pb2 as pb
 from dream2reward_client._proto.dream2reward.v1 import reward_pb2_grpc as pb_grpc
+
+
+async def _close(requests) -> None:
+    """Finish gRPC's request iterator: left suspended, it holds its last message (up to
+    max_message_bytes) for as long as the server runs (grpcio 1.86)."""
+    with contextlib.suppress(Exception):
+        await requests.aclose()
 
 
 class RewardServicer(pb_grpc.RewardServiceServicer):
@@ -55,6 +63,7 @@ class RewardServicer(pb_grpc.RewardServiceServicer):
     async def Score(self, request_iterator, context):
         requests = request_iterator.__aiter__()
         session: Session | None = None
+        first = req = None
         owner, sid = 0, None
         stop = asyncio.ensure_future(self.shutting_down.wait())  # one waiter per stream
         try:
@@ -88,11 +97,19 @@ class RewardServicer(pb_grpc.RewardServiceServicer):
                 self._check_owner(session, owner)
                 yield pb.ScoreResponse(score=await self.frames.score(session, req.frame))
         except Exception as e:  # never a traceback over the wire (cancellation passes)
-            await context.abort(*self._status(e, sid, "Score"))
+            status = self._status(e, sid, "Score")
+        else:
+            return
         finally:
             stop.cancel()
             if session is not None and owner:
                 self.store.detach(session, owner)
+            await _close(requests)
+        # aborted outside the except block and without the requests: the abort's traceback
+        # keeps this frame alive until a garbage collection, and a chained exception's
+        # traceback and a request (a 12 MB task text, say) with it
+        first = req = None
+        await context.abort(*status)
 
     def _status(self, e: Exception, sid: str | None, where: str) -> tuple[grpc.StatusCode, str]:
         """The status a call ends with, counted and logged."""
@@ -182,7 +199,11 @@ class RewardServicer(pb_grpc.RewardServiceServicer):
 
     # -- ScoreEpisode ---------------------------------------------------------------------
     async def ScoreEpisode(self, request_iterator, context):
+        requests = request_iterator.__aiter__()
         try:
-            return await score_episode(request_iterator, self.frames, self.limits, self.new_session)
+            return await score_episode(requests, self.frames, self.limits, self.new_session)
         except Exception as e:
-            await context.abort(*self._status(e, None, "ScoreEpisode"))
+            status = self._status(e, None, "ScoreEpisode")
+        finally:
+            await _close(requests)
+        await context.abort(*status)  # outside the except block, as in Score
