@@ -232,3 +232,18 @@ def test_pending_task_embeddings(server, stub, monkeypatch):
     release.set()
     t.join(30)
     assert first == [[]]  # the first stream opened once its text was embedded
+
+
+def test_frame_bytes_and_metric_task_labels():
+    from dream2reward.serving.codec import FrameRejected, decode_image
+    from dream2reward.serving.metrics import ServerMetrics
+
+    img = pb.Image(encoded=PNG[0])
+    assert decode_image(img, len(PNG[0]), 64 * 64).shape == (64, 64, 3)  # max_frame_bytes
+    with pytest.raises(FrameRejected) as e:
+        decode_image(img, len(PNG[0]) - 1, 64 * 64)
+    assert pb.FrameError.Code.Name(e.value.code) == "TOO_LARGE"
+    m = ServerMetrics(max_task_labels=2, task_names=["open the door"])  # reward_metric_tasks
+    labels = [m.task_label(t) for t in ("open the door", "a", "a", "b")]
+    assert labels[0] == "open the door" and labels[1] == labels[2] != "a"
+    assert labels[1].startswith("t-") and len(labels[1]) == 14 and labels[3] == "other"
