@@ -78,8 +78,11 @@ def test_mutual_tls(tiny_model, pki):
             tls=TLS(root_certificates=pki["ca"], certificate_chain=cert, private_key=key),
         )
         assert ok.info().horizon == 2
-        anon = RewardClient(
-            f"localhost:{srv.port}", tls=TLS(root_certificates=pki["ca"]), timeout_s=3
+        anon = RewardClient(  # no retries: the handshake failure is UNAVAILABLE, as a restart
+            f"localhost:{srv.port}",
+            tls=TLS(root_certificates=pki["ca"]),
+            timeout_s=3,
+            retry=Retry(attempts=1),
         )
         with pytest.raises(RewardServerError) as e:
             anon.info()

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import time
 from collections.abc import AsyncIterator, Iterable
 
 import grpc
@@ -21,7 +22,7 @@ from dream2reward_client._proto.dream2reward.v1 import reward_pb2 as pb
 from dream2reward_client.client import ClientBase
 from dream2reward_client.convert import frame_result, model_info
 from dream2reward_client.image import ImageEncoding
-from dream2reward_client.retry import GONE, RETRYABLE, acall_with_retry, server_error
+from dream2reward_client.retry import GONE, RETRYABLE, acall_with_retry, gave_up, server_error
 from dream2reward_client.session import StreamCore, episode_requests
 from dream2reward_client.types import (
     Episode,
@@ -170,8 +171,9 @@ class AsyncScoreStream:
     async def _connect(self) -> None:
         """As ScoreStream._connect: resume if the server has the session, else open it anew
         and replay, retrying within the budget."""
-        waits = self._client.retry.waits()
+        waits, since, tries = self._client.retry.waits(), time.monotonic(), 0
         while True:
+            tries += 1
             try:
                 if self._opened or self._core.named:
                     try:
@@ -189,7 +191,7 @@ class AsyncScoreStream:
                 self._abandon()
                 wait = next(waits, None) if e.code in RETRYABLE else None
                 if wait is None:
-                    raise
+                    raise gave_up(e, tries, since) from None
             await asyncio.sleep(wait)
 
     async def _resend(self, next_index: int | None) -> None:

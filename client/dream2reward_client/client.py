@@ -30,7 +30,14 @@ from dream2reward_client._proto.dream2reward.v1 import reward_pb2 as pb
 from dream2reward_client._proto.dream2reward.v1 import reward_pb2_grpc as pb_grpc
 from dream2reward_client.convert import frame_result, model_info
 from dream2reward_client.image import ImageEncoding
-from dream2reward_client.retry import GONE, RETRYABLE, Retry, call_with_retry, server_error
+from dream2reward_client.retry import (
+    GONE,
+    RETRYABLE,
+    Retry,
+    call_with_retry,
+    gave_up,
+    server_error,
+)
 from dream2reward_client.session import StreamCore, episode_requests
 from dream2reward_client.types import (
     Episode,
@@ -259,8 +266,9 @@ class ScoreStream:
     def _connect(self) -> None:
         """Open the stream, retrying within the budget: resume the session if the server has
         it (resending unanswered frames), else open it anew (replaying recent grid frames)."""
-        waits = self._client.retry.waits()
+        waits, since, tries = self._client.retry.waits(), time.monotonic(), 0
         while True:
+            tries += 1
             try:
                 if self._opened or self._core.named:
                     try:
@@ -278,7 +286,7 @@ class ScoreStream:
                 self._abandon()
                 wait = next(waits, None) if e.code in RETRYABLE else None
                 if wait is None:
-                    raise
+                    raise gave_up(e, tries, since) from None
             time.sleep(wait)
 
     def _resend(self, next_index: int | None) -> None:

@@ -69,29 +69,39 @@ def server_error(e: Exception) -> RewardServerError:
     return RewardServerError(grpc.StatusCode.UNKNOWN, f"{type(e).__name__}: {e}")
 
 
+def gave_up(err: RewardServerError, tries: int, since: float) -> RewardServerError:
+    """`err`, saying that retrying did not help (when it was retried)."""
+    if tries <= 1:
+        return err
+    took = time.monotonic() - since
+    return RewardServerError(err.code, f"{err.message} (gave up after {tries} tries, {took:.0f}s)")
+
+
 def call_with_retry(fn: Callable[[], T], retry: Retry) -> T:
     """fn() (a unary call), retried on UNARY_RETRYABLE failures within the budget."""
-    waits = retry.waits()
+    waits, since, tries = retry.waits(), time.monotonic(), 0
     while True:
+        tries += 1
         try:
             return fn()
         except grpc.RpcError as e:
             err = server_error(e)
         wait = next(waits, None) if err.code in UNARY_RETRYABLE else None
         if wait is None:
-            raise err
+            raise gave_up(err, tries, since)
         time.sleep(wait)
 
 
 async def acall_with_retry(fn: Callable[[], Awaitable[T]], retry: Retry) -> T:
     """The asyncio twin of call_with_retry."""
-    waits = retry.waits()
+    waits, since, tries = retry.waits(), time.monotonic(), 0
     while True:
+        tries += 1
         try:
             return await fn()
         except grpc.RpcError as e:
             err = server_error(e)
         wait = next(waits, None) if err.code in UNARY_RETRYABLE else None
         if wait is None:
-            raise err
+            raise gave_up(err, tries, since)
         await asyncio.sleep(wait)
