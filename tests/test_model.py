@@ -198,3 +198,15 @@ def test_episodes_of_different_frame_sizes_score_together(tiny_model):
     )
     assert same(both[0].raw, tiny_model.score_episode(small, "push the square").raw)
     assert same(both[1].raw, tiny_model.score_episode(large, "push the square").raw)
+
+
+def test_offline_gap_is_bounded(tiny_model):
+    from dream2reward.model.grid import GridGapError
+
+    clip = moving_square(4)
+    fps = tiny_model.config.fps
+    ok = np.array([0.0, 1.0, 2.0, 2.0 + 59.0])  # a 59 s pause: filled, just under the limit
+    assert tiny_model.score_episode(clip, "push", timestamps=ok).valid[-1]
+    with pytest.raises(GridGapError, match="at most"):
+        tiny_model.score_episode(clip, "push", timestamps=np.array([0.0, 1.0, 2.0, 1e9]))
+    assert tiny_model.max_gap_s * fps >= 59 * fps

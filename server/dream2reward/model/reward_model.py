@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from importlib import resources
@@ -44,11 +45,23 @@ class EpisodeInput:
     timestamps: np.ndarray | None = None
 
 
+# the longest pause between two frames an offline episode may have: every skipped grid step is
+# filled with an interpolated latent, so this bounds the work one timestamp can cause
+MAX_GAP_S = 60.0
+
+
 class RewardModel:
-    def __init__(self, engine: RewardEngine, path: Path | None = None, meta: dict | None = None):
+    def __init__(
+        self,
+        engine: RewardEngine,
+        path: Path | None = None,
+        meta: dict | None = None,
+        max_gap_s: float = MAX_GAP_S,
+    ):
         self.engine = engine
         self.path = path
         self.meta = meta or {}
+        self.max_gap_s = max_gap_s
 
     @property
     def config(self) -> ModelConfig:
@@ -193,15 +206,17 @@ class RewardModel:
                 raise InputError(f"{len(frames)} frames but timestamps of shape {ts.shape}")
         else:
             ts = uniform_timestamps(len(frames), e.fps or self.config.fps)
-        return _Prepared(frames, e.task, ts, self.config)
+        return _Prepared(frames, e.task, ts, self.config, self.max_gap_s)
 
 
 class _Prepared:
-    def __init__(self, frames: np.ndarray, task: str, ts: np.ndarray, cfg: ModelConfig):
+    def __init__(
+        self, frames: np.ndarray, task: str, ts: np.ndarray, cfg: ModelConfig, max_gap_s: float
+    ):
         self.frames, self.task, self.ts = frames, task, ts
         from dream2reward.model.grid import GridClock
 
-        clock = GridClock(cfg.fps)
+        clock = GridClock(cfg.fps, max_gap=math.floor(max_gap_s * cfg.fps))
         placements = [clock.place(t) for t in ts]
         self.grid_step = np.array([-1 if p.step is None else p.step for p in placements])
         self.on_grid = [j for j, p in enumerate(placements) if p.step is not None]
