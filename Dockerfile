@@ -25,6 +25,6 @@ EXPOSE 50051 9090
 # the check reads the server's D2R_* settings, so it follows its port and TLS (D2R_TLS_*; set
 # D2R_HEALTHCHECK_CA / D2R_HEALTHCHECK_SERVER_NAME if the certificate is not self-signed)
 HEALTHCHECK --interval=10s --timeout=5s --start-period=60s --retries=3 \
-  CMD python -m dream2reward.healthcheck || exit 1
+  CMD python -m dream2reward.serving.healthcheck || exit 1
 ENTRYPOINT ["d2r"]
 CMD ["serve"]

@@ -86,6 +86,71 @@ def clip():
     return moving_square()
 
 
+class EngineWrapper:
+    """A real implementation of the Engine protocol (dream2reward.model.engine) around another
+    engine, delegating every call: a test subclasses it to slow down or break one operation."""
+
+    def __init__(self, inner):
+        self.inner = inner
+
+    @property
+    def config(self):
+        return self.inner.config
+
+    @property
+    def calibration(self):
+        return self.inner.calibration
+
+    @property
+    def threads(self) -> int:
+        return self.inner.threads
+
+    @threads.setter
+    def threads(self, n: int) -> None:
+        self.inner.threads = n
+
+    @property
+    def input_size(self) -> int:
+        return self.inner.input_size
+
+    def goal(self, text):
+        return self.inner.goal(text)
+
+    def encode(self, frames):
+        return self.inner.encode(frames)
+
+    def predict(self, history, goal):
+        return self.inner.predict(history, goal)
+
+    def readout(self, z_t, z_start, x1):
+        return self.inner.readout(z_t, z_start, x1)
+
+    def field_sizes(self):
+        return self.inner.field_sizes()
+
+    def encoder_sizes(self):
+        return self.inner.encoder_sizes()
+
+    def warm_up(self) -> None:
+        self.inner.warm_up()
+
+
+def with_engine(model, engine):
+    """The same checkpoint served through another Engine implementation."""
+    from dream2reward import RewardModel
+
+    return RewardModel(engine, model.path, model.meta)
+
+
+def new_session(model, task: str, sid: str = "s", max_gap: int | None = None):
+    """A real serving Session for `task`, as the servicer makes one (without gRPC)."""
+    from dream2reward.model.episode_state import EpisodeState
+    from dream2reward.serving.session_store import Session
+
+    state = EpisodeState(model.config, model.engine.goal(task), max_gap)
+    return Session(sid, task, model.config.fps, False, state)
+
+
 @contextlib.contextmanager
 def running_server(model, **settings):
     """A real RewardServer on a free localhost port, its event loop in a background thread."""

@@ -26,9 +26,8 @@ from test_fuzz import disguised_jpeg
 
 from conftest import d2r_serve, free_port, moving_square, rss_mb
 from dream2reward_client import Episode, RewardClient, RewardServerError
-from dream2reward_client._proto.dream2reward.v1 import reward_pb2 as pb
-from dream2reward_client._proto.dream2reward.v1 import reward_pb2_grpc as pb_grpc
 from dream2reward_client.image import encode_png
+from dream2reward_client.proto import pb, pb_grpc
 
 GOOD = 4
 # the server's RSS may grow by at most this over its warmed-up size, whatever the attacks

@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from dream2reward.bench import BenchConfig, run_bench
+from dream2reward.benchmarks.bench import BenchConfig, run_bench
 
 
 def test_bench_smoke(tiny_ckpt, tmp_path):

@@ -10,7 +10,7 @@ from safetensors.torch import load_file
 
 from conftest import moving_square, write_tiny_checkpoint
 from dream2reward import RewardModel
-from dream2reward.errors import CheckpointError
+from dream2reward.foundations.errors import CheckpointError
 from dream2reward.model.checkpoint import frozen_noise, load_weights
 
 

@@ -14,7 +14,7 @@ from dream2reward.cli.main import main
 from dream2reward.data import Dataset, DatasetWriter, Episode, uniform_timestamps
 from dream2reward.data.readers import import_hdf5, import_video_folder
 from dream2reward.data.video import write_mp4, write_npz
-from dream2reward.errors import DataError
+from dream2reward.foundations.errors import DataError
 
 
 def test_writer_reader_round_trip(tmp_path):

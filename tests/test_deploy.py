@@ -33,13 +33,19 @@ def test_dockerfile_installs_like_the_readme():
     docker_install = re.search(r"pip install -q -c \$\{CONSTRAINTS\} (.*?) \\", docker)
     assert docker_install and docker_install.group(1).strip() == install.group(2).strip()
     assert "ARG CONSTRAINTS=constraints.txt" in docker and "USER d2r" in docker
-    assert 'CMD ["serve"]' in docker and "dream2reward.healthcheck" in docker
+    assert 'CMD ["serve"]' in docker and "dream2reward.serving.healthcheck" in docker
 
 
 def test_healthcheck_module_against_a_server(tiny_model):
     with running_server(tiny_model) as srv:
         ok = subprocess.run(
-            [sys.executable, "-m", "dream2reward.healthcheck", "--target", f"localhost:{srv.port}"],
+            [
+                sys.executable,
+                "-m",
+                "dream2reward.serving.healthcheck",
+                "--target",
+                f"localhost:{srv.port}",
+            ],
             capture_output=True,
             text=True,
         )
@@ -48,7 +54,7 @@ def test_healthcheck_module_against_a_server(tiny_model):
         [
             sys.executable,
             "-m",
-            "dream2reward.healthcheck",
+            "dream2reward.serving.healthcheck",
             "--target",
             "localhost:1",
             "--timeout",

@@ -13,7 +13,8 @@ import transformers
 from conftest import TINY_VISION, moving_square, tiny_config, write_tiny_checkpoint
 from dream2reward import RewardModel
 from dream2reward.encoders import EncoderSpec, build_language, build_visual
-from dream2reward.errors import CheckpointError, EncoderMismatchError, InputError
+from dream2reward.foundations.batch_invariance import encode_frames
+from dream2reward.foundations.errors import CheckpointError, EncoderMismatchError, InputError
 from dream2reward.model.checkpoint import build_field
 
 
@@ -29,17 +30,17 @@ def test_default_visual_encoder_is_frozen_and_spatial():
     assert_frozen(enc)
     assert enc.latent_shape == (112, 8, 8)
     assert enc.spec.options == {"image_size": 128, "layer": "stage5", "pool": 1}
-    z = enc.encode(np.zeros((2, 200, 300, 3), np.uint8))  # any frame size
+    z = encode_frames(enc, np.zeros((2, 200, 300, 3), np.uint8))  # any frame size
     assert z.shape == (2, 112, 8, 8) and z.dtype == torch.float32
 
 
 def test_visual_encoder_batch_invariance():
     enc = build_visual(TINY_VISION)
     frames = moving_square(9)
-    full = enc.encode(frames)
+    full = encode_frames(enc, frames)
     for i in range(9):
-        assert torch.equal(enc.encode(frames[i : i + 1])[0], full[i])
-    assert torch.equal(enc.encode(frames[3:7]), full[3:7])
+        assert torch.equal(encode_frames(enc, frames[i : i + 1])[0], full[i])
+    assert torch.equal(encode_frames(enc, frames[3:7]), full[3:7])
 
 
 def test_default_language_encoder():
@@ -94,9 +95,9 @@ def test_hf_vision_plugin_from_local_dir(hf_vision_dirs, name):
     assert_frozen(enc)
     assert enc.latent_shape == (32, 4, 4)
     frames = moving_square(3, size=48)
-    z = enc.encode(frames)
+    z = encode_frames(enc, frames)
     assert z.shape == (3, 32, 4, 4)
-    assert torch.equal(enc.encode(frames[1:2])[0], z[1])  # one frame at a time: invariant
+    assert torch.equal(encode_frames(enc, frames[1:2])[0], z[1])  # one frame at a time: invariant
 
 
 def test_hf_vision_needs_a_directory(tmp_path):

@@ -13,8 +13,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from dream2reward.serving.codec import FrameRejected, decode_image, image_size
-from dream2reward_client._proto.dream2reward.v1 import reward_pb2 as pb
 from dream2reward_client.image import encode_png
+from dream2reward_client.proto import pb
 
 PNG = encode_png(np.random.default_rng(0).integers(0, 255, (12, 10, 3), dtype=np.uint8))
 LIMITS = {"max_bytes": 1 << 16, "max_pixels": 64 * 64}
@@ -156,7 +156,7 @@ def test_random_request_streams_against_a_live_server(tiny_model):
     import grpc
 
     from conftest import running_server
-    from dream2reward_client._proto.dream2reward.v1 import reward_pb2_grpc as pb_grpc
+    from dream2reward_client.proto import pb_grpc
 
     rng = np.random.default_rng(0)
     images = [

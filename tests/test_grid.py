@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from dream2reward.errors import InputError
+from dream2reward.foundations.errors import InputError
 from dream2reward.model.grid import GridClock, gap_fill
 
 

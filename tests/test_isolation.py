@@ -1,5 +1,5 @@
-"""No client can hurt another: a frame that fails affects its own session only (the model
-worker, then a real server), a session has one owner, Health tells the truth."""
+"""No client can hurt another: a frame that fails affects its own session only (the
+scheduler, then a real server), a session has one owner, Health tells the truth."""
 
 from __future__ import annotations
 
@@ -12,16 +12,15 @@ import urllib.request
 import grpc
 import numpy as np
 import pytest
+import torch
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
-from conftest import moving_square, running_server
-from dream2reward.model.episode_state import EpisodeState
+from conftest import EngineWrapper, moving_square, new_session, running_server, with_engine
 from dream2reward.serving.metrics import ServerMetrics
-from dream2reward.serving.model_worker import FrameJob, ModelWorker
+from dream2reward.serving.scheduler import Scheduler
 from dream2reward_client import AsyncRewardClient, Episode, RewardClient, RewardServerError
-from dream2reward_client._proto.dream2reward.v1 import reward_pb2 as pb
-from dream2reward_client._proto.dream2reward.v1 import reward_pb2_grpc as pb_grpc
 from dream2reward_client.image import encode_png
+from dream2reward_client.proto import pb, pb_grpc
 
 MARK = (1, 2, 3)  # a pixel value that makes the patched encoder fail
 
@@ -36,56 +35,43 @@ def marked(frame: np.ndarray) -> np.ndarray:
     return f
 
 
-@pytest.fixture
-def faulty_encoder(tiny_model, monkeypatch):
-    """The engine's encoder raises for any batch holding a marked frame."""
-    eng = tiny_model.engine
-    real = eng.encode
+class FaultyEncoder(EngineWrapper):
+    """The encoder raises for any batch holding a marked frame."""
 
-    def encode(frames, run_calls=None):
+    def encode(self, frames):
         if any(tuple(f[0, 0]) == MARK for f in frames):
             raise RuntimeError("simulated encoder failure")
-        return real(frames, run_calls)
-
-    monkeypatch.setattr(eng, "encode", encode)
-    return eng
+        return super().encode(frames)
 
 
-class _Session:  # what the worker needs of a session
-    def __init__(self, model, task, sid):
-        self.id, self.state = sid, EpisodeState(model.config, model.engine.goal(task), 50)
-
-
-def test_a_failing_frame_fails_alone_in_its_batch(tiny_model, faulty_encoder):
+def test_a_failing_frame_fails_alone_in_its_batch(tiny_model):
     """Good sessions batched with a hostile one (frames the encoder chokes on, timestamps
     that overflow the grid, NaN) get exactly their offline rewards; the hostile session's
     other frames too, as if its failed frames had never been sent."""
     fps = tiny_model.config.fps
-    worker = ModelWorker(tiny_model.engine, ServerMetrics(), max_queue_delay_ms=20)
-    worker.start()
+    scheduler = Scheduler(FaultyEncoder(tiny_model.engine), ServerMetrics(), max_queue_delay_ms=20)
+    scheduler.start()
     clips = {i: moving_square(10, seed=i) for i in range(4)}
     good: dict[int, list] = {}
     try:
-        sessions = {i: _Session(tiny_model, f"task {i}", f"good-{i}") for i in clips}
-        bad = _Session(tiny_model, "task x", "hostile")
+        sessions = {i: new_session(tiny_model, f"task {i}", f"good-{i}", 50) for i in clips}
+        bad = new_session(tiny_model, "task x", "hostile", 50)
         bad_clip = moving_square(10, seed=9)
         outs: dict[int, list] = {i: [] for i in clips}
         hostile: list = []
         for k in range(10):  # each round: one frame per session, submitted together
-            futs = {
-                i: worker.submit(FrameJob(sessions[i], clips[i][k], k / fps, 0.0)) for i in clips
-            }
+            futs = {i: scheduler.submit(sessions[i], clips[i][k], k / fps) for i in clips}
             attack = [marked(bad_clip[k]), 1e307, float("nan")][k % 3]
             if isinstance(attack, np.ndarray):
-                hostile.append(worker.submit(FrameJob(bad, attack, k / fps, 0.0)))
+                hostile.append(scheduler.submit(bad, attack, k / fps))
             else:
-                hostile.append(worker.submit(FrameJob(bad, bad_clip[k], attack, 0.0)))
-            hostile.append(worker.submit(FrameJob(bad, bad_clip[k], k / fps + 0.01, 0.0)))
+                hostile.append(scheduler.submit(bad, bad_clip[k], attack))
+            hostile.append(scheduler.submit(bad, bad_clip[k], k / fps + 0.01))
             for i, f in futs.items():
                 outs[i].append(f.result(60))
         hostile_out = [f.result(60) for f in hostile]
     finally:
-        worker.stop()
+        scheduler.stop()
     for i, clip in clips.items():
         assert all(o.error is None for o in outs[i])
         good[i] = [o.raw for o in outs[i]]
@@ -99,36 +85,34 @@ def test_a_failing_frame_fails_alone_in_its_batch(tiny_model, faulty_encoder):
 
 
 def test_a_failing_field_call_fails_only_its_request(tiny_model):
-    worker = ModelWorker(tiny_model.engine, ServerMetrics(), precompute=False)
-    lane, integrate = worker.field, worker.field.integrate
-    bad = _Session(tiny_model, "bad", "hostile")
+    bad_goal = tiny_model.engine.goal("bad")
 
-    def flaky(reqs):
-        if any(r.session is bad for r in reqs):
-            raise RuntimeError("simulated field failure")
-        return integrate(reqs)
+    class FaultyField(EngineWrapper):  # fails any call holding the bad session's context
+        def predict(self, history, goal):
+            if any(torch.equal(g, bad_goal) for g in goal):
+                raise RuntimeError("simulated field failure")
+            return super().predict(history, goal)
 
-    lane.integrate = flaky
-    worker.start()
+    scheduler = Scheduler(FaultyField(tiny_model.engine), ServerMetrics(), precompute=False)
+    scheduler.start()
     clip = moving_square(8)
     try:
-        good = _Session(tiny_model, "push", "good")
+        bad = new_session(tiny_model, "bad", "hostile", 50)
+        good = new_session(tiny_model, "push", "good", 50)
         raws, errors = [], []
         for k, f in enumerate(clip):
-            a = worker.submit(FrameJob(good, f, k / 10, 0.0))
-            b = worker.submit(FrameJob(bad, f, k / 10, 0.0))
+            a = scheduler.submit(good, f, k / 10)
+            b = scheduler.submit(bad, f, k / 10)
             raws.append(a.result(60).raw)
             errors.append(b.result(60).error)
     finally:
-        worker.stop()
+        scheduler.stop()
     assert same(raws, tiny_model.score_episode(clip, "push").raw)
     assert sum(e is not None for e in errors) == 6  # every scorable frame of the bad session
 
 
-def test_an_internal_failure_is_a_frame_error_logged_with_the_session(
-    tiny_model, faulty_encoder, caplog
-):
-    with running_server(tiny_model) as srv:
+def test_an_internal_failure_is_a_frame_error_logged_with_the_session(tiny_model, caplog):
+    with running_server(with_engine(tiny_model, FaultyEncoder(tiny_model.engine))) as srv:
         c = RewardClient(f"localhost:{srv.port}")
         clip = moving_square(6)
         with (
@@ -214,17 +198,15 @@ def test_the_owner_token_takes_over_a_stale_connection(tiny_model):
         old.cancel()
 
 
-def test_health_says_not_serving_while_the_model_is_stuck(tiny_model, monkeypatch):
-    eng = tiny_model.engine
-    real = eng.encode
+def test_health_says_not_serving_while_the_model_is_stuck(tiny_model):
+    class StuckEncoder(EngineWrapper):  # the encoder hangs for 2.5 s on a marked frame
+        def encode(self, frames):
+            if any(tuple(f[0, 0]) == MARK for f in frames):
+                time.sleep(2.5)
+            return super().encode(frames)
 
-    def encode(frames, run_calls=None):
-        if any(tuple(f[0, 0]) == MARK for f in frames):
-            time.sleep(2.5)
-        return real(frames, run_calls)
-
-    monkeypatch.setattr(eng, "encode", encode)
-    with running_server(tiny_model, health_stall_s=0.5) as srv:
+    stuck = with_engine(tiny_model, StuckEncoder(tiny_model.engine))
+    with running_server(stuck, health_stall_s=0.5) as srv:
         health = health_pb2_grpc.HealthStub(grpc.insecure_channel(f"localhost:{srv.port}"))
 
         def status():

@@ -10,11 +10,10 @@ import grpc
 import numpy as np
 import pytest
 
-from conftest import moving_square, running_server
+from conftest import EngineWrapper, moving_square, running_server
 from dream2reward_client import Episode, RewardClient, RewardServerError
-from dream2reward_client._proto.dream2reward.v1 import reward_pb2 as pb
-from dream2reward_client._proto.dream2reward.v1 import reward_pb2_grpc as pb_grpc
 from dream2reward_client.image import encode_png
+from dream2reward_client.proto import pb, pb_grpc
 
 FRAMES = moving_square(12)
 PNG = [encode_png(f) for f in FRAMES]
@@ -212,16 +211,15 @@ def test_a_resent_index_with_another_image(stub):
 def test_pending_task_embeddings(server, stub, monkeypatch):
     goals = server.servicer.goals
     release, embedding = threading.Event(), threading.Event()
-    real = goals.engine.goal
 
-    class SlowEngine:  # the language encoder stalls on one new text
+    class SlowGoals(EngineWrapper):  # the language encoder stalls on one new text
         def goal(self, text):
             if text == "slow task":
                 embedding.set()
                 release.wait(30)
-            return real(text)
+            return super().goal(text)
 
-    monkeypatch.setattr(goals, "engine", SlowEngine())
+    monkeypatch.setattr(goals, "engine", SlowGoals(goals.engine))
     monkeypatch.setattr(goals, "max_pending", 1)
     first: list = []
     t = threading.Thread(target=lambda: first.append(scores(stub, [start(task="slow task")])))

@@ -15,9 +15,8 @@ import pytest
 
 from conftest import moving_square, running_server
 from dream2reward_client import Episode, RewardClient
-from dream2reward_client._proto.dream2reward.v1 import reward_pb2 as pb
-from dream2reward_client._proto.dream2reward.v1 import reward_pb2_grpc as pb_grpc
 from dream2reward_client.image import encode_png
+from dream2reward_client.proto import pb, pb_grpc
 
 
 def _rss_mb() -> float:
@@ -32,7 +31,7 @@ def _load(port, streams, duration_s, frames=12):
     cmd = [
         sys.executable,
         "-m",
-        "dream2reward.load_generator",
+        "dream2reward.benchmarks.load_generator",
         "--target",
         f"localhost:{port}",
         "--streams",

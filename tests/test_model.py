@@ -8,7 +8,7 @@ import torch
 
 from conftest import moving_square
 from dream2reward import EpisodeInput
-from dream2reward.errors import InputError
+from dream2reward.foundations.errors import InputError
 from dream2reward.model.episode_state import EpisodeState
 
 
@@ -181,9 +181,10 @@ def test_traced_networks_equal_eager_bitwise(tiny_model, tiny_ckpt):
     for _ in range(4):  # the JIT profiles the first calls and optimises later ones
         assert torch.equal(eng.encode(frames), eager.encode(frames))
         assert torch.equal(eng.predict(hist, goal), eager.predict(hist, goal))
-    assert eng._features.enabled and eng._features._graphs, "the encoder was not traced"
-    assert eng._trunk.enabled and eng._trunk._graphs, "the field was not traced"
-    assert not eager._trunk._graphs
+    encoder, trunk = eng.frames.network.graph, eng.trunk.graph
+    assert encoder.enabled and encoder.traced_shapes, "the encoder was not traced"
+    assert trunk.enabled and trunk.traced_shapes, "the field was not traced"
+    assert not eager.trunk.graph.enabled and not eager.trunk.graph.traced_shapes
     # the per-goal FiLM schedule is what the field computes from (τ, κ, g) inside a batch
     taus = torch.tensor([0.0, 0.5])
     kappa = torch.full((2,), tiny_model.config.horizon)

@@ -69,7 +69,7 @@ def test_post_success_modes_follow_the_rollouts_own_success():
 
 
 def test_unknown_mode_is_refused():
-    from dream2reward.errors import D2RError
+    from dream2reward.foundations.errors import D2RError
 
     with pytest.raises(D2RError, match="unknown mode"):
         actor("teleport", ctx())

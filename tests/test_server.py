@@ -24,9 +24,8 @@ from dream2reward_client import (
     RewardClient,
     RewardServerError,
 )
-from dream2reward_client._proto.dream2reward.v1 import reward_pb2 as pb
-from dream2reward_client._proto.dream2reward.v1 import reward_pb2_grpc as pb_grpc
 from dream2reward_client.image import encode_png
+from dream2reward_client.proto import pb, pb_grpc
 
 FRAMES = moving_square(14)
 

@@ -8,7 +8,7 @@ import torch
 
 from conftest import moving_square, tiny_config, write_tiny_checkpoint
 from dream2reward import RewardModel
-from dream2reward.errors import InputError
+from dream2reward.foundations.errors import InputError
 from dream2reward.model.target import FlowTarget, TargetSpace
 from dream2reward.training.sampler import TransitionSampler, simulate_camera
 

@@ -91,7 +91,7 @@ def test_mutual_tls(tiny_model, pki):
 
 def _healthcheck(env: dict, port: int) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "dream2reward.healthcheck", "--target", f"localhost:{port}"],
+        [sys.executable, "-m", "dream2reward.serving.healthcheck", "--target", f"localhost:{port}"],
         capture_output=True,
         text=True,
         env={**os.environ, **env},

@@ -10,7 +10,7 @@ from safetensors.torch import load_file
 from conftest import moving_square, tiny_config
 from dream2reward import RewardModel
 from dream2reward.data import DatasetWriter, Episode, uniform_timestamps
-from dream2reward.errors import DataError
+from dream2reward.foundations.errors import DataError
 from dream2reward.model.flow import euler_sample, interpolate, velocity_target
 from dream2reward.training import TrainConfig, train
 
@@ -135,7 +135,7 @@ def test_no_language_flag(tmp_path):
 def test_baselines_train_and_score(tmp_path):
     from dream2reward.baselines import load_scorer
     from dream2reward.baselines.training import train_baseline
-    from dream2reward.errors import InputError
+    from dream2reward.foundations.errors import InputError
     from dream2reward.model.reward_model import EpisodeInput
 
     data = make_dataset(tmp_path / "d")

@@ -18,10 +18,10 @@ import grpc
 import grpc.aio
 import numpy as np
 
-from dream2reward_client._proto.dream2reward.v1 import reward_pb2 as pb
 from dream2reward_client.client import ClientBase
 from dream2reward_client.convert import frame_result, model_info
 from dream2reward_client.image import ImageEncoding
+from dream2reward_client.proto import pb
 from dream2reward_client.retry import GONE, RETRYABLE, acall_with_retry, gave_up, server_error
 from dream2reward_client.session import StreamCore, episode_requests
 from dream2reward_client.types import (

@@ -26,10 +26,9 @@ from dataclasses import dataclass
 import grpc
 import numpy as np
 
-from dream2reward_client._proto.dream2reward.v1 import reward_pb2 as pb
-from dream2reward_client._proto.dream2reward.v1 import reward_pb2_grpc as pb_grpc
 from dream2reward_client.convert import frame_result, model_info
 from dream2reward_client.image import ImageEncoding
+from dream2reward_client.proto import pb, pb_grpc
 from dream2reward_client.retry import (
     GONE,
     RETRYABLE,

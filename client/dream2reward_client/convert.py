@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from dream2reward_client._proto.dream2reward.v1 import reward_pb2 as pb
+from dream2reward_client.proto import pb
 from dream2reward_client.types import FrameResult, ModelInfo
 
 

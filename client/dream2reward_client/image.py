@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dream2reward_client._proto.dream2reward.v1 import reward_pb2 as pb
+from dream2reward_client.proto import pb
 
 
 @dataclass(frozen=True)

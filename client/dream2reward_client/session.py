@@ -21,9 +21,9 @@ from dataclasses import dataclass
 import grpc
 import numpy as np
 
-from dream2reward_client._proto.dream2reward.v1 import reward_pb2 as pb
 from dream2reward_client.convert import frame_result
 from dream2reward_client.image import ImageEncoding, to_proto
+from dream2reward_client.proto import pb
 from dream2reward_client.types import Episode, FrameResult, ModelInfo, RewardServerError
 
 

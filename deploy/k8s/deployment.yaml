@@ -32,7 +32,7 @@ spec:
             - {name: grpc, containerPort: 50051}
             - {name: metrics, containerPort: 9090}
           # kubelet's gRPC probes are plaintext: with D2R_TLS_* set, use an exec probe running
-          # `python -m dream2reward.healthcheck` (it follows the server's TLS settings)
+          # `python -m dream2reward.serving.healthcheck` (it follows the server's TLS settings)
           readinessProbe:   # SERVING only after the model is loaded and warmed up
             grpc: {port: 50051}
             periodSeconds: 5

@@ -15,7 +15,7 @@ import torch
 from safetensors.torch import load_file, save_file
 
 from dream2reward.encoders import EncoderSpec, build_language, build_visual
-from dream2reward.errors import CheckpointError
+from dream2reward.foundations.errors import CheckpointError
 from dream2reward.model.grid import GridClock
 from dream2reward.model.normalizer import LatentNormalizer
 from dream2reward.model.reward_model import EpisodeInput

@@ -8,7 +8,7 @@ import numpy as np
 import torch
 
 from dream2reward.baselines.common import BaselineScorer
-from dream2reward.errors import InputError
+from dream2reward.foundations.errors import InputError
 
 
 class GoalSimilarity(BaselineScorer):

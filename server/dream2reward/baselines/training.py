@@ -12,7 +12,7 @@ import torch
 from dream2reward.baselines.common import encoders_meta, save_baseline
 from dream2reward.baselines.progress import ProgressNet, rewind_batch
 from dream2reward.encoders import EncoderSpec, build_language, build_visual
-from dream2reward.errors import D2RError
+from dream2reward.foundations.errors import D2RError
 from dream2reward.model.normalizer import LatentNormalizer
 from dream2reward.training.latent_cache import LatentCache
 from dream2reward.training.trainer import positive_episodes

@@ -28,7 +28,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from dream2reward.baselines.training import train_baseline
     from dream2reward.data.dataset import Dataset
-    from dream2reward.errors import DataError
+    from dream2reward.foundations.errors import DataError
     from dream2reward.model.config import ModelConfig
 
     m = ModelConfig()

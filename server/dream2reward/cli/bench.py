@@ -18,7 +18,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from dream2reward.bench import BenchConfig, run_bench
+    from dream2reward.benchmarks.bench import BenchConfig, run_bench
 
     cfg = BenchConfig(
         concurrency=tuple(int(c) for c in args.concurrency.split(",")),

@@ -21,7 +21,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from dream2reward import RewardModel
     from dream2reward.cli.options import inference_settings
-    from dream2reward.labeling import label_dataset
+    from dream2reward.offline.labeling import label_dataset
 
     n = label_dataset(
         RewardModel.load(args.model, inference=inference_settings(args)),

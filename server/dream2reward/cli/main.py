@@ -29,7 +29,7 @@ from dream2reward.cli import (
     serve,
     train,
 )
-from dream2reward.errors import D2RError
+from dream2reward.foundations.errors import D2RError
 
 COMMANDS = (serve, score, label, data, train, calibrate, baseline, evaluate, bench)
 

@@ -12,7 +12,7 @@ def parse_options(pairs: list[str]) -> dict:
     for pair in pairs:
         key, sep, value = pair.partition("=")
         if not sep:
-            from dream2reward.errors import InputError
+            from dream2reward.foundations.errors import InputError
 
             raise InputError(f"option {pair!r} must be KEY=VALUE")
         try:

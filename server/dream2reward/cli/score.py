@@ -57,8 +57,8 @@ def run(args: argparse.Namespace) -> int:
     from dream2reward import RewardModel
     from dream2reward.cli.options import inference_settings
     from dream2reward.data.video import read_frames
-    from dream2reward.errors import InputError
-    from dream2reward.plotting import plot_trace
+    from dream2reward.foundations.errors import InputError
+    from dream2reward.offline.plotting import plot_trace
 
     clip = args.clip or sample_clip()
     task = args.task

@@ -87,7 +87,7 @@ def run(args: argparse.Namespace) -> int:
     from dream2reward.cli.options import parse_options
     from dream2reward.data.dataset import Dataset
     from dream2reward.encoders import EncoderSpec
-    from dream2reward.errors import DataError
+    from dream2reward.foundations.errors import DataError
     from dream2reward.model.config import FieldConfig, ModelConfig
     from dream2reward.model.target import TargetSpace
     from dream2reward.training.trainer import TrainConfig, train

@@ -22,7 +22,7 @@ from pydantic import BaseModel, ConfigDict, ValidationError
 
 from dream2reward.data.episode import Episode, uniform_timestamps
 from dream2reward.data.video import read_frames, write_npz
-from dream2reward.errors import DataError
+from dream2reward.foundations.errors import DataError
 
 INDEX = "episodes.jsonl"
 

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dream2reward.errors import InputError
+from dream2reward.foundations.errors import InputError
 
 
 @dataclass(frozen=True)

@@ -44,7 +44,7 @@ from dream2reward.data.dataset import DatasetWriter
 from dream2reward.data.episode import Episode
 from dream2reward.data.metaworld_tasks import ALL_TASKS, INSTRUCTIONS
 from dream2reward.data.rollout_modes import MODES, POST_SUCCESS_MODES, RolloutContext, actor
-from dream2reward.errors import D2RError
+from dream2reward.foundations.errors import D2RError
 
 SECONDS_PER_STEP = 5 * 0.0025
 PROTOCOLS = ("short", "fixed")

@@ -20,7 +20,7 @@ import numpy as np
 from dream2reward.data.dataset import DatasetWriter
 from dream2reward.data.episode import Episode, uniform_timestamps
 from dream2reward.data.video import VIDEO_SUFFIXES, read_frames
-from dream2reward.errors import DataError
+from dream2reward.foundations.errors import DataError
 
 
 @dataclass

@@ -41,7 +41,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from dream2reward.data.metaworld_tasks import ALL_TASKS
-from dream2reward.errors import D2RError
+from dream2reward.foundations.errors import D2RError
 
 Actor = Callable[[int, np.ndarray, "int | None"], np.ndarray]
 

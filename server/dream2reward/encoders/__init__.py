@@ -12,7 +12,7 @@ from dream2reward.encoders.base import (
     LanguageEncoder,
     VisualEncoder,
 )
-from dream2reward.errors import CheckpointError
+from dream2reward.foundations.errors import CheckpointError
 
 VISUAL_IDS = ("efficientnet-lite0", "hf-vision")
 LANGUAGE_IDS = ("minilm", "hf-text")

@@ -2,6 +2,8 @@
 
 Encoders are frozen: eval mode, `requires_grad=False`, and `train()` cannot switch them back.
 They are never handed to an optimizer (the field's `parameters()` do not include them).
+A visual encoder says how to preprocess frames and compute features; frames become latents
+only through `dream2reward.foundations.batch_invariance.FrameEncoder` (the one encode path).
 """
 
 from __future__ import annotations
@@ -14,8 +16,6 @@ from typing import Any
 import numpy as np
 import torch
 from torch import nn
-
-from dream2reward.numerics import fixed_chunks
 
 
 @dataclass(frozen=True)
@@ -62,8 +62,8 @@ class VisualEncoder(FrozenModule):
     # `features` may run as a TorchScript trace (no data-dependent control flow; checked
     # bitwise against eager in the tests). Plug-ins stay eager unless they say so.
     traceable: bool = False
-    # Cheap enough to probe for batch-invariant call sizes at load (dream2reward.numerics);
-    # otherwise the engine encodes in fixed pairs.
+    # Cheap enough to probe for batch-invariant call sizes at load; otherwise frames are
+    # encoded in fixed pairs (dream2reward.foundations.batch_invariance).
     probe_sizes: bool = False
 
     def preprocess(self, frames: Sequence[np.ndarray]) -> torch.Tensor:
@@ -73,14 +73,6 @@ class VisualEncoder(FrozenModule):
     def features(self, pixels: torch.Tensor) -> torch.Tensor:
         """Model input -> (N, C, h, w)."""
         raise NotImplementedError
-
-    @torch.no_grad()
-    def encode(self, frames: Sequence[np.ndarray]) -> torch.Tensor:
-        """Frames (an (N, H, W, 3) array or a list of (H, W, 3) arrays of any sizes) -> latents;
-        batch-invariant: fixed-shape network calls (see dream2reward.numerics)."""
-        if len(frames) == 0:
-            return torch.empty(0, *self.latent_shape)
-        return fixed_chunks(self.features, self.preprocess(frames))
 
 
 class LanguageEncoder(FrozenModule):

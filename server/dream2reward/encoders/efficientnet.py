@@ -29,7 +29,7 @@ import numpy as np
 import torch
 
 from dream2reward.encoders.base import EncoderSpec, VisualEncoder
-from dream2reward.errors import InputError
+from dream2reward.foundations.errors import InputError
 
 # Index (exclusive end) in `_blocks` of each stage of EfficientNet-Lite0.
 STAGE_END = {"stage3": 5, "stage4": 8, "stage5": 11, "stage6": 15, "stage7": 16, "head": 16}

@@ -15,7 +15,7 @@ from pathlib import Path
 import torch
 
 from dream2reward.encoders.base import EncoderSpec, LanguageEncoder
-from dream2reward.errors import CheckpointError
+from dream2reward.foundations.errors import CheckpointError
 
 
 class HFTextEncoder(LanguageEncoder):

@@ -7,7 +7,7 @@ CLS / register tokens are dropped. Preprocessing: bicubic-free area resize to th
 mean/std when absent). The paper's RAEv2 / DINOv3 ViT-L/16 at 256 px gives (1024, 16, 16).
 
 Too large to probe for batch-invariant call sizes at load, it runs on fixed-shape pairs, so
-a frame's latent never depends on its batch-mates (dream2reward.numerics).
+a frame's latent never depends on its batch-mates (dream2reward.foundations.batch_invariance).
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ import numpy as np
 import torch
 
 from dream2reward.encoders.base import EncoderSpec, VisualEncoder
-from dream2reward.errors import CheckpointError
+from dream2reward.foundations.errors import CheckpointError
 
 IMAGENET_MEAN = [0.485, 0.456, 0.406]
 IMAGENET_STD = [0.229, 0.224, 0.225]

@@ -20,10 +20,10 @@ from scipy.stats import mannwhitneyu, wilcoxon
 from dream2reward.baselines import load_scorer
 from dream2reward.data.dataset import Dataset
 from dream2reward.data.rollout_modes import POST_SUCCESS_MODES
-from dream2reward.errors import DataError
 from dream2reward.evaluation import metrics as M
 from dream2reward.evaluation.breakdown import breakdown, direction, episode_meta, hold, post_success
 from dream2reward.evaluation.energy import denoising_energy
+from dream2reward.foundations.errors import DataError
 from dream2reward.model.reward_model import EpisodeInput, RewardModel
 
 

@@ -20,7 +20,7 @@ import torch
 from safetensors.torch import load_file, save_file
 
 from dream2reward import __version__
-from dream2reward.errors import CheckpointError
+from dream2reward.foundations.errors import CheckpointError
 from dream2reward.model.calibration import Calibration
 from dream2reward.model.config import FORMAT_VERSION, ModelConfig
 from dream2reward.model.field import VelocityField

@@ -1,24 +1,32 @@
 """The reward engine: frozen encoders + EMA field + normaliser + frozen noise, and the three
 model operations everything else is built from (encode, predict, readout).
 
-The offline scorer (`RewardModel`) and the gRPC server both call these, batched however
-they like: every operation is batch-invariant, so a frame's reward does not depend on what
-it was batched with (determinism is an API).
+`Engine` is the interface the rest of the code base holds an engine by (the serving layer
+knows nothing else of the model); `RewardEngine` is the implementation. The offline scorer
+(`RewardModel`) and the gRPC server both call it, batched however they like: every
+operation is batch-invariant (dream2reward.foundations.batch_invariance), so a frame's
+reward does not depend on what it was batched with (determinism is an API).
 """
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import threading
 from collections import OrderedDict
 from collections.abc import Callable, Hashable, Sequence
+from typing import Protocol
 
 import numpy as np
 import torch
 
 from dream2reward.encoders import LanguageEncoder, VisualEncoder
-from dream2reward.graphs import ShapeGraphs
+from dream2reward.foundations.batch_invariance import (
+    FrameEncoder,
+    InvariantNetwork,
+    Numerics,
+    RowSizes,
+    fixed_chunks,
+)
 from dream2reward.model.calibration import Calibration
 from dream2reward.model.config import ModelConfig
 from dream2reward.model.field import VelocityField
@@ -26,29 +34,58 @@ from dream2reward.model.flow import euler_integrate, euler_times
 from dream2reward.model.normalizer import LatentNormalizer
 from dream2reward.model.reward import RewardTerms, alignment_reward
 from dream2reward.model.target import FlowTarget
-from dream2reward.numerics import (
-    CHUNK,
-    CallRunner,
-    RowSizes,
-    fixed_chunks,
-    probe_row_sizes,
-    split_rows,
-)
 
 log = logging.getLogger(__name__)
 
-# call sizes batch invariance is probed at: the field up to the worker's default max batch;
-# the encoder (dearer to probe, ~6 ms a row) up to 8, where its per-frame cost has levelled
+# the field's call sizes are probed up to the server's default max batch
 FIELD_PROBE_ROWS = 32
-ENCODER_PROBE_ROWS = 8
 
 
-def _sizes_used(sizes: RowSizes) -> range:
-    return range(sizes.lo, sizes.hi + 1)
+class Engine(Protocol):
+    """A loaded reward model as its callers see it: three batch-invariant operations and what
+    describes them. Every method may be called from any thread."""
+
+    config: ModelConfig
+    calibration: Calibration
+    # intra-op threads of every model call; part of the numerics (settable before serving)
+    threads: int
+
+    def goal(self, text: str) -> torch.Tensor:
+        """Goal embedding g (D_g,) of a task text."""
+        ...
+
+    def encode(self, frames: Sequence[np.ndarray]) -> torch.Tensor:
+        """N uint8 RGB frames (any sizes) -> normalised latents (N, C, h, w)."""
+        ...
+
+    def predict(self, history: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+        """Contexts (N, H, C, h, w) and goals (N, D_g) -> predicted endpoints x_1 (N, C, h, w)."""
+        ...
+
+    def readout(self, z_t: torch.Tensor, z_start: torch.Tensor, x1: torch.Tensor) -> RewardTerms:
+        """Reward terms of the transitions z_start -> z_t against the predictions x_1."""
+        ...
+
+    def field_sizes(self) -> RowSizes:
+        """Batch-invariant call sizes of the field here (reported to clients)."""
+        ...
+
+    def encoder_sizes(self) -> RowSizes:
+        """Batch-invariant call sizes of the visual encoder here."""
+        ...
+
+    @property
+    def input_size(self) -> int:
+        """Side of the square frames the encoder reads (0 if it has none); clients downscale."""
+        ...
+
+    def warm_up(self) -> None:
+        """Probe call sizes and trace every network at each size it will be called at."""
+        ...
 
 
 class LRUCache:
-    """A small thread-safe least-recently-used map (the model lanes share the engine)."""
+    """A small thread-safe least-recently-used map (several threads share the engine)."""
 
     def __init__(self, size: int):
         self.size = size
@@ -84,9 +121,6 @@ class RewardEngine:
         target: FlowTarget | None = None,
     ):
         self.config = config
-        # Intra-op threads for every model call (see `pinned`): rewards are bitwise
-        # reproducible for a given count, so offline scoring and the server share a default.
-        self.threads = threads
         self.field = field.eval()
         for p in self.field.parameters():
             p.requires_grad_(False)
@@ -97,29 +131,26 @@ class RewardEngine:
         self.vision = vision
         self.language = language
         self.calibration = calibration or Calibration()
-        # traced (GIL-free) network calls, bitwise equal to eager (see graphs.ShapeGraphs)
-        self._features = ShapeGraphs(vision, "features", graphs and vision.traceable)
-        self._trunk = ShapeGraphs(self.field, "trunk", graphs)
-        self._sizes: dict[tuple[str, int], RowSizes] = {}  # (network, threads) -> call sizes
-        self._probe_lock = threading.Lock()
+        # the thread count every call runs at: offline scoring and the server share a default
+        self.numerics = Numerics(threads)
+        self.frames = FrameEncoder(vision, self.numerics, graphs)  # frames -> raw latents
+        self.trunk = InvariantNetwork(
+            "field", self.field, "trunk", self.numerics, self._field_probe, FIELD_PROBE_ROWS, graphs
+        )
         self._goals = LRUCache(goal_cache_size)  # text -> g
         self._schedules = LRUCache(goal_cache_size)  # g bytes -> FiLM rows of every Euler step
 
-    @contextlib.contextmanager
-    def pinned(self):
-        """Run torch with `threads` intra-op threads, restoring the caller's count after.
+    @property
+    def threads(self) -> int:
+        return self.numerics.threads
 
-        CPU kernels split their reductions by thread count, so the count is part of the
-        numerics. One thread is also the fast choice on small CPUs, where intra-op threads
-        compete with the server's gRPC and decoding threads (3x throughput on 2 cores)."""
-        before = torch.get_num_threads()
-        if before != self.threads:
-            torch.set_num_threads(self.threads)
-        try:
-            yield
-        finally:
-            if before != self.threads:
-                torch.set_num_threads(before)
+    @threads.setter
+    def threads(self, n: int) -> None:
+        self.numerics.threads = n
+
+    @property
+    def input_size(self) -> int:
+        return int(getattr(self.vision, "image_size", 0))
 
     @torch.no_grad()
     def goal(self, text: str) -> torch.Tensor:
@@ -128,25 +159,18 @@ class RewardEngine:
             return torch.zeros(self.config.text_dim)
 
         def embed() -> torch.Tensor:
-            with self.pinned():
+            with self.numerics.pinned():
                 return self.language.embed_one(text)
 
         return self._goals.get(text, embed)
 
     @torch.no_grad()
-    def encode(
-        self, frames: Sequence[np.ndarray], run_calls: CallRunner | None = None
-    ) -> torch.Tensor:
-        """N uint8 RGB frames (any sizes) -> normalised latents n(z) (N, C, h, w).
-
-        `run_calls` may run the encoder calls of a large batch on several threads (each must
-        use `pinned` and no_grad); rows are call-size invariant, so the latents are the same."""
+    def encode(self, frames: Sequence[np.ndarray]) -> torch.Tensor:
+        """N uint8 RGB frames (any sizes) -> normalised latents n(z) (N, C, h, w)."""
         if len(frames) == 0:
             return torch.empty(0, *self.config.latent_shape)
-        with self.pinned():
-            pixels = self.vision.preprocess(frames)
-            z = split_rows(self._features, pixels, self.encoder_sizes(), run_calls)
-            return self.normalizer(z)
+        with self.numerics.pinned():
+            return self.normalizer(self.frames(frames))
 
     @torch.no_grad()
     def predict(self, history: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
@@ -156,96 +180,17 @@ class RewardEngine:
         n = len(history)
         if n == 0:
             return torch.empty(0, *cfg.latent_shape)
-        with self.pinned():
+        with self.numerics.pinned():
             film = torch.stack([self.schedule(g) for g in goal])  # (N, steps, depth, 4W)
 
-            def run(idx: torch.Tensor) -> torch.Tensor:
+            def run(idx: torch.Tensor) -> torch.Tensor:  # one verified call's rows
                 m, hist, f = len(idx), history[idx], film[idx]
                 x0 = self._x0.expand(m, *self._x0.shape).contiguous()
-                x1 = euler_integrate(lambda x, k: self._trunk(x, hist, f[:, k]), x0, cfg.ode_steps)
+                trunk = self.trunk.graph
+                x1 = euler_integrate(lambda x, k: trunk(x, hist, f[:, k]), x0, cfg.ode_steps)
                 return self.target.decode(x1, hist[:, -1], torch.full((m,), cfg.horizon))
 
-            return split_rows(run, torch.arange(n), self.field_sizes())
-
-    @torch.no_grad()
-    def warm_up(self) -> None:
-        """Probe the call sizes and trace every network at each size it will be called at, so
-        no request pays for it (a server does this before it reports SERVING)."""
-        cfg = self.config
-        frame = np.zeros((64, 64, 3), np.uint8)
-        for n in _sizes_used(self.encoder_sizes()):
-            self.encode([frame] * n)
-        hist = torch.zeros(1, cfg.history, *cfg.latent_shape)
-        goal = self.goal("warm up")[None]
-        for n in _sizes_used(self.field_sizes()):
-            self.predict(hist.expand(n, *hist.shape[1:]), goal.expand(n, -1))
-        z = torch.zeros(1, *cfg.latent_shape)
-        self.readout(z, z, z)
-
-    def field_sizes(self) -> RowSizes:
-        """Field call sizes whose rows are bitwise independent of the call size on this
-        machine at this thread count (probed once on one Euler step; dream2reward.numerics)."""
-        cfg, f = self.config, self.field
-
-        def probe(n: int, g: torch.Generator) -> tuple[torch.Tensor, ...]:
-            return (
-                torch.randn(n, *cfg.latent_shape, generator=g),
-                torch.randn(n, cfg.history, *cfg.latent_shape, generator=g),
-                torch.randn(n, len(f.blocks), 4 * f.cfg.width, generator=g),
-            )
-
-        return self._verified_sizes("field", f.trunk, probe, FIELD_PROBE_ROWS)
-
-    def encoder_sizes(self) -> RowSizes:
-        """Encoder call sizes verified the same way (on random pixels of the input shape);
-        fixed pairs for encoders too large to probe at load (`VisualEncoder.probe_sizes`)."""
-        if not self.vision.probe_sizes:
-            return RowSizes(CHUNK, CHUNK)
-
-        def probe(n: int, g: torch.Generator) -> tuple[torch.Tensor, ...]:
-            shape = self.vision.preprocess([np.zeros((8, 8, 3), np.uint8)]).shape[1:]
-            return (torch.randn(n, *shape, generator=g),)
-
-        return self._verified_sizes("encoder", self.vision.features, probe, ENCODER_PROBE_ROWS)
-
-    def _verified_sizes(
-        self,
-        name: str,
-        fn: Callable[..., torch.Tensor],
-        probe: Callable[[int, torch.Generator], tuple[torch.Tensor, ...]],
-        max_rows: int,
-    ) -> RowSizes:
-        key = (name, self.threads)
-        known = self._sizes.get(key)  # every encode / predict call asks: no lock once known
-        if known is not None:
-            return known
-        with self._probe_lock:
-            if key not in self._sizes:
-                with self.pinned():
-                    sizes = probe_row_sizes(
-                        fn, probe(max_rows + 1, torch.Generator().manual_seed(0)), max_rows
-                    )
-                log.info(
-                    "%s calls of %d..%d rows are batch-invariant here", name, sizes.lo, sizes.hi
-                )
-                self._sizes[key] = sizes
-            return self._sizes[key]
-
-    @torch.no_grad()
-    def schedule(self, goal: torch.Tensor) -> torch.Tensor:
-        """FiLM rows (steps, depth, 4W) of goal g (D_g,) at κ = h for every Euler time τ_k.
-
-        They depend on (τ_k, κ, g) only, so each goal's schedule is computed once; the field's
-        modulation is row-wise, so this is bitwise what the field computes inside a batch."""
-        cfg = self.config
-
-        def make() -> torch.Tensor:
-            taus = torch.tensor(euler_times(cfg.ode_steps))
-            kappa = torch.full((cfg.ode_steps,), cfg.horizon, dtype=torch.long)
-            with self.pinned():
-                return self.field.modulation(taus, kappa, goal.expand(cfg.ode_steps, -1))
-
-        return self._schedules.get(goal.numpy().tobytes(), make)
+            return self.trunk.map(run, torch.arange(n))
 
     @torch.no_grad()
     def readout(self, z_t: torch.Tensor, z_start: torch.Tensor, x1: torch.Tensor) -> RewardTerms:
@@ -258,8 +203,56 @@ class RewardEngine:
             t = alignment_reward(r[:, 0] - r[:, 1], r[:, 2] - r[:, 1], cfg.reward, cfg.readout)
             return torch.stack([t.raw, t.angular, t.magnitude, t.log_ratio], dim=1)
 
-        with self.pinned():
+        with self.numerics.pinned():
             out = fixed_chunks(run, rows)
         return RewardTerms(
             raw=out[:, 0], angular=out[:, 1], magnitude=out[:, 2], log_ratio=out[:, 3]
         )
+
+    @torch.no_grad()
+    def schedule(self, goal: torch.Tensor) -> torch.Tensor:
+        """FiLM rows (steps, depth, 4W) of goal g (D_g,) at κ = h for every Euler time τ_k.
+
+        They depend on (τ_k, κ, g) only, so each goal's schedule is computed once; the field's
+        modulation is row-wise, so this is bitwise what the field computes inside a batch."""
+        cfg = self.config
+
+        def make() -> torch.Tensor:
+            taus = torch.tensor(euler_times(cfg.ode_steps))
+            kappa = torch.full((cfg.ode_steps,), cfg.horizon, dtype=torch.long)
+            with self.numerics.pinned():
+                return self.field.modulation(taus, kappa, goal.expand(cfg.ode_steps, -1))
+
+        return self._schedules.get(goal.numpy().tobytes(), make)
+
+    def field_sizes(self) -> RowSizes:
+        return self.trunk.sizes()
+
+    def encoder_sizes(self) -> RowSizes:
+        return self.frames.sizes()
+
+    def _field_probe(self, n: int, g: torch.Generator) -> tuple[torch.Tensor, ...]:
+        """Random rows for one Euler step of the field: (x, history, FiLM rows)."""
+        cfg, f = self.config, self.field
+        return (
+            torch.randn(n, *cfg.latent_shape, generator=g),
+            torch.randn(n, cfg.history, *cfg.latent_shape, generator=g),
+            torch.randn(n, len(f.blocks), 4 * f.cfg.width, generator=g),
+        )
+
+    @torch.no_grad()
+    def warm_up(self) -> None:
+        """Probe the call sizes and trace every network at each size it will be called at, so
+        no request pays for it (a server does this before it reports SERVING)."""
+        cfg = self.config
+        frame = np.zeros((64, 64, 3), np.uint8)
+        enc = self.encoder_sizes()
+        for n in range(enc.lo, enc.hi + 1):
+            self.encode([frame] * n)
+        hist = torch.zeros(1, cfg.history, *cfg.latent_shape)
+        goal = self.goal("warm up")[None]
+        field = self.field_sizes()
+        for n in range(field.lo, field.hi + 1):
+            self.predict(hist.expand(n, *hist.shape[1:]), goal.expand(n, -1))
+        z = torch.zeros(1, *cfg.latent_shape)
+        self.readout(z, z, z)

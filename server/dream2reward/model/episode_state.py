@@ -1,8 +1,13 @@
-"""Per-episode streaming state: the grid clock, a ring buffer of latents, pending predictions.
+"""Per-episode streaming state: the grid clock, a ring buffer of latents, kept predictions.
 
-Used identically by offline scoring and by the server's sessions, so both produce the same
-numbers. It does no model work itself: callers encode frames and integrate the field (in
-batches across episodes) and hand the results back.
+Used identically by offline scoring and by the server, so both produce the same numbers. It
+does no model work itself: callers encode frames and integrate the field (in batches across
+episodes) and hand the results back. What it hands out for that work are small frozen
+values: a `Context` to integrate, a `Transition` to read out.
+
+Not thread-safe, on purpose: an episode has one owner at a time. Offline that is the scorer;
+in the server it is the scheduler thread (dream2reward.serving.scheduler), the only thread
+that reads or writes a session's state once its first frame is submitted.
 
 Ring buffer: the last H + h grid latents (enough for every future context and start
 latent; padding with step 0 only happens while step 0 is still in the ring).
@@ -12,6 +17,8 @@ its prediction can be computed before frame s + h arrives (`ahead_targets`).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 
 from dream2reward.model.config import ModelConfig
@@ -19,11 +26,35 @@ from dream2reward.model.context import context_steps
 from dream2reward.model.grid import GridClock, Placement, gap_fill
 
 
+@dataclass(frozen=True, eq=False)
+class Context:
+    """What predicting target step `target` needs: its H context latents and the goal."""
+
+    target: int
+    history: torch.Tensor  # (H, C, h, w)
+    goal: torch.Tensor  # (D_g,)
+
+
+@dataclass(frozen=True, eq=False)
+class Transition:
+    """The observed transition ending at grid step `step`: z_t and z_{t-h}."""
+
+    step: int
+    z_t: torch.Tensor  # (C, h, w)
+    z_start: torch.Tensor  # (C, h, w)
+
+
 class EpisodeState:
-    def __init__(self, cfg: ModelConfig, goal: torch.Tensor, max_gap: int | None = None):
+    def __init__(
+        self,
+        cfg: ModelConfig,
+        goal: torch.Tensor,
+        max_gap: int | None = None,
+        origin: float | None = None,
+    ):
         self.cfg = cfg
         self.goal = goal  # (D_g,)
-        self.clock = GridClock(cfg.fps, max_gap)  # max_gap: see GridClock
+        self.clock = GridClock(cfg.fps, max_gap, origin)  # max_gap, origin: see GridClock
         self.keep = cfg.history + cfg.horizon
         self.latents: dict[int, torch.Tensor] = {}  # grid step -> (C, h, w)
         self.predictions: dict[int, torch.Tensor] = {}  # target step -> x_1 (C, h, w)
@@ -53,10 +84,21 @@ class EpisodeState:
             del self.predictions[s]
         return new
 
+    def keep_prediction(self, target: int, x1: torch.Tensor) -> None:
+        """Keep a precomputed x_1 until its frame arrives (dropped if that step has passed)."""
+        if target > self.last_step:
+            self.predictions[target] = x1
+
     def history(self, target: int) -> torch.Tensor:
         """(H, C, h, w) context latents for `target` at the deployment horizon."""
         idx = context_steps(target, self.cfg.horizon, self.cfg.history)
         return torch.stack([self.latents[int(i)] for i in idx])
+
+    def context(self, target: int) -> Context:
+        return Context(target, self.history(target), self.goal)
+
+    def transition(self, step: int) -> Transition:
+        return Transition(step, self.latents[step], self.latents[step - self.cfg.horizon])
 
     def ahead_targets(self, new_steps: list[int]) -> list[int]:
         """Predictive precompute: targets s + h of newly filled steps that lie ahead of the
@@ -82,7 +124,3 @@ class EpisodeState:
 
     def scorable(self, step: int) -> bool:
         return step >= self.cfg.horizon and step - self.cfg.horizon in self.latents
-
-    def readout_inputs(self, step: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """(z_t, z_{t-h}, x_1) for the transition ending at `step`."""
-        return self.latents[step], self.latents[step - self.cfg.horizon], self.predictions[step]

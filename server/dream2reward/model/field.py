@@ -11,7 +11,7 @@ The default trains at ~9 steps/s (batch 64) on one CPU core and integrates 10 Eu
 in ~17 ms for a pair of contexts, ~5 ms per context in calls of 8-15.
 
 Numerics: at inference the field is only called at call sizes verified batch-invariant
-(dream2reward.numerics), so a sample's output never depends on its batch-mates; `RowLinear`
+(foundations.batch_invariance), so a sample's output never depends on its batch-mates; `RowLinear`
 keeps the conditioning MLP row-wise in eval mode, which also lets the engine compute a goal's
 `modulation` once for all Euler steps.
 """

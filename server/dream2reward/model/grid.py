@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from dream2reward.errors import InputError
+from dream2reward.foundations.errors import InputError
 
 
 class TimestampOrderError(InputError):
@@ -54,19 +54,33 @@ class Placement:
     origin: float = float("nan")
 
 
+@dataclass(frozen=True)
+class GridPosition:
+    """Where an episode stands on its grid: the last claimed step and the origin t_0 (None
+    before the first frame, unless given)."""
+
+    last_step: int = -1
+    origin: float | None = None
+
+
 class GridClock:
     """The grid state of one episode. `peek` places a frame without changing anything (it is
     the step that can fail); `commit` records a placement; `place` does both.
 
     `max_gap`: the most grid steps one frame may skip (each is filled with an interpolated
-    latent, so this bounds the work and memory one frame can cause); None: no limit."""
+    latent, so this bounds the work and memory one frame can cause); None: no limit.
+    `origin`: t_0 when it is known before the first frame (a resumed stream)."""
 
-    def __init__(self, fps: float, max_gap: int | None = None):
+    def __init__(self, fps: float, max_gap: int | None = None, origin: float | None = None):
         self.fps = float(fps)
         self.max_gap = max_gap
-        self.t0: float | None = None
+        self.t0: float | None = origin
         self.last_step = -1
         self.last_time = float("-inf")
+
+    @property
+    def position(self) -> GridPosition:
+        return GridPosition(self.last_step, self.t0)
 
     def copy(self) -> GridClock:
         c = GridClock(self.fps, self.max_gap)

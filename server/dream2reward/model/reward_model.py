@@ -23,11 +23,11 @@ import torch
 
 from dream2reward.data.episode import check_frames, uniform_timestamps
 from dream2reward.encoders import EncoderSpec, build_language, build_visual
-from dream2reward.errors import CheckpointError, EncoderMismatchError, InputError
+from dream2reward.foundations.errors import CheckpointError, EncoderMismatchError, InputError
 from dream2reward.model.checkpoint import load_weights
 from dream2reward.model.config import ModelConfig
 from dream2reward.model.engine import RewardEngine
-from dream2reward.model.episode_state import EpisodeState
+from dream2reward.model.episode_state import Context, EpisodeState, Transition
 from dream2reward.model.scores import EpisodeScores
 
 
@@ -83,7 +83,7 @@ class RewardModel:
         machine; its id and options must match the checkpoint's or EncoderMismatchError.
         `threads`: torch intra-op threads for every model call (the server's default too);
         rewards are bitwise reproducible for a given count. `graphs`: run the networks as
-        TorchScript traces (same numbers as eager, faster; see graphs.ShapeGraphs).
+        TorchScript traces (same numbers as eager, faster; see foundations.batch_invariance).
         `inference` overrides inference-only settings (ModelConfig.with_inference), e.g.
         {"eps_num": 1e-6} for the paper's stabiliser.
         """
@@ -151,34 +151,34 @@ class RewardModel:
             z = eng.encode([preps[i].frames[j] for i, j in chunk])  # sizes may differ
             latents.update(zip(chunk, z, strict=True))
         # 2. replay each episode through the same state machine the server uses
-        requests, readouts = [], []  # (episode, step, history, goal), (episode, frame, z_t, z_s)
+        requests: list[tuple[int, Context]] = []  # (episode, a context to integrate)
+        readouts: list[tuple[int, int, Transition]] = []  # (episode, frame, its transition)
         for i, p in enumerate(preps):
             state = EpisodeState(cfg, eng.goal(p.task))
             for j, placement in zip(p.on_grid, p.placements_on_grid, strict=True):
                 state.push(placement, latents[(i, j)])
                 step = placement.step
                 if state.needs_prediction(step):
-                    requests.append((i, step, state.history(step), state.goal))
+                    requests.append((i, state.context(step)))
                 if state.scorable(step):
-                    z_t, z_s = state.latents[step], state.latents[step - cfg.horizon]
-                    readouts.append((i, j, step, z_t, z_s))
+                    readouts.append((i, j, state.transition(step)))
         # 3. integrate the field for every target, in shared batches
         x1: dict[tuple[int, int], torch.Tensor] = {}
         for b in range(0, len(requests), batch_size):
             chunk = requests[b : b + batch_size]
             pred = eng.predict(
-                torch.stack([r[2] for r in chunk]), torch.stack([r[3] for r in chunk])
+                torch.stack([c.history for _, c in chunk]), torch.stack([c.goal for _, c in chunk])
             )
-            x1.update(zip([(r[0], r[1]) for r in chunk], pred, strict=True))
+            x1.update(zip([(i, c.target) for i, c in chunk], pred, strict=True))
         # 4. read out every scored transition at once
         out = [p.empty_scores() for p in preps]
         if readouts:
             terms = eng.readout(
-                torch.stack([r[3] for r in readouts]),
-                torch.stack([r[4] for r in readouts]),
-                torch.stack([x1[(r[0], r[2])] for r in readouts]),
+                torch.stack([t.z_t for _, _, t in readouts]),
+                torch.stack([t.z_start for _, _, t in readouts]),
+                torch.stack([x1[(i, t.step)] for i, _, t in readouts]),
             )
-            for k, (i, j, *_rest) in enumerate(readouts):
+            for k, (i, j, _) in enumerate(readouts):
                 s = out[i]
                 s.valid[j] = True
                 s.raw[j], s.angular[j] = float(terms.raw[k]), float(terms.angular[k])

@@ -13,7 +13,7 @@ import struct
 import cv2
 import numpy as np
 
-from dream2reward_client._proto.dream2reward.v1 import reward_pb2 as pb
+from dream2reward_client.proto import pb
 
 Code = pb.FrameError.Code
 

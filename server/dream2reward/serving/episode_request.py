@@ -1,6 +1,6 @@
 """ScoreEpisode: a client stream (header, then frames) scored incrementally, in bounded memory.
 
-The episode runs through the same per-frame path and model worker as a Score stream, on a
+The episode runs through the same per-frame path and scheduler as a Score stream, on a
 session of its own that is not in the session store, so its rewards are the offline scorer's
 bit for bit. Frames are decoded and scored as they arrive, with at most `max_batch_size`
 frames (and about `max_pixels` decoded pixels) in flight: a call never holds its whole
@@ -24,7 +24,7 @@ from dream2reward.serving.errors import ServingError
 from dream2reward.serving.frames import FrameScorer
 from dream2reward.serving.limits import RequestLimits
 from dream2reward.serving.session_store import Session
-from dream2reward_client._proto.dream2reward.v1 import reward_pb2 as pb
+from dream2reward_client.proto import pb
 
 INVALID = grpc.StatusCode.INVALID_ARGUMENT
 NewSession = Callable[[str, str, float, bool], Awaitable[Session]]
@@ -81,15 +81,13 @@ async def score_episode(
             while window and (
                 len(window) >= s.max_batch_size
                 or pixels_in_flight >= s.max_pixels
-                or frames.worker.depth >= s.max_pending_frames
+                or frames.scheduler.depth >= s.max_pending_frames
             ):
                 await settle_oldest()
             ready = await frames.prepare(session, i, req.frame)
             if isinstance(ready, pb.FrameScore):
                 raise ServingError(INVALID, f"frame {i}: {ready.error.message}")
-            ts, pixels, received, decoded = ready
-            del ready
-            px = pixels.shape[0] * pixels.shape[1]
+            px = ready.pixels.shape[0] * ready.pixels.shape[1]
             pixels_total += px
             if pixels_total > s.max_episode_pixels:
                 raise ServingError(
@@ -98,8 +96,9 @@ async def score_episode(
                     f"pixels at frame {i}; split it, or downscale the frames (the model's "
                     "input size is in ModelInfo)",
                 )
-            future = frames.submit(session, pixels, ts, received)
-            del pixels  # the worker holds the only reference now
+            future = frames.scheduler.submit(session, ready.pixels, ready.timestamp)
+            received, decoded = ready.received, ready.decoded
+            del ready  # the scheduler holds the only reference to the pixels now
             task = asyncio.ensure_future(frames.finish(session, i, future, received, decoded))
             window.append((task, px))
             pixels_in_flight += px

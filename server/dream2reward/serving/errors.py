@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import grpc
 
-from dream2reward.errors import CheckpointError, D2RError, DataError, InputError
+from dream2reward.foundations.errors import CheckpointError, D2RError, DataError, InputError
 
 
 class ServingError(D2RError):

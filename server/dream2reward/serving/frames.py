@@ -1,9 +1,9 @@
-"""One frame through the server: receive, check, decode, score on the model worker, answer.
+"""One frame through the server: receive, check, decode, score on the scheduler, answer.
 
 Used by both RPCs: Score (`score`: with the per-session resend cache) and ScoreEpisode
-(`prepare` then `finish`). A bad frame is answered with a FrameError naming what was wrong
-and what to send instead; it never changes its session (the model worker commits a frame's
-placement only once it has been scored), and never touches another session.
+(`prepare`, `submit`, then `finish`). A bad frame is answered with a FrameError naming what
+was wrong and what to send instead; it never changes its session (the scheduler commits a
+frame's placement only once its latent exists), and never touches another session.
 """
 
 from __future__ import annotations
@@ -11,34 +11,46 @@ from __future__ import annotations
 import asyncio
 import time
 from concurrent.futures import Future
+from dataclasses import dataclass
 
 import grpc
 import numpy as np
 
-from dream2reward.errors import InputError
-from dream2reward.model.reward_model import RewardModel
+from dream2reward.foundations.errors import InputError
+from dream2reward.model.engine import Engine
 from dream2reward.serving.codec import FrameRejected, decode_image, decodes_cheaply, fingerprint
 from dream2reward.serving.errors import ServingError
 from dream2reward.serving.limits import RequestLimits
-from dream2reward.serving.model_worker import FrameJob, FrameOutcome, ModelWorker
+from dream2reward.serving.metrics import ServerMetrics
 from dream2reward.serving.reporting import ErrorReporter
+from dream2reward.serving.scheduler import FrameOutcome, Scheduler
 from dream2reward.serving.session_store import Session
-from dream2reward_client._proto.dream2reward.v1 import reward_pb2 as pb
+from dream2reward_client.proto import pb
 
 Code = pb.FrameError.Code
 NAN = float("nan")
 
 
+@dataclass(frozen=True, eq=False)
+class DecodedFrame:
+    """A frame that passed its checks: what the scheduler needs, and when it got this far."""
+
+    timestamp: float  # seconds (given, or index / stream fps)
+    pixels: np.ndarray  # (H, W, 3) uint8
+    received: float  # perf_counter when the frame arrived
+    decoded: float  # ... when its pixels were ready
+
+
 class FrameScorer:
     def __init__(
         self,
-        model: RewardModel,
-        worker: ModelWorker,
+        engine: Engine,
+        scheduler: Scheduler,
         limits: RequestLimits,
-        metrics,
+        metrics: ServerMetrics,
         report: ErrorReporter,
     ):
-        self.model, self.worker, self.limits = model, worker, limits
+        self.engine, self.scheduler, self.limits = engine, scheduler, limits
         self.metrics, self.report = metrics, report
 
     async def score(self, session: Session, frame: pb.Frame) -> pb.FrameScore:
@@ -71,17 +83,16 @@ class FrameScorer:
         ready = await self.prepare(session, frame.index, frame)
         if isinstance(ready, pb.FrameScore):
             return ready
-        ts, pixels, received, decoded = ready
-        future = self.submit(session, pixels, ts, received)
-        score = await self.finish(session, frame.index, future, received, decoded)
+        future = self.scheduler.submit(session, ready.pixels, ready.timestamp)
+        score = await self.finish(session, frame.index, future, ready.received, ready.decoded)
         if not score.HasField("error"):
             session.remember(frame.index, fp, score)
         return score
 
     async def prepare(
         self, session: Session, index: int, frame: pb.Frame
-    ) -> tuple[float, np.ndarray, float, float] | pb.FrameScore:
-        """(timestamp, pixels, received, decoded) of a frame to submit, or its rejection."""
+    ) -> DecodedFrame | pb.FrameScore:
+        """The frame checked and decoded, ready to submit, or its rejection."""
         received = time.perf_counter()
         if index < session.next_index:
             return self.reject(
@@ -92,10 +103,10 @@ class FrameScorer:
                 f"({session.next_index - 1}); indices must increase",
                 received,
             )
-        if self.worker.depth >= self.limits.settings.max_pending_frames:
+        if self.scheduler.depth >= self.limits.settings.max_pending_frames:
             raise ServingError(
                 grpc.StatusCode.RESOURCE_EXHAUSTED,
-                f"{self.worker.depth} frames are queued (limit max_pending_frames="
+                f"{self.scheduler.depth} frames are queued (limit max_pending_frames="
                 f"{self.limits.settings.max_pending_frames}); slow down and resume",
             )
         try:
@@ -105,12 +116,7 @@ class FrameScorer:
             return self.reject(session, index, e.code, e.message, received)
         decoded = time.perf_counter()
         self.metrics.stage_latency.labels("decode").observe(decoded - received)
-        return ts, pixels, received, decoded
-
-    def submit(self, session: Session, pixels: np.ndarray, ts: float, received: float) -> Future:
-        """Hand a prepared frame to the model worker (in call order: a session's frames stay
-        ordered)."""
-        return self.worker.submit(FrameJob(session, pixels, ts, received))
+        return DecodedFrame(ts, pixels, received, decoded)
 
     async def finish(
         self, session: Session, index: int, future: Future, received: float, decoded: float
@@ -149,9 +155,7 @@ class FrameScorer:
             m.frames.labels("off_grid" if out.grid_step < 0 else "warmup").inc()
         normalized = NAN
         if out.ready and session.normalized:
-            normalized = float(
-                self.model.engine.calibration.apply(session.task, np.array([out.raw]))[0]
-            )
+            normalized = float(self.engine.calibration.apply(session.task, np.array([out.raw]))[0])
         return pb.FrameScore(
             index=index,
             ready=out.ready,

@@ -15,12 +15,12 @@ from concurrent.futures import ThreadPoolExecutor
 import grpc
 import torch
 
-from dream2reward.model.engine import RewardEngine
+from dream2reward.model.engine import Engine
 from dream2reward.serving.errors import ServingError
 
 
 class GoalEmbedder:
-    def __init__(self, engine: RewardEngine, max_pending: int):
+    def __init__(self, engine: Engine, max_pending: int):
         self.engine, self.max_pending = engine, max_pending
         self._pool = ThreadPoolExecutor(1, thread_name_prefix="d2r-embed")
         self._pending = 0  # texts submitted and not yet embedded (event-loop only)

@@ -14,12 +14,12 @@ from dataclasses import dataclass
 
 import grpc
 
-from dream2reward.errors import InputError
+from dream2reward.foundations.errors import InputError
 from dream2reward.model.grid import GridGapError, TimestampOrderError, TimestampRangeError
 from dream2reward.serving.codec import FrameRejected
 from dream2reward.serving.errors import ServingError
 from dream2reward.serving.settings import ServerSettings
-from dream2reward_client._proto.dream2reward.v1 import reward_pb2 as pb
+from dream2reward_client.proto import pb
 
 Code = pb.FrameError.Code
 INVALID = grpc.StatusCode.INVALID_ARGUMENT

@@ -15,7 +15,7 @@ Names follow Prometheus conventions (`d2r_` prefix, base units, `_total` counter
                                                   hash of the text, at most N labels, then
                                                   'other' (never free text from a client)
     d2r_queue_depth                    gauge      frames waiting for the model
-    d2r_field_backlog                  gauge      precomputed predictions waiting for the field lane
+    d2r_field_backlog                  gauge      predictions waiting for the field lane
     d2r_predictions_total{source}      counter    where a scored frame's prediction came from:
                                                   precomputed (ready on arrival), in_flight
                                                   (waited for the field lane), now (integrated
@@ -106,7 +106,7 @@ class ServerMetrics:
         )
         self.queue_depth = Gauge("d2r_queue_depth", "Frames waiting for the model", registry=r)
         self.field_backlog = Gauge(
-            "d2r_field_backlog", "Precomputed predictions waiting for the field lane", registry=r
+            "d2r_field_backlog", "Predictions waiting for the field lane", registry=r
         )
         self.predictions = Counter(
             "d2r_predictions_total", "Predictions by source", ["source"], registry=r

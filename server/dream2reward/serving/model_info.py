@@ -7,11 +7,11 @@ import hashlib
 import torch
 
 from dream2reward import __version__
+from dream2reward.foundations.batch_invariance import RowSizes
 from dream2reward.model.reward_model import RewardModel
-from dream2reward.numerics import RowSizes
 from dream2reward.serving.limits import RequestLimits
 from dream2reward.serving.settings import ServerSettings
-from dream2reward_client._proto.dream2reward.v1 import reward_pb2 as pb
+from dream2reward_client.proto import pb
 
 
 def model_info(model: RewardModel, s: ServerSettings) -> pb.ModelInfo:
@@ -21,7 +21,7 @@ def model_info(model: RewardModel, s: ServerSettings) -> pb.ModelInfo:
         if path
         else "unknown"
     )
-    venc = model.engine.vision
+    engine = model.engine
     return pb.ModelInfo(
         model_version=f"{model.meta.get('name') or (path.name if path else 'model')}@{digest}",
         server_version=__version__,
@@ -33,14 +33,14 @@ def model_info(model: RewardModel, s: ServerSettings) -> pb.ModelInfo:
         offsets=list(cfg.offsets),
         fps=cfg.fps,
         ode_steps=cfg.ode_steps,
-        input_size=int(getattr(venc, "image_size", 0)),
-        calibrated=bool(model.engine.calibration.stats),
+        input_size=engine.input_size,
+        calibrated=bool(engine.calibration.stats),
         readout=cfg.readout.value,
         precompute=s.precompute,
         batching=s.batching,
-        threads=model.engine.threads,
-        field_call_sizes=_sizes(model.engine.field_sizes()),
-        encoder_call_sizes=_sizes(model.engine.encoder_sizes()),
+        threads=engine.threads,
+        field_call_sizes=_sizes(engine.field_sizes()),
+        encoder_call_sizes=_sizes(engine.encoder_sizes()),
         torch_version=torch.__version__,
         limits=RequestLimits(s, cfg.fps).to_proto(),
     )

@@ -14,11 +14,13 @@ import threading
 import time
 import uuid
 
+from dream2reward.serving.metrics import ServerMetrics
+
 log = logging.getLogger("dream2reward.serving")
 
 
 class ErrorReporter:
-    def __init__(self, metrics, per_s: int = 5):
+    def __init__(self, metrics: ServerMetrics, per_s: int = 5):
         self.metrics, self.per_s = metrics, per_s
         self._lock = threading.Lock()  # called from the event loop and the model lanes
         self._window: dict[str, tuple[float, int, int]] = {}  # code -> (start, lines, dropped)

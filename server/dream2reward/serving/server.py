@@ -4,9 +4,9 @@ auth, keepalive and message limits, Prometheus, the session reaper, graceful shu
 Ports: both are bound exclusively (no SO_REUSEPORT) before the model is loaded; a port in use
 is a one-line StartupError.
 Health: NOT_SERVING until the model is loaded and warmed up (every network traced at every
-call size it will see, RewardEngine.warm_up), SERVING after, NOT_SERVING while the model
-worker has been stuck on one batch for `health_stall_s`, and again as soon as shutdown
-starts. Shutdown (SIGTERM): open streams finish the frame in hand and end with UNAVAILABLE
+call size it will see, Engine.warm_up), SERVING after, NOT_SERVING while one model call has
+been running for `health_stall_s`, and again as soon as shutdown starts.
+Shutdown (SIGTERM): open streams finish the frame in hand and end with UNAVAILABLE
 ("reconnect and resume"), then the server stops after at most `shutdown_grace_s`.
 """
 
@@ -29,14 +29,13 @@ from dream2reward.serving.auth import BearerTokenInterceptor
 from dream2reward.serving.errors import StartupError
 from dream2reward.serving.metrics import ServerMetrics
 from dream2reward.serving.metrics_http import MetricsHTTP
-from dream2reward.serving.model_worker import ModelWorker
 from dream2reward.serving.ports import check_free
 from dream2reward.serving.reporting import ErrorReporter
+from dream2reward.serving.scheduler import Scheduler
 from dream2reward.serving.service import RewardServicer
 from dream2reward.serving.session_store import SessionStore
 from dream2reward.serving.settings import ServerSettings
-from dream2reward_client._proto.dream2reward.v1 import reward_pb2 as pb
-from dream2reward_client._proto.dream2reward.v1 import reward_pb2_grpc as pb_grpc
+from dream2reward_client.proto import pb, pb_grpc
 
 log = logging.getLogger("dream2reward.serving")
 SERVICE = pb.DESCRIPTOR.services_by_name["RewardService"].full_name
@@ -95,30 +94,26 @@ class RewardServer:
         loop = asyncio.get_running_loop()
         if self.model is None:
             self.model = await loop.run_in_executor(None, RewardModel.load, s.model)
+        engine = self.model.engine
         # calibrated tasks are registered names too: their text may appear as a label
-        self.metrics.register_tasks(t for t in self.model.engine.calibration.stats if t != "*")
+        self.metrics.register_tasks(t for t in engine.calibration.stats if t != "*")
         # reported in ModelInfo: rewards are bitwise reproducible for a given thread count
-        self.model.engine.threads = s.torch_threads
+        engine.threads = s.torch_threads
         torch.set_num_threads(s.torch_threads)
-        self.worker = ModelWorker(
-            self.model.engine,
-            self.metrics,
-            s.max_batch_size,
-            s.max_queue_delay_ms,
-            s.batching,
-            s.precompute,
+        self.scheduler = Scheduler(
+            engine, self.metrics, s.max_batch_size, s.max_queue_delay_ms, s.batching, s.precompute
         )
         self.store = SessionStore(s.max_sessions, s.session_ttl_s, self.metrics)
         # probe the batch-invariant call sizes off the event loop (ModelInfo reports them)
-        await loop.run_in_executor(None, self.model.engine.field_sizes)
-        await loop.run_in_executor(None, self.model.engine.encoder_sizes)
+        await loop.run_in_executor(None, engine.field_sizes)
+        await loop.run_in_executor(None, engine.encoder_sizes)
         self.servicer = RewardServicer(
-            self.model, self.worker, self.store, s, self.metrics, self.report
+            self.model, self.scheduler, self.store, s, self.metrics, self.report
         )
         pb_grpc.add_RewardServiceServicer_to_server(self.servicer, self._server)
         await self._server.start()
-        await loop.run_in_executor(None, self._warm_up)
-        self.worker.start()
+        await loop.run_in_executor(None, engine.warm_up)  # probes and traces every call size
+        self.scheduler.start()
         self._tasks = [asyncio.create_task(self._reap()), asyncio.create_task(self._watch())]
         await self._set_health(health_pb2.HealthCheckResponse.SERVING)
         log.info(
@@ -152,9 +147,6 @@ class RewardServer:
             )
             self.metrics_port = self._http.port
 
-    def _warm_up(self) -> None:
-        self.model.engine.warm_up()  # probes and traces every call size
-
     def _credentials(self) -> grpc.ServerCredentials:
         s = self.settings
         try:
@@ -177,20 +169,20 @@ class RewardServer:
             self.store.reap()
 
     async def _watch(self) -> None:
-        """Health tells the truth about the model worker: NOT_SERVING while one batch has run
+        """Health tells the truth about the model: NOT_SERVING while one model call has run
         longer than `health_stall_s`, SERVING again once it is done."""
         limit = self.settings.health_stall_s
         stalled = False
         while True:
             await asyncio.sleep(min(1.0, limit / 4))
-            busy = self.worker.busy_for()
+            busy = self.scheduler.busy_for()
             if not stalled and busy > limit:
                 stalled = True
-                self.report("STALLED", f"model batch running for {busy:.1f}s; NOT_SERVING")
+                self.report("STALLED", f"model call running for {busy:.1f}s; NOT_SERVING")
                 await self._set_health(health_pb2.HealthCheckResponse.NOT_SERVING)
             elif stalled and busy <= limit and not self.servicer.shutting_down.is_set():
                 stalled = False
-                log.warning("model worker recovered; SERVING")
+                log.warning("model calls run again; SERVING")
                 await self._set_health(health_pb2.HealthCheckResponse.SERVING)
 
     async def stop(self, grace: float | None = None) -> None:
@@ -204,8 +196,8 @@ class RewardServer:
             task.cancel()
         if self._server:
             await self._server.stop(grace)
-        if hasattr(self, "worker"):
-            self.worker.stop()
+        if hasattr(self, "scheduler"):
+            self.scheduler.stop()
         if hasattr(self, "servicer"):
             self.servicer.goals.close()
         if self._http:

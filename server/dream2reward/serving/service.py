@@ -1,9 +1,9 @@
 """The gRPC servicer: Score (bidirectional stream), ScoreEpisode, GetModelInfo.
 
 Transport only: sessions and their ownership, turning outcomes into messages and errors into
-statuses. Each frame goes through serving.frames; all model work through the ModelWorker;
-every limit a client could exceed is checked by serving.limits; every error is counted and
-logged with its session id by serving.reporting.
+statuses. Each frame goes through serving.frames; all model work through the Scheduler
+(serving.scheduler); every limit a client could exceed is checked by serving.limits; every
+error is counted and logged with its session id by serving.reporting.
 """
 
 from __future__ import annotations
@@ -21,13 +21,13 @@ from dream2reward.serving.errors import ServingError, is_typed, status_for
 from dream2reward.serving.frames import FrameScorer
 from dream2reward.serving.goals import GoalEmbedder
 from dream2reward.serving.limits import RequestLimits
+from dream2reward.serving.metrics import ServerMetrics
 from dream2reward.serving.model_info import model_info
-from dream2reward.serving.model_worker import ModelWorker
 from dream2reward.serving.reporting import ErrorReporter
+from dream2reward.serving.scheduler import Scheduler
 from dream2reward.serving.session_store import Session, SessionStore
 from dream2reward.serving.settings import ServerSettings
-from dream2reward_client._proto.dream2reward.v1 import reward_pb2 as pb
-from dream2reward_client._proto.dream2reward.v1 import reward_pb2_grpc as pb_grpc
+from dream2reward_client.proto import pb, pb_grpc
 
 
 async def _close(requests) -> None:
@@ -41,17 +41,17 @@ class RewardServicer(pb_grpc.RewardServiceServicer):
     def __init__(
         self,
         model: RewardModel,
-        worker: ModelWorker,
+        scheduler: Scheduler,
         store: SessionStore,
         settings: ServerSettings,
-        metrics,
+        metrics: ServerMetrics,
         report: ErrorReporter,
     ):
-        self.model, self.worker, self.store = model, worker, store
+        self.engine, self.scheduler, self.store = model.engine, scheduler, store
         self.settings, self.metrics, self.report = settings, metrics, report
-        self.limits = RequestLimits(settings, model.config.fps)
-        self.goals = GoalEmbedder(model.engine, settings.max_pending_tasks)
-        self.frames = FrameScorer(model, worker, self.limits, metrics, report)
+        self.limits = RequestLimits(settings, self.engine.config.fps)
+        self.goals = GoalEmbedder(self.engine, settings.max_pending_tasks)
+        self.frames = FrameScorer(self.engine, scheduler, self.limits, metrics, report)
         self.shutting_down = asyncio.Event()
         self.info = model_info(model, settings)
 
@@ -165,26 +165,29 @@ class RewardServicer(pb_grpc.RewardServiceServicer):
             return self.store.resume(sid), True
         task, fps, origin = lim.task(start.task), lim.stream_fps(start.fps), lim.origin(start)
         self.store.check_new(sid)  # before the embedding, which may wait
-        s = await self.new_session(sid or uuid.uuid4().hex, task, fps, start.return_normalized)
-        if origin is not None:
-            s.state.clock.t0 = origin
+        s = await self.new_session(
+            sid or uuid.uuid4().hex, task, fps, start.return_normalized, origin
+        )
         return self.store.add(s), False
 
-    async def new_session(self, sid: str, task: str, fps: float, normalized: bool) -> Session:
-        """A session's state (not yet in the store): the task embedded off the event loop."""
+    async def new_session(
+        self, sid: str, task: str, fps: float, normalized: bool, origin: float | None = None
+    ) -> Session:
+        """A new session (not yet in the store): the task embedded off the event loop."""
         goal = await self.goals.embed(task)
-        state = EpisodeState(self.model.config, goal, self.limits.max_gap_steps)
+        state = EpisodeState(self.engine.config, goal, self.limits.max_gap_steps, origin)
         return Session(sid, task, fps, normalized, state, self.metrics.task_label(task))
 
     def _started(self, session: Session, resumed: bool) -> pb.SessionStarted:
+        position = session.position  # published by the scheduler: never read the state here
         out = pb.SessionStarted(
             session_id=session.id,
             resumed=resumed,
             next_index=session.next_index,
-            last_grid_step=session.state.last_step,
+            last_grid_step=position.last_step,
         )
-        if session.state.clock.t0 is not None:
-            out.origin_timestamp = session.state.clock.t0
+        if position.origin is not None:
+            out.origin_timestamp = position.origin
         return out
 
     def _check_owner(self, session: Session, owner: int) -> None:

@@ -14,6 +14,10 @@ alive, sees the change and ends with ABORTED. A detached session may be resumed 
 
 Evicted ids are remembered for a while so a late client is told "expired, resume by
 replaying" rather than "unknown".
+
+Threads: a Session is made and used on the event loop, except its `state`, which belongs to
+the scheduler thread once a frame of the session has been submitted (serving.scheduler);
+the scheduler publishes where the episode stands as `position`, which the event loop reads.
 """
 
 from __future__ import annotations
@@ -28,7 +32,9 @@ from dataclasses import dataclass, field
 import grpc
 
 from dream2reward.model.episode_state import EpisodeState
+from dream2reward.model.grid import GridPosition
 from dream2reward.serving.errors import ServingError
+from dream2reward.serving.metrics import ServerMetrics
 
 # how long a stream that wants an attached session waits for its owner to detach
 TAKEOVER_WAIT_S = 1.0
@@ -36,12 +42,16 @@ TAKEOVER_WAIT_S = 1.0
 
 @dataclass(eq=False)
 class Session:
+    """One episode of one client: its model state and what the transport keeps for it."""
+
     id: str
     task: str
     fps: float  # stream rate for frames without timestamps
     normalized: bool
-    state: EpisodeState
+    state: EpisodeState  # the scheduler thread's once a frame is submitted
     label: str = "other"  # the task's label on the reward histogram (bounded cardinality)
+    # the last claimed grid step and origin, published by the scheduler after each frame
+    position: GridPosition = field(init=False)
     last_seen: float = field(default_factory=time.monotonic)
     next_index: int = 0
     owner: int = 0  # the attached stream, 0 when none
@@ -54,6 +64,9 @@ class Session:
     closed: bool = False
     released: asyncio.Event = field(default_factory=asyncio.Event)  # set when detached
 
+    def __post_init__(self) -> None:
+        self.position = self.state.clock.position
+
     def remember(self, index: int, fingerprint: int, response: object, keep: int = 64) -> None:
         self.results[index] = (fingerprint, response)
         while len(self.results) > keep:
@@ -61,7 +74,13 @@ class Session:
 
 
 class SessionStore:
-    def __init__(self, max_sessions: int, ttl_s: float, metrics, remember_expired: int = 10000):
+    def __init__(
+        self,
+        max_sessions: int,
+        ttl_s: float,
+        metrics: ServerMetrics,
+        remember_expired: int = 10000,
+    ):
         self.max_sessions, self.ttl_s, self.metrics = max_sessions, ttl_s, metrics
         self.sessions: dict[str, Session] = {}
         self.expired: OrderedDict[str, float] = OrderedDict()

@@ -17,6 +17,7 @@ import torch
 
 from dream2reward.data.dataset import Dataset, EpisodeRecord
 from dream2reward.encoders import VisualEncoder
+from dream2reward.foundations.batch_invariance import encode_frames
 from dream2reward.model.grid import GridClock, gap_fill
 
 
@@ -60,7 +61,10 @@ def grid_latents(
     placements = [clock.place(t) for t in timestamps]
     keep = [i for i, p in enumerate(placements) if p.step is not None]
     z = torch.cat(
-        [encoder.encode(frames[keep[b : b + batch_size]]) for b in range(0, len(keep), batch_size)]
+        [
+            encode_frames(encoder, frames[keep[b : b + batch_size]])
+            for b in range(0, len(keep), batch_size)
+        ]
     )
     steps = [placements[i].step for i in keep]
     out = torch.empty(steps[-1] + 1, *z.shape[1:])

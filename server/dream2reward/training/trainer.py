@@ -28,7 +28,7 @@ import torch
 
 from dream2reward.data.dataset import Dataset, EpisodeRecord
 from dream2reward.encoders import build_language, build_visual
-from dream2reward.errors import D2RError, DataError
+from dream2reward.foundations.errors import D2RError, DataError
 from dream2reward.model.checkpoint import build_field, build_target, frozen_noise, save_model
 from dream2reward.model.config import ModelConfig
 from dream2reward.model.normalizer import LatentNormalizer

@@ -1,13 +1,12 @@
 """Load generator for `d2r bench` and soak tests: N concurrent streams against a server,
 in its own process (so client work does not share the server's interpreter).
 
-    python -m dream2reward.load_generator --target localhost:50051 --streams 32 --frames 24
+    python -m dream2reward.benchmarks.load_generator --target localhost:50051 --streams 32
 
 Prints one JSON object: per-frame client-side latencies (ms), wall time, errors.
 Uses only the client library (no torch): one `AsyncRewardClient` (own channel) per stream,
-all on one event loop. A load generator should cost the machine as little as it can, since
-on a small host it shares the cores with the server it measures: 32 streams on the threaded
-`RewardClient` took ~3x the CPU (2.6 vs 0.8 s for 1,536 frames here).
+all on one event loop, because a load generator should cost the machine as little as it can:
+on a small host it shares the cores with the server it measures (docs/performance.md).
 """
 
 from __future__ import annotations

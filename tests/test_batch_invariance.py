@@ -1,4 +1,5 @@
-"""Batch invariance machinery: call-size splitting and the probe of invariant sizes."""
+"""Batch invariance machinery: call-size splitting, the probe of invariant sizes, and the
+engine calling its networks only at those sizes."""
 
 from __future__ import annotations
 
@@ -7,7 +8,14 @@ import torch
 from hypothesis import given
 from hypothesis import strategies as st
 
-from dream2reward.numerics import CHUNK, RowSizes, fixed_chunks, probe_row_sizes, split_rows
+from conftest import moving_square
+from dream2reward.foundations.batch_invariance import (
+    CHUNK,
+    RowSizes,
+    fixed_chunks,
+    probe_row_sizes,
+    split_rows,
+)
 
 
 @given(n=st.integers(1, 200), lo=st.integers(1, 4), width=st.integers(0, 40))
@@ -74,11 +82,28 @@ def test_the_engine_calls_its_networks_only_at_the_probed_sizes(tiny_model, monk
 
         return call
 
-    monkeypatch.setattr(eng, "_trunk", recorder("field", eng._trunk))
-    monkeypatch.setattr(eng, "_features", recorder("encoder", eng._features))
+    # each network's calls go through its `graph` (a trace per shape, or the eager method)
+    monkeypatch.setattr(eng.trunk, "graph", recorder("field", eng.trunk.graph))
+    monkeypatch.setattr(eng.frames.network, "graph", recorder("encoder", eng.frames.network.graph))
     n = field.hi + 3  # more than one call's worth
     hist = torch.zeros(n, cfg.history, *cfg.latent_shape)
     eng.predict(hist, eng.goal("push")[None].expand(n, -1))
     assert sorted(calls["field"]) == sorted(field.pieces(n) * cfg.ode_steps)
     eng.encode([np.zeros((64, 64, 3), np.uint8)] * (encoder.hi + 1))
     assert calls["encoder"] == encoder.pieces(encoder.hi + 1)
+
+
+def test_one_encode_path(tiny_model):
+    """Training's latent cache, the offline scorer and the server all encode through a
+    FrameEncoder: the same latents, bit for bit, even from another instance of the encoder."""
+    from dream2reward.encoders import build_visual
+    from dream2reward.foundations.batch_invariance import FrameEncoder, encode_frames
+    from dream2reward.training.latent_cache import grid_latents
+
+    eng, fps = tiny_model.engine, tiny_model.config.fps
+    assert FrameEncoder.of(eng.vision) is eng.frames  # the engine's is the encoder's
+    frames = moving_square(11)
+    z = grid_latents(eng.vision, frames, np.arange(11) / fps, fps, batch_size=4)
+    assert torch.equal(eng.normalizer(z), eng.encode(list(frames)))
+    fresh = build_visual(eng.vision.spec)  # as the trainer builds it
+    assert torch.equal(encode_frames(fresh, frames), z)

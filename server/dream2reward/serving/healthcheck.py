@@ -1,6 +1,6 @@
 """Container health check: exit 0 iff the local server's gRPC health service says SERVING.
 
-python -m dream2reward.healthcheck [--target localhost:50051]   (Dockerfile HEALTHCHECK)
+python -m dream2reward.serving.healthcheck [--target localhost:50051]   (Dockerfile HEALTHCHECK)
 
 It reads the server's own settings (D2R_* variables, D2R_CONFIG), so it follows the server's
 port and TLS: with TLS on it verifies the server against `--ca` (default D2R_HEALTHCHECK_CA,

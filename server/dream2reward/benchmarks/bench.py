@@ -3,7 +3,7 @@
 - one encoder pass on its own (a single frame), the unit latencies are stated in (measured
   at the start and again next to the paced runs, averaged);
 - throughput and p50/p99 latency against concurrency, for the gRPC server (load from a
-  separate client process) and for the in-process scorer (the same ModelWorker, no gRPC);
+  separate client process) and for the in-process scorer (the same Scheduler, no gRPC);
   their ratio at `compare_at` is the median over the sweep's pair and `ratio_pairs`
   interleaved pairs;
 - micro-batching on vs off, predictive precompute on vs off;
@@ -11,7 +11,7 @@
   both a hot one (back to back) and one paced like the stream, each measured right before
   the stream it is the unit of (`paced_runs` times; the ratios are medians);
 - where the time goes: the server's own per-stage means, and the floor of Python gRPC here
-  (an echo of the same frame message, hot and paced: dream2reward.echo_floor), which splits
+  (an echo of the same frame message, hot and paced: benchmarks.echo_floor), which splits
   the paced p50 into encoder stage + transport floor + the rest.
 
 Absolute times on a shared machine drift; the ratios within one run are what to read.
@@ -26,14 +26,14 @@ import threading
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from types import SimpleNamespace
 
 import numpy as np
 
 from dream2reward.model.episode_state import EpisodeState
 from dream2reward.model.reward_model import RewardModel
 from dream2reward.serving.metrics import ServerMetrics
-from dream2reward.serving.model_worker import FrameJob, ModelWorker
+from dream2reward.serving.scheduler import Scheduler
+from dream2reward.serving.session_store import Session
 
 
 @dataclass(frozen=True)
@@ -99,17 +99,24 @@ def in_process(
     max_batch: int = 32,
     fps: float | None = None,
 ) -> dict:
-    """The ModelWorker driven directly (no gRPC, no decoding): each of `streams` sessions
+    """The Scheduler driven directly (no gRPC, no decoding): each of `streams` sessions
     keeps one frame in flight and sends its next as soon as the answer lands (from the
     answering thread, so no driver threads compete for the GIL); paced runs use one thread
     per stream that sleeps to the frame rate."""
-    worker = ModelWorker(model.engine, ServerMetrics(), max_batch, 2.0, batching, precompute)
-    worker.start()
+    eng, fps_grid = model.engine, model.config.fps
+    scheduler = Scheduler(eng, ServerMetrics(), max_batch, 2.0, batching, precompute)
+    scheduler.start()
     lat: list[float] = []
     lock = threading.Lock()
     done = threading.Semaphore(0)
     sessions = [
-        SimpleNamespace(state=EpisodeState(model.config, model.engine.goal(f"task {i}")))
+        Session(
+            f"bench-{i}",
+            f"task {i}",
+            fps_grid,
+            False,
+            EpisodeState(model.config, eng.goal(f"task {i}")),
+        )
         for i in range(streams)
     ]
 
@@ -117,14 +124,15 @@ def in_process(
 
     def send(i: int, k: int) -> None:
         t0 = time.perf_counter()
-        fut = worker.submit(FrameJob(sessions[i], frames[k], k / model.config.fps, t0))
+        fut = scheduler.submit(sessions[i], frames[k], k / fps_grid)
         fut.add_done_callback(lambda f: answered(i, k, t0, f))
 
     def record(t0: float, fut) -> None:
         with lock:
             lat.append((time.perf_counter() - t0) * 1e3)
-            if fut.exception() is not None:  # counted, not raised: a benchmark must finish
-                errors.append(repr(fut.exception()))
+            error = fut.exception() or fut.result().error
+            if error is not None:  # counted, not raised: a benchmark must finish
+                errors.append(repr(error))
 
     def answered(i: int, k: int, t0: float, fut) -> None:
         record(t0, fut)
@@ -139,7 +147,7 @@ def in_process(
             time.sleep(max(0.0, t_next - time.perf_counter()))
             t_next += 1.0 / fps
             t0 = time.perf_counter()
-            fut = worker.submit(FrameJob(sessions[i], f, k / model.config.fps, t0))
+            fut = scheduler.submit(sessions[i], f, k / fps_grid)
             fut.exception()  # waits for the answer
             record(t0, fut)
         done.release()
@@ -153,7 +161,7 @@ def in_process(
     for _ in range(streams):
         done.acquire()
     wall = time.perf_counter() - t0
-    worker.stop()
+    scheduler.stop()
     return {**_summary(lat, streams * len(frames), wall), "errors": len(errors)}
 
 
@@ -170,7 +178,7 @@ def through_server(
     s = ServerSettings(port=0, metrics_port=-1, max_batch_size=cfg.max_batch_size, **settings)
     with background_server(model, s) as srv:
         r = _client_process(
-            "dream2reward.load_generator",
+            "dream2reward.benchmarks.load_generator",
             srv.port,
             ["--streams", str(streams), "--frames", str(frames or cfg.frames_per_stream)],
             cfg,
@@ -184,11 +192,15 @@ def through_server(
 def grpc_echo_p50_ms(cfg: BenchConfig, fps: float | None = None) -> float:
     """p50 round trip of a frame message through a gRPC echo (no model), client in its own
     process like the load generator."""
-    from dream2reward.echo_floor import echo_server
+    from dream2reward.benchmarks.echo_floor import echo_server
 
     with echo_server() as port:
         r = _client_process(
-            "dream2reward.echo_floor", port, ["--frames", str(cfg.paced_frames)], cfg, fps
+            "dream2reward.benchmarks.echo_floor",
+            port,
+            ["--frames", str(cfg.paced_frames)],
+            cfg,
+            fps,
         )
     return float(np.median(r["latency_ms"]))
 

@@ -3,7 +3,7 @@
 import grpc
 import warnings
 
-from dream2reward_client._proto.dream2reward.v1 import reward_pb2 as dream2reward_dot_v1_dot_reward__pb2
+from dream2reward_client.proto.dream2reward.v1 import reward_pb2 as dream2reward_dot_v1_dot_reward__pb2
 
 GRPC_GENERATED_VERSION = '1.86.0'
 GRPC_VERSION = grpc.__version__

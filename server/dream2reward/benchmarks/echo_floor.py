@@ -8,7 +8,7 @@ written and read on an event loop, like `AsyncRewardClient`, which the load gene
 What it measures is what no server written on this stack can undercut: a reward round trip
 costs at least this plus the model.
 
-    python -m dream2reward.echo_floor --target localhost:50051 --frames 96 --fps 26.7
+    python -m dream2reward.benchmarks.echo_floor --target localhost:50051 --frames 96 --fps 26.7
 """
 
 from __future__ import annotations
@@ -25,8 +25,7 @@ import grpc
 import grpc.aio
 import numpy as np
 
-from dream2reward_client._proto.dream2reward.v1 import reward_pb2 as pb
-from dream2reward_client._proto.dream2reward.v1 import reward_pb2_grpc as pb_grpc
+from dream2reward_client.proto import pb, pb_grpc
 
 
 class EchoServicer(pb_grpc.RewardServiceServicer):
