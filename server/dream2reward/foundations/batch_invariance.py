@@ -299,13 +299,12 @@ class FrameEncoder:
     def sizes(self) -> RowSizes:
         return self.network.sizes()
 
-    @torch.no_grad()
     def __call__(self, frames: Sequence[np.ndarray]) -> torch.Tensor:
-        """Frames (an (N, H, W, 3) array or a list of (H, W, 3) arrays) -> latents (N, C, h, w)."""
+        """Frames (an (N, H, W, 3) array or a list of (H, W, 3) arrays) -> latents (N, C, h, w).
+        (Preprocessing is per pixel, the same bits at any thread count.)"""
         if len(frames) == 0:
             return torch.empty(0, *self.vision.latent_shape)
-        with self.numerics.pinned():
-            return self.network(self.vision.preprocess(frames))
+        return self.network(self.vision.preprocess(frames))
 
 
 def encode_frames(vision: FrameSource, frames: Sequence[np.ndarray]) -> torch.Tensor:

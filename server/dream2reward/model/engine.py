@@ -169,8 +169,7 @@ class RewardEngine:
         """N uint8 RGB frames (any sizes) -> normalised latents n(z) (N, C, h, w)."""
         if len(frames) == 0:
             return torch.empty(0, *self.config.latent_shape)
-        with self.numerics.pinned():
-            return self.normalizer(self.frames(frames))
+        return self.normalizer(self.frames(frames))  # elementwise: any thread count
 
     @torch.no_grad()
     def predict(self, history: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:

@@ -35,6 +35,7 @@ from dream2reward.model.episode_state import EpisodeState
 from dream2reward.model.grid import GridPosition
 from dream2reward.serving.errors import ServingError
 from dream2reward.serving.metrics import ServerMetrics
+from dream2reward_client.proto import pb
 
 # how long a stream that wants an attached session waits for its owner to detach
 TAKEOVER_WAIT_S = 1.0
@@ -58,16 +59,18 @@ class Session:
     owner_token: str = ""
     # (image fingerprint, response) by frame index, so a resend after a reconnect gets the
     # same answer and a different image under a used index is told so.
-    results: OrderedDict = field(default_factory=OrderedDict)
+    results: OrderedDict[int, tuple[int, pb.FrameScore]] = field(default_factory=OrderedDict)
     # (image fingerprint, task) of frames being processed, by index: a resend waits for it.
-    inflight: dict = field(default_factory=dict)
+    inflight: dict[int, tuple[int, asyncio.Task]] = field(default_factory=dict)
     closed: bool = False
     released: asyncio.Event = field(default_factory=asyncio.Event)  # set when detached
 
     def __post_init__(self) -> None:
         self.position = self.state.clock.position
 
-    def remember(self, index: int, fingerprint: int, response: object, keep: int = 64) -> None:
+    def remember(
+        self, index: int, fingerprint: int, response: pb.FrameScore, keep: int = 64
+    ) -> None:
         self.results[index] = (fingerprint, response)
         while len(self.results) > keep:
             self.results.popitem(last=False)

@@ -108,7 +108,7 @@ class ServerSettings(BaseSettings):
     )
     health_stall_s: float = Field(
         30.0,
-        description="Health says NOT_SERVING while one model batch has run longer than this",
+        description="Health says NOT_SERVING while one model call has run longer than this",
         gt=0,
     )
     config: Path | None = Field(None, description="YAML file with any of these settings")
