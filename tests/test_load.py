@@ -109,7 +109,7 @@ def test_burst_beyond_the_queue_gets_resource_exhausted_not_memory(tiny_model):
             t.join(300)
         assert set(codes) <= {grpc.StatusCode.RESOURCE_EXHAUSTED}
         assert ok[0] > 0
-        assert srv.worker.depth == 0
+        assert srv.scheduler.depth == 0
 
 
 def test_slow_client_does_not_block_others(tiny_model):
