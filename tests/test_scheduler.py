@@ -18,6 +18,26 @@ def _score(scheduler, model, sess, frame, k):
     return scheduler.submit(sess, frame, k / model.config.fps).result(30)
 
 
+def _streams(scheduler, model, clips, session_for) -> dict[int, list[float]]:
+    """Each clip streamed on its own thread, one frame in flight: raw rewards by clip."""
+    out: dict[int, list[float]] = {}
+
+    def stream(i):
+        sess = session_for(i)
+        out[i] = [_score(scheduler, model, sess, f, k).raw for k, f in enumerate(clips[i])]
+
+    scheduler.start()
+    try:
+        threads = [threading.Thread(target=stream, args=(i,)) for i in clips]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(60)
+    finally:
+        scheduler.stop()
+    return out
+
+
 def _predictions(metrics) -> dict[str, float]:
     fam = next(f for f in metrics.registry.collect() if f.name == "d2r_predictions")
     return {s.labels["source"]: s.value for s in fam.samples if s.name.endswith("_total")}
@@ -50,22 +70,10 @@ class SlowField(EngineWrapper):
 def test_frames_waiting_on_a_slow_field_lane_are_answered_exactly(tiny_model):
     metrics = ServerMetrics()
     scheduler = Scheduler(SlowField(tiny_model.engine), metrics, max_batch_size=4)
-    scheduler.start()
     clips = {i: moving_square(12, seed=i) for i in range(6)}
-    out: dict[int, list[float]] = {}
-
-    def stream(i):
-        sess = new_session(tiny_model, f"task {i % 2}", f"s{i}")
-        out[i] = [_score(scheduler, tiny_model, sess, f, k).raw for k, f in enumerate(clips[i])]
-
-    try:
-        threads = [threading.Thread(target=stream, args=(i,)) for i in clips]
-        for t in threads:
-            t.start()
-        for t in threads:
-            t.join(60)
-    finally:
-        scheduler.stop()
+    out = _streams(
+        scheduler, tiny_model, clips, lambda i: new_session(tiny_model, f"task {i % 2}", f"s{i}")
+    )
     assert _predictions(metrics)["in_flight"] > 0, "no frame waited on the field lane"
     for i, clip in clips.items():
         ref = tiny_model.score_episode(clip, f"task {i % 2}").raw
@@ -156,24 +164,14 @@ def test_every_thread_has_one_job(tiny_model):
             super().keep_prediction(target, x1)
 
     eng = tiny_model.engine
-    scheduler = Scheduler(Recording(eng), ServerMetrics(), max_batch_size=4)
-    scheduler.start()
-    clips = {i: moving_square(10, seed=i) for i in range(4)}
-    out: dict[int, list[float]] = {}
 
-    def stream(i):
+    def session(i):
         state = RecordingState(tiny_model.config, eng.goal("push"))
-        sess = Session(f"s{i}", "push", tiny_model.config.fps, False, state)
-        out[i] = [_score(scheduler, tiny_model, sess, f, k).raw for k, f in enumerate(clips[i])]
+        return Session(f"s{i}", "push", tiny_model.config.fps, False, state)
 
-    try:
-        threads = [threading.Thread(target=stream, args=(i,)) for i in clips]
-        for t in threads:
-            t.start()
-        for t in threads:
-            t.join(60)
-    finally:
-        scheduler.stop()
+    scheduler = Scheduler(Recording(eng), ServerMetrics(), max_batch_size=4)
+    clips = {i: moving_square(10, seed=i) for i in range(4)}
+    out = _streams(scheduler, tiny_model, clips, session)
     assert ran == {
         "encode": {"d2r-encoder"},
         "predict": {"d2r-field"},

@@ -14,7 +14,8 @@ One frame, from `submit` to its answer:
    it is being integrated -> the frame waits for it; it is missing (the first steps of an
    episode, precompute off, a replayed session) -> an urgent `Prediction` for the field lane.
    With `precompute`, the contexts the new latents complete (targets whose frames have not
-   arrived yet) go to the field lane too, behind every urgent one.
+   arrived yet) go to the field lane too, behind every urgent one, once the batch's frames
+   are answered (so an answer never waits behind a prediction for later).
 5. The field lane integrates predictions, urgent first, several per call; they come back to
    the inbox (`Predicted`), where the scheduler keeps each in its session's state or hands
    it, with the frame waiting for it, to the readout lane.
@@ -30,7 +31,8 @@ Threading contract:
 - `Session.position` (a frozen GridPosition): written by the scheduler thread after each
   commit; other threads read it, never the EpisodeState.
 - Lanes `d2r-encoder`, `d2r-field`, `d2r-readout`: each runs one kind of work item and
-  hands the result on (to the inbox, or, for a readout, to the frame's future). A work item
+  hands the result on (to the inbox; the readout lane answers the frames' futures, then tells
+  the inbox their batch is answered, `Answered`, so its precompute may start). A work item
   is a frozen dataclass whose tensors nobody writes after it is made; a lane touches nothing
   but its items, the engine (safe from any thread) and the metrics.
 - `submit`, `depth` and `busy_for`: any thread.
@@ -135,6 +137,22 @@ class Readout:
     transition: Transition
     x1: torch.Tensor  # (C, h, w)
     started: float
+
+
+@dataclass(frozen=True, eq=False)
+class Readouts:
+    """Work item (readout lane): a group of readouts, and the precompute to start once their
+    frames are answered (so a frame's answer never waits behind a prediction for later)."""
+
+    items: tuple[Readout, ...]
+    then: tuple[Prediction, ...] = ()
+
+
+@dataclass(frozen=True, eq=False)
+class Answered:
+    """Result of a Readouts group: its frames are answered; `then` may start now."""
+
+    then: tuple[Prediction, ...]
 
 
 @dataclass(frozen=True, eq=False)
@@ -326,7 +344,7 @@ class Scheduler:
         self.calls = ModelCalls(engine, metrics, self.max_batch)
         self.encoder = Lane("d2r-encoder", self._encode)
         self.field = Lane("d2r-field", self._integrate)
-        self.readout = Lane("d2r-readout", self._read_out, take=self.max_batch)
+        self.readout = Lane("d2r-readout", self._read_out, take=self.max_batch)  # groups
         self._inbox: queue.SimpleQueue = queue.SimpleQueue()
         self._thread = threading.Thread(target=self._run, name="d2r-scheduler", daemon=True)
         self._count_lock = threading.Lock()
@@ -382,9 +400,15 @@ class Scheduler:
         self.metrics.field_backlog.set(self.field.backlog)
         self._inbox.put(Predicted(tuple(preds), tuple(self.calls.integrate(preds))))
 
-    def _read_out(self, items: list[Readout]) -> None:
-        for item, out in zip(items, self.calls.read_out(items), strict=True):
-            answer(item.job, out, item.started)
+    def _read_out(self, groups: list[Readouts]) -> None:
+        items = [item for g in groups for item in g.items]
+        try:
+            for item, out in zip(items, self.calls.read_out(items), strict=True):
+                answer(item.job, out, item.started)
+        finally:  # even after a bug: frames may wait in flight for these predictions
+            then = tuple(p for g in groups for p in g.then)
+            if then:
+                self._inbox.put(Answered(then))
 
     # -- the scheduler thread -----------------------------------------------------------
     def _run(self) -> None:
@@ -410,14 +434,17 @@ class Scheduler:
             except Exception:
                 log.exception("scheduler failed to start a batch")
 
-    def _handle(self, event: FrameJob | Encoded | Predicted) -> None:
+    def _handle(self, event: FrameJob | Encoded | Predicted | Answered) -> None:
         if isinstance(event, FrameJob):
             self._waiting.append(event)
             self._seen[event.session] = event.submitted
         elif isinstance(event, Encoded):
             self._encoded(event)
-        else:
+        elif isinstance(event, Predicted):
             self._predicted(event)
+        else:  # the batch's frames are answered: its precompute may have the field lane
+            self.field.put(event.then)
+            self.metrics.field_backlog.set(self.field.backlog)
 
     def _active(self, now: float) -> int:
         """Sessions that sent a frame in the last ACTIVE_S seconds (forgetting older ones)."""
@@ -490,9 +517,11 @@ class Scheduler:
                 redo.add(j.session)
                 fail(j, e, t0)
         self._waiting.extendleft(reversed(again))  # placed again, first in line
-        self.readout.put(ready)
         self.field.put(urgent, urgent=True)
-        self.field.put(ahead)
+        if ready:  # answers first: the precompute starts once these frames are answered
+            self.readout.put([Readouts(tuple(ready), tuple(ahead))])
+        else:
+            self.field.put(ahead)
         self.metrics.field_backlog.set(self.field.backlog)
 
     def _commit(
@@ -548,4 +577,5 @@ class Scheduler:
                 ready += [Readout(j, tr, x1, t0) for j, tr, t0 in waiters]
             else:
                 pred.session.state.keep_prediction(target, x1)
-        self.readout.put(ready)
+        if ready:
+            self.readout.put([Readouts(tuple(ready))])
