@@ -110,3 +110,25 @@ def test_calibrate_then_normalized_rewards(tmp_path):
     assert np.allclose(s.normalized[s.valid], (s.raw[s.valid] - mu) / sigma)
     other = model.score_episode(moving_square(10, seed=0), "a task never calibrated")
     assert np.isfinite(other.normalized[other.valid]).all()  # pooled statistics
+
+
+def test_calibrate_chooses_eps_num(tmp_path, capsys):
+    from conftest import moving_square, write_tiny_checkpoint
+    from dream2reward import RewardModel
+    from dream2reward.data import DatasetWriter, Episode, uniform_timestamps
+
+    ckpt = write_tiny_checkpoint(tmp_path / "m")
+    w = DatasetWriter(tmp_path / "d")
+    w.add(Episode("e0", "push", moving_square(10), uniform_timestamps(10, 10)), fps=10.0)
+    base = ["calibrate", "--model", str(ckpt), "--data", str(tmp_path / "d")]
+    # a checkpoint without motion statistics has no floor: a one-line error
+    assert main([*base, "--eps-num", "floor"]) == 2
+    assert "no motion statistics" in capsys.readouterr().err
+    doc = json.loads((ckpt / "config.json").read_text())
+    doc["meta"]["motion"] = {"percentiles": {"5": 2.5}}
+    (ckpt / "config.json").write_text(json.dumps(doc))
+    assert main([*base, "--eps-num", "floor"]) == 0
+    assert RewardModel.load(ckpt).config.reward.eps_num == 2.5
+    assert main([*base, "--eps-num", "paper"]) == 0
+    assert RewardModel.load(ckpt).config.reward.eps_num == 1e-6
+    assert main([*base, "--eps-num", "lots"]) == 2

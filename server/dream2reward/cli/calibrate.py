@@ -1,4 +1,5 @@
-"""`d2r calibrate`: estimate per-task (μ, σ) of the raw reward and store them with the model."""
+"""`d2r calibrate`: estimate per-task (μ, σ) of the raw reward and store them with the model;
+optionally choose the reward's ε_num first (the paper's 1e-6 or the checkpoint's motion floor)."""
 
 from __future__ import annotations
 
@@ -22,6 +23,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         default=None,
         help="use at most this many episodes of each task (default: all)",
     )
+    p.add_argument(
+        "--eps-num",
+        default=None,
+        help="set the reward's ε_num before calibrating: 'floor' (the motion noise floor "
+        "measured on the training latents, see MODEL_CARD.md), 'paper' (1e-6) or a number "
+        "(default: keep the checkpoint's)",
+    )
     p.set_defaults(run=run)
 
 
@@ -32,6 +40,8 @@ def run(args: argparse.Namespace) -> int:
     from dream2reward.data.dataset import Dataset
     from dream2reward.model.calibration import POOLED, Calibration
 
+    if args.eps_num is not None:
+        _set_eps(args.model, args.eps_num)
     model = RewardModel.load(args.model)
     by_task: dict[str, list] = {}
     for d in args.data:
@@ -56,3 +66,26 @@ def run(args: argparse.Namespace) -> int:
         f"-> {Path(args.model) / 'calibration.json'}"
     )
     return 0
+
+
+def _set_eps(model: Path, choice: str) -> None:
+    from dataclasses import replace
+
+    from dream2reward.errors import CheckpointError, InputError
+    from dream2reward.model.checkpoint import load_weights, motion_floor, set_reward_params
+    from dream2reward.model.reward import RewardParams
+
+    w = load_weights(model)
+    if choice == "floor":
+        eps = motion_floor(w.meta)
+        if eps is None:
+            raise CheckpointError(f"{model} stores no motion statistics; retrain, or pass a number")
+    elif choice == "paper":
+        eps = RewardParams().eps_num
+    else:
+        try:
+            eps = float(choice)
+        except ValueError:
+            raise InputError(f"--eps-num {choice!r}: expected floor, paper or a number") from None
+    set_reward_params(model, replace(w.config.reward, eps_num=eps))
+    print(f"ε_num = {eps:.6g} -> {model / 'config.json'}")

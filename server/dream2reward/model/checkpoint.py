@@ -13,7 +13,7 @@ No pickle anywhere: tensors in safetensors, everything else JSON.
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import torch
@@ -25,6 +25,7 @@ from dream2reward.model.calibration import Calibration
 from dream2reward.model.config import FORMAT_VERSION, ModelConfig
 from dream2reward.model.field import VelocityField
 from dream2reward.model.normalizer import LatentNormalizer
+from dream2reward.model.reward import RewardParams
 from dream2reward.model.target import FlowTarget
 
 CONFIG, WEIGHTS, CALIBRATION = "config.json", "model.safetensors", "calibration.json"
@@ -39,6 +40,25 @@ class ModelWeights:
     calibration: Calibration
     meta: dict
     target: FlowTarget
+
+
+# the motion noise floor: this percentile of the training displacement norms ‖z_t - z_{t-h}‖
+# (normalised latents; a still arm's rendering jitter lies below it), stored by `d2r train`
+FLOOR_PERCENTILE = "5"
+
+
+def motion_floor(meta: dict) -> float | None:
+    """The checkpoint's motion noise floor, or None for checkpoints trained before it."""
+    p = meta.get("motion", {}).get("percentiles", {})
+    return float(p[FLOOR_PERCENTILE]) if FLOOR_PERCENTILE in p else None
+
+
+def set_reward_params(path: str | Path, reward: RewardParams) -> None:
+    """Rewrite the reward constants (ε_num, τ_m, λ_pen) of a checkpoint's config.json."""
+    p = Path(path) / CONFIG
+    doc = json.loads(p.read_text())
+    doc["config"]["reward"] = asdict(reward)
+    p.write_text(json.dumps(doc, indent=1))
 
 
 def frozen_noise(config: ModelConfig) -> torch.Tensor:
