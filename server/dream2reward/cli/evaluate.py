@@ -29,8 +29,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--quick",
         action="store_true",
-        help="the model and its readouts only: no denoising energy, wrong-language pass or "
-        "baselines (about 5x faster)",
+        help="skip the denoising-energy control and the wrong-language pass (baselines and "
+        "--no-language-model still run if given)",
     )
     add_inference_option(p)
     p.set_defaults(run=run)

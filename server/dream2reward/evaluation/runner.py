@@ -38,8 +38,8 @@ def evaluate(
     quick: bool = False,
     inference: dict | None = None,
 ) -> dict:
-    """Score every episode of `data` and write the report to `out`. `quick` runs only the
-    model and its readouts (no denoising energy, wrong-language pass or baselines);
+    """Score every episode of `data` and write the report to `out`. `quick` skips the
+    denoising-energy control and the wrong-language pass (baselines given still run);
     `inference` overrides inference-only settings of the checkpoint (RewardModel.load)."""
     from tqdm import tqdm
 
@@ -62,12 +62,11 @@ def evaluate(
     wrong_of = {t: tasks[(i + 1) % len(tasks)] for i, t in enumerate(tasks)}
     model = RewardModel.load(model_path, inference=inference)
     extra = {}
-    if not quick:
-        if no_language is not None:
-            extra["no-language"] = RewardModel.load(no_language, inference=inference)
-        for p in baselines:
-            sc = load_scorer(p)
-            extra[sc.name] = sc
+    if no_language is not None:
+        extra["no-language"] = RewardModel.load(no_language, inference=inference)
+    for p in baselines:
+        sc = load_scorer(p)
+        extra[sc.name] = sc
     keys = (
         "Dream2Reward",
         "angle-only",
@@ -112,9 +111,9 @@ def evaluate(
         if not quick:
             for s in denoising_energy(model, inputs):
                 streams["denoising-energy"].append(s.raw[s.valid])
-            for name, sc in extra.items():
-                for s in sc.score_episodes(inputs):
-                    streams[name].append(s.raw[s.valid])
+        for name, sc in extra.items():
+            for s in sc.score_episodes(inputs):
+                streams[name].append(s.raw[s.valid])
         ok = [i for i, e in enumerate(eps) if e.success and pooled[b + i]]
         if ok and not quick:  # the same successful clips under a mismatched instruction
             mism = model.score_episodes(

@@ -1,0 +1,79 @@
+"""`d2r eval` end to end on a tiny labelled dataset: the report, its breakdowns and baselines."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from conftest import moving_square
+from dream2reward.cli.main import main
+from dream2reward.data import DatasetWriter, Episode, uniform_timestamps
+
+
+def _labelled(root):
+    """Two tasks; per seed an expert (success) and a stalled square (failure), in both
+    protocols, plus a post-success episode, as the Meta-World generator records them."""
+    w = DatasetWriter(root)
+    for task in ("push the square", "pull the square"):
+        for seed in range(2):
+            for mode, speed in (("expert", 2.0), ("stall", 0.0)):
+                for protocol in ("short", "fixed"):
+                    f = moving_square(10, seed=seed, speed=speed)
+                    ep = Episode(
+                        f"{task[:4]}-{mode}-{protocol}-s{seed}",
+                        task,
+                        f,
+                        uniform_timestamps(10, 10.0),
+                        success=mode == "expert",
+                    )
+                    w.add(ep, fps=10.0, mode=mode, protocol=protocol, camera="1:64")
+        f, ts = moving_square(10, speed=-2.0), uniform_timestamps(10, 10.0)
+        w.add(
+            Episode(f"{task[:4]}-undo_after-s0", task, f, ts, success=True),
+            fps=10.0,
+            mode="undo_after",
+            protocol="fixed",
+            camera="1:64",
+        )
+    return root
+
+
+def test_eval_quick_with_a_baseline_writes_every_breakdown(tmp_path, tiny_ckpt):
+    from dream2reward.baselines.training import train_baseline
+    from dream2reward.model.reward_model import RewardModel
+
+    data = _labelled(tmp_path / "d")
+    vision = RewardModel.load(tiny_ckpt).config.vision
+    demos = DatasetWriter(tmp_path / "demos")  # baselines train on positives only
+    for i in range(3):
+        f, ts = moving_square(10, seed=10 + i), uniform_timestamps(10, 10.0)
+        demos.add(Episode(f"d{i}", "push the square", f, ts, success=True), fps=10.0)
+    progress = train_baseline(
+        "progress",
+        [tmp_path / "demos"],
+        tmp_path / "p",
+        fps=10.0,
+        vision=vision,
+        steps=2,
+        batch_size=8,
+        cache_dir=tmp_path / "cache",
+        progress=False,
+    )
+    out = tmp_path / "report"
+    args = ["eval", "--model", str(tiny_ckpt), "--data", str(data), "--out", str(out)]
+    assert main([*args, "--quick", "--baseline", str(progress), "--set", "eps_num=0.5"]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["episodes"] == 16 and m["post_success_episodes"] == 2  # post-success never pooled
+    assert m["inference"] == {"eps_num": 0.5}
+    methods = {"Dream2Reward", "angle-only", "magnitude-only", "progress-regression"}
+    assert methods <= set(m["methods"])
+    assert "denoising-energy" not in m["methods"]  # --quick skips the control
+    for name, method in m["methods"].items():
+        assert 0.0 <= method["auc"] <= 1.0, name
+    b = m["breakdown"]
+    assert set(b["protocol"]) == {"short", "fixed"} and set(b["family"]) >= {"stall"}
+    assert set(b["task"]) == {"push the square", "pull the square"}
+    assert 0.0 <= m["direction"]["Dream2Reward"]["auc"] <= 1.0
+    assert np.isfinite(m["log_ratio"]["all"]["median_abs"])
+    assert (out / "report.md").read_text().count("|") > 20
