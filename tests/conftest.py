@@ -93,25 +93,13 @@ class EngineWrapper:
     def __init__(self, inner):
         self.inner = inner
 
-    @property
-    def config(self):
-        return self.inner.config
-
-    @property
-    def calibration(self):
-        return self.inner.calibration
-
-    @property
-    def threads(self) -> int:
-        return self.inner.threads
-
-    @threads.setter
-    def threads(self, n: int) -> None:
-        self.inner.threads = n
-
-    @property
-    def input_size(self) -> int:
-        return self.inner.input_size
+    # the inner engine's attributes, read (and `threads` written) through
+    config = property(lambda self: self.inner.config)
+    calibration = property(lambda self: self.inner.calibration)
+    input_size = property(lambda self: self.inner.input_size)
+    threads = property(
+        lambda self: self.inner.threads, lambda self, n: setattr(self.inner, "threads", n)
+    )
 
     def goal(self, text):
         return self.inner.goal(text)
