@@ -71,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
 def _set_eps(model: Path, choice: str) -> None:
     from dataclasses import replace
 
-    from dream2reward.errors import CheckpointError, InputError
+    from dream2reward.foundations.errors import CheckpointError, InputError
     from dream2reward.model.checkpoint import load_weights, motion_floor, set_reward_params
     from dream2reward.model.reward import RewardParams
 
