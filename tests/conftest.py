@@ -54,7 +54,8 @@ def write_tiny_checkpoint(path, cfg: ModelConfig | None = None, seed: int = 0):
     norm.std.uniform_(0.5, 2.0)
     target = build_target(cfg)
     target.scale.uniform_(0.2, 0.6)  # used only by displacement-space configs
-    return save_model(path, cfg, field, norm, frozen_noise(cfg), target=target)
+    meta = {"motion": {"percentiles": {"5": 0.25, "50": 1.5}}}  # as `d2r train` stores it
+    return save_model(path, cfg, field, norm, frozen_noise(cfg), target=target, meta=meta)
 
 
 @pytest.fixture(scope="session")

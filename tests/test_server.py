@@ -16,6 +16,7 @@ import torch
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
 from conftest import moving_square, running_server
+from dream2reward.model.checkpoint import motion_floor
 from dream2reward_client import (
     AsyncRewardClient,
     Episode,
@@ -60,6 +61,10 @@ def test_model_info_handshake(client, tiny_model):
     assert info.field_call_sizes == (eng.field_sizes().lo, eng.field_sizes().hi)
     assert info.encoder_call_sizes == (eng.encoder_sizes().lo, eng.encoder_sizes().hi)
     assert info.torch_version == torch.__version__ and info.threads == eng.threads
+    r = tiny_model.config.reward  # the constants the reward is computed with, and why
+    assert info.reward == {"eps_num": r.eps_num, "tau_m": r.tau_m, "lambda_pen": r.lambda_pen}
+    assert info.flow_target == tiny_model.config.target.value
+    assert info.motion_floor == motion_floor(tiny_model.meta) == 0.25
 
 
 @pytest.mark.parametrize("fmt", ["png", "raw"])

@@ -50,4 +50,7 @@ def model_info(m: pb.ModelInfo) -> ModelInfo:
         encoder_call_sizes=(m.encoder_call_sizes.lo, m.encoder_call_sizes.hi),
         torch_version=m.torch_version,
         limits={f.name: getattr(lim, f.name) for f in lim.DESCRIPTOR.fields},
+        reward={f.name: getattr(m.reward, f.name) for f in m.reward.DESCRIPTOR.fields},
+        motion_floor=m.motion_floor,
+        flow_target=m.flow_target,
     )

@@ -8,6 +8,7 @@ import torch
 
 from dream2reward import __version__
 from dream2reward.foundations.batch_invariance import RowSizes
+from dream2reward.model.checkpoint import motion_floor
 from dream2reward.model.reward_model import RewardModel
 from dream2reward.serving.limits import RequestLimits
 from dream2reward.serving.settings import ServerSettings
@@ -43,6 +44,11 @@ def model_info(model: RewardModel, s: ServerSettings) -> pb.ModelInfo:
         encoder_call_sizes=_sizes(engine.encoder_sizes()),
         torch_version=torch.__version__,
         limits=RequestLimits(s, cfg.fps).to_proto(),
+        reward=pb.RewardParams(
+            eps_num=cfg.reward.eps_num, tau_m=cfg.reward.tau_m, lambda_pen=cfg.reward.lambda_pen
+        ),
+        motion_floor=motion_floor(model.meta) or 0.0,
+        flow_target=cfg.target.value,
     )
 
 
