@@ -21,6 +21,7 @@ from dream2reward_client import (
     AsyncRewardClient,
     Episode,
     ImageEncoding,
+    InvalidFrameError,
     Retry,
     RewardClient,
     RewardServerError,
@@ -452,3 +453,15 @@ def test_client_downscales_to_the_model_input_size(server, tiny_model):
         raws = [s.score(f).raw for f in big]
     smalls = np.stack([area_resize(f, 64) for f in big])
     assert same(raws, tiny_model.score_episode(smalls, "push the square").raw)
+
+
+def test_bad_frames_are_refused_by_the_client_with_a_typed_error(client):
+    with client.stream(Episode(task="push the square")) as s:
+        assert s.score(FRAMES[0], timestamp=0.0).index == 0
+        with pytest.raises(InvalidFrameError, match="H×W×3"):
+            s.score(FRAMES[1][..., 0], timestamp=0.1)
+        with pytest.raises(InvalidFrameError, match="uint8"):
+            s.score(FRAMES[1].astype(np.float32), timestamp=0.1)
+        with pytest.raises(InvalidFrameError, match="increasing timestamps"):
+            s.score(FRAMES[1], timestamp=0.0)
+        assert s.score(FRAMES[1], timestamp=0.1).index == 1  # the stream is unchanged

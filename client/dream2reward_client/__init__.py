@@ -16,6 +16,7 @@ from dream2reward_client.types import (
     Episode,
     EpisodeResult,
     FrameResult,
+    InvalidFrameError,
     ModelInfo,
     RewardServerError,
 )
@@ -30,6 +31,7 @@ __all__ = [
     "EpisodeResult",
     "FrameResult",
     "ImageEncoding",
+    "InvalidFrameError",
     "ModelInfo",
     "Retry",
     "RewardClient",

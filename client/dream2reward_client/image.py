@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from dream2reward_client.proto import pb
+from dream2reward_client.types import InvalidFrameError
 
 
 @dataclass(frozen=True)
@@ -38,9 +39,9 @@ def to_proto(frame: np.ndarray | bytes, enc: ImageEncoding) -> pb.Image:
         return pb.Image(encoded=bytes(frame))
     a = np.asarray(frame)
     if a.ndim != 3 or a.shape[2] != 3:
-        raise ValueError(f"frame must be H×W×3, got shape {a.shape}")
+        raise InvalidFrameError(f"frame must be H×W×3 RGB, got shape {a.shape}")
     if a.dtype != np.uint8:
-        raise ValueError(f"frame must be uint8 RGB, got {a.dtype}")
+        raise InvalidFrameError(f"frame must be uint8 RGB (0-255), got {a.dtype}")
     if enc.max_side and max(a.shape[:2]) > enc.max_side:
         a = area_resize(a, enc.max_side)
     if enc.format == "raw":

@@ -24,7 +24,13 @@ import numpy as np
 from dream2reward_client.convert import frame_result
 from dream2reward_client.image import ImageEncoding, to_proto
 from dream2reward_client.proto import pb
-from dream2reward_client.types import Episode, FrameResult, ModelInfo, RewardServerError
+from dream2reward_client.types import (
+    Episode,
+    FrameResult,
+    InvalidFrameError,
+    ModelInfo,
+    RewardServerError,
+)
 
 
 @dataclass
@@ -75,7 +81,10 @@ class StreamCore:
         index = self.next_index
         ts = float(timestamp) if timestamp is not None else index / self.fps
         if ts <= self.last_time:
-            raise ValueError(f"timestamp {ts} is not after the previous frame's {self.last_time}")
+            raise InvalidFrameError(
+                f"timestamp {ts} is not after the previous frame's {self.last_time}: "
+                "send increasing timestamps (seconds) within an episode"
+            )
         sent = _Sent(index, ts, to_proto(frame, self.encoding))
         self.next_index += 1
         self.last_time = ts

@@ -81,6 +81,11 @@ class ModelInfo:
     flow_target: str = ""  # "endpoint" (the paper) or "displacement"
 
 
+class InvalidFrameError(ValueError):
+    """A frame refused by the client before it was sent (wrong shape, dtype or timestamp); the
+    message says what to send instead. The stream is unchanged and stays usable."""
+
+
 class RewardServerError(Exception):
     """A call ended with a gRPC status; `code` is the grpc.StatusCode."""
 
