@@ -458,8 +458,10 @@ def test_client_downscales_to_the_model_input_size(server, tiny_model):
 def test_bad_frames_are_refused_by_the_client_with_a_typed_error(client):
     with client.stream(Episode(task="push the square")) as s:
         assert s.score(FRAMES[0], timestamp=0.0).index == 0
-        with pytest.raises(InvalidFrameError, match="H×W×3"):
+        with pytest.raises(InvalidFrameError, match="H×W×3") as e:
             s.score(FRAMES[1][..., 0], timestamp=0.1)
+        assert isinstance(e.value, RewardServerError) and isinstance(e.value, ValueError)
+        assert e.value.code == grpc.StatusCode.INVALID_ARGUMENT
         with pytest.raises(InvalidFrameError, match="uint8"):
             s.score(FRAMES[1].astype(np.float32), timestamp=0.1)
         with pytest.raises(InvalidFrameError, match="increasing timestamps"):

@@ -81,11 +81,6 @@ class ModelInfo:
     flow_target: str = ""  # "endpoint" (the paper) or "displacement"
 
 
-class InvalidFrameError(ValueError):
-    """A frame refused by the client before it was sent (wrong shape, dtype or timestamp); the
-    message says what to send instead. The stream is unchanged and stays usable."""
-
-
 class RewardServerError(Exception):
     """A call ended with a gRPC status; `code` is the grpc.StatusCode."""
 
@@ -93,3 +88,12 @@ class RewardServerError(Exception):
         self.code = code
         self.message = message
         super().__init__(f"{code.name}: {message}")
+
+
+class InvalidFrameError(RewardServerError, ValueError):
+    """A frame refused by the client before it was sent (wrong shape, dtype or timestamp), with
+    the code the server would give it (INVALID_ARGUMENT); the message says what to send
+    instead. The stream is unchanged and stays usable."""
+
+    def __init__(self, message: str):
+        super().__init__(grpc.StatusCode.INVALID_ARGUMENT, message)
