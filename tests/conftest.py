@@ -43,7 +43,7 @@ def moving_square(n: int = 16, size: int = 64, seed: int = 0, speed: float = 2.0
     return frames
 
 
-def write_tiny_checkpoint(path, cfg: ModelConfig | None = None, seed: int = 0):
+def write_tiny_checkpoint(path, cfg: ModelConfig | None = None, seed: int = 0, meta=None):
     cfg = cfg or tiny_config()
     torch.manual_seed(seed)
     field = build_field(cfg)
@@ -54,7 +54,8 @@ def write_tiny_checkpoint(path, cfg: ModelConfig | None = None, seed: int = 0):
     norm.std.uniform_(0.5, 2.0)
     target = build_target(cfg)
     target.scale.uniform_(0.2, 0.6)  # used only by displacement-space configs
-    meta = {"motion": {"percentiles": {"5": 0.25, "50": 1.5}}}  # as `d2r train` stores it
+    if meta is None:  # motion statistics as `d2r train` stores them
+        meta = {"motion": {"percentiles": {"5": 0.25, "50": 1.5}}}
     return save_model(path, cfg, field, norm, frozen_noise(cfg), target=target, meta=meta)
 
 

@@ -117,7 +117,7 @@ def test_calibrate_chooses_eps_num(tmp_path, capsys):
     from dream2reward import RewardModel
     from dream2reward.data import DatasetWriter, Episode, uniform_timestamps
 
-    ckpt = write_tiny_checkpoint(tmp_path / "m")
+    ckpt = write_tiny_checkpoint(tmp_path / "m", meta={})  # trained before motion statistics
     w = DatasetWriter(tmp_path / "d")
     w.add(Episode("e0", "push", moving_square(10), uniform_timestamps(10, 10)), fps=10.0)
     base = ["calibrate", "--model", str(ckpt), "--data", str(tmp_path / "d")]
