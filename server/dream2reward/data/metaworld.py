@@ -178,6 +178,13 @@ def episode_id(task: str, mode: str, seed: int, protocol: str = "short") -> str:
 def _render_seed(cfg: GeneratorConfig, task: str, seed: int) -> list[tuple[Episode, dict]]:
     """All planned (mode, protocol) rollouts of one (task, seed); [] when the expert fails."""
     sim = _Sim(task, seed, cfg)
+    try:
+        return _rollouts(cfg, task, seed, sim)
+    finally:
+        sim.close()  # frees the GL contexts now, not at interpreter exit (after OSMesa is gone)
+
+
+def _rollouts(cfg: GeneratorConfig, task: str, seed: int, sim: _Sim) -> list[tuple[Episode, dict]]:
     success_step = sim.expert_success()
     if success_step is None:
         return []
@@ -223,6 +230,11 @@ class _Sim:
             env.set_task(self.mt_task)
             self.envs[key] = env
         return self.envs[key]
+
+    def close(self) -> None:
+        for env in self.envs.values():
+            env.close()
+        self.envs.clear()
 
     def expert_success(self) -> int | None:
         """The expert's first-success env step on this seed, run without rendering."""
