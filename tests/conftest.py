@@ -59,6 +59,23 @@ def write_tiny_checkpoint(path, cfg: ModelConfig | None = None, seed: int = 0, m
     return save_model(path, cfg, field, norm, frozen_noise(cfg), target=target, meta=meta)
 
 
+def train_tiny_baseline(kind: str, data, out, vision: EncoderSpec, cache_dir, steps: int = 3):
+    """A baseline (progress or goal) trained for a few steps on 10 fps demonstrations."""
+    from dream2reward.baselines.training import train_baseline
+
+    return train_baseline(
+        kind,
+        [data],
+        out,
+        fps=10.0,
+        vision=vision,
+        steps=steps,
+        batch_size=8,
+        cache_dir=cache_dir,
+        progress=False,
+    )
+
+
 @pytest.fixture(scope="session")
 def tiny_ckpt(tmp_path_factory):
     return write_tiny_checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny")

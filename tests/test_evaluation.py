@@ -6,7 +6,7 @@ import json
 
 import numpy as np
 
-from conftest import moving_square
+from conftest import moving_square, train_tiny_baseline
 from dream2reward.cli.main import main
 from dream2reward.data import DatasetWriter, Episode, uniform_timestamps
 
@@ -40,7 +40,6 @@ def _labelled(root):
 
 
 def test_eval_quick_with_a_baseline_writes_every_breakdown(tmp_path, tiny_ckpt):
-    from dream2reward.baselines.training import train_baseline
     from dream2reward.model.reward_model import RewardModel
 
     data = _labelled(tmp_path / "d")
@@ -49,16 +48,8 @@ def test_eval_quick_with_a_baseline_writes_every_breakdown(tmp_path, tiny_ckpt):
     for i in range(3):
         f, ts = moving_square(10, seed=10 + i), uniform_timestamps(10, 10.0)
         demos.add(Episode(f"d{i}", "push the square", f, ts, success=True), fps=10.0)
-    progress = train_baseline(
-        "progress",
-        [tmp_path / "demos"],
-        tmp_path / "p",
-        fps=10.0,
-        vision=vision,
-        steps=2,
-        batch_size=8,
-        cache_dir=tmp_path / "cache",
-        progress=False,
+    progress = train_tiny_baseline(
+        "progress", tmp_path / "demos", tmp_path / "p", vision, tmp_path / "cache", steps=2
     )
     out = tmp_path / "report"
     args = ["eval", "--model", str(tiny_ckpt), "--data", str(data), "--out", str(out)]
@@ -71,9 +62,21 @@ def test_eval_quick_with_a_baseline_writes_every_breakdown(tmp_path, tiny_ckpt):
     assert "denoising-energy" not in m["methods"]  # --quick skips the control
     for name, method in m["methods"].items():
         assert 0.0 <= method["auc"] <= 1.0, name
-    b = m["breakdown"]
+    b = m["breakdown"]  # counts follow from the data written above
     assert set(b["protocol"]) == {"short", "fixed"} and set(b["family"]) >= {"stall"}
+    assert {k: (v["episodes"], v["failures"]) for k, v in b["protocol"].items()} == {
+        "short": (8, 4),
+        "fixed": (8, 4),
+    }
+    assert (b["family"]["stall"]["episodes"], b["family"]["stall"]["failures"]) == (8, 8)
     assert set(b["task"]) == {"push the square", "pull the square"}
+    assert m["post_success"]["undo_after"]["pairs"] == 2  # each against its seed's expert
     assert 0.0 <= m["direction"]["Dream2Reward"]["auc"] <= 1.0
+    assert m["direction"]["Dream2Reward"]["episodes"] == 4  # the short-protocol experts
     assert np.isfinite(m["log_ratio"]["all"]["median_abs"])
+    assert m["log_ratio"]["all"]["transitions"] == 8 * 8  # 8 experts x (10 frames - h)
     assert (out / "report.md").read_text().count("|") > 20
+    report = (out / "report.md").read_text()
+    for section in ("AUC by episode protocol", "AUC by failure family", "AUC by camera"):
+        assert f"## {section}" in report, section
+    assert "## AUC by task" in report and "## Direction" in report

@@ -7,7 +7,7 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
-from conftest import moving_square, tiny_config
+from conftest import moving_square, tiny_config, train_tiny_baseline
 from dream2reward import RewardModel
 from dream2reward.data import DatasetWriter, Episode, uniform_timestamps
 from dream2reward.foundations.errors import DataError
@@ -134,24 +134,13 @@ def test_no_language_flag(tmp_path):
 
 def test_baselines_train_and_score(tmp_path):
     from dream2reward.baselines import load_scorer
-    from dream2reward.baselines.training import train_baseline
     from dream2reward.foundations.errors import InputError
     from dream2reward.model.reward_model import EpisodeInput
 
     data = make_dataset(tmp_path / "d")
     vision = tiny_config().vision
     for kind in ("progress", "goal"):
-        path = train_baseline(
-            kind,
-            [data],
-            tmp_path / kind,
-            fps=10.0,
-            vision=vision,
-            steps=3,
-            batch_size=8,
-            cache_dir=tmp_path / "cache",
-            progress=False,
-        )
+        path = train_tiny_baseline(kind, data, tmp_path / kind, vision, tmp_path / "cache")
         scorer = load_scorer(path)
         s = scorer.score_episodes([EpisodeInput(moving_square(12), "push the square")])[0]
         assert s.valid.all() and np.isfinite(s.raw).all()
