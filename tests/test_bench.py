@@ -42,3 +42,14 @@ def test_bench_smoke(tiny_ckpt, tmp_path):
     saved = json.loads((tmp_path / "bench.json").read_text())
     assert saved["ratios"] == r["ratios"]
     assert (tmp_path / "bench.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_model_cost_reports_both_networks(tiny_ckpt, capsys):
+    import json
+
+    from dream2reward.benchmarks.model_cost import main
+
+    assert main([str(tiny_ckpt), "--frames", "6", "--rounds", "1"]) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    cost = out[str(tiny_ckpt)]
+    assert cost["encoder_ms_per_frame"] > 0 and cost["field_ms_per_prediction"] > 0

@@ -1,0 +1,64 @@
+"""What one frame costs each network of two checkpoints, measured interleaved in one process
+(so the machine's drift hits both alike; read the ratio).
+
+    python -m dream2reward.benchmarks.model_cost runs/new/model runs/old/model
+
+Encoder: ms per frame of `engine.encode` on a batch of 224 px frames. Field: ms per prediction
+of `engine.predict` (the Euler integration of the flow) on a batch of contexts. One thread.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+import torch
+
+from dream2reward.model.reward_model import RewardModel
+
+
+def cost(model: RewardModel, frames: list[np.ndarray], reps: int) -> tuple[float, float]:
+    """(encoder ms per frame, field ms per prediction), each the mean of `reps` calls."""
+    e, h = model.engine, model.config.history
+    z = e.encode(frames)
+    history = torch.stack([z[i : i + h] for i in range(len(frames) - h)])
+    goal = e.goal("press the button").expand(len(history), -1)
+    t0 = time.perf_counter()
+    for _ in range(reps):
+        e.encode(frames)
+    t1 = time.perf_counter()
+    for _ in range(reps):
+        e.predict(history, goal)
+    t2 = time.perf_counter()
+    return (t1 - t0) / reps / len(frames) * 1e3, (t2 - t1) / reps / len(history) * 1e3
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("models", nargs="+", help="checkpoint directories")
+    p.add_argument("--frames", type=int, default=20, help="frames per encoder call")
+    p.add_argument("--rounds", type=int, default=5, help="interleaved rounds (median kept)")
+    args = p.parse_args(argv)
+    torch.set_num_threads(1)
+    rng = np.random.default_rng(0)
+    frames = [rng.integers(0, 256, (224, 224, 3), np.uint8) for _ in range(args.frames)]
+    models = {m: RewardModel.load(m) for m in args.models}
+    for m in models.values():
+        m.engine.warm_up()
+    samples: dict[str, list[tuple[float, float]]] = {k: [] for k in models}
+    for _ in range(args.rounds):
+        for k, m in models.items():
+            samples[k].append(cost(m, frames, 3))
+    out = {}
+    for k, v in samples.items():
+        enc, field = np.median(np.array(v), axis=0)
+        out[k] = {"encoder_ms_per_frame": float(enc), "field_ms_per_prediction": float(field)}
+        print(f"{k}: encoder {enc:.2f} ms/frame, field {field:.2f} ms/prediction")
+    print(json.dumps(out))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
