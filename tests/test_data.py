@@ -193,6 +193,12 @@ def test_metaworld_generator_tiny_dataset(tmp_path):
     ep = ds.load(expert)
     assert ep.frames.shape[1:] == (48, 48, 3) and len(ep) == expert.num_frames
     assert np.allclose(np.diff(ep.timestamps), 0.05)  # 4 env steps x 12.5 ms
+    steps = ep.steps  # the env steps, for offline RL: frames are every 4th observation
+    assert expert.env_steps == len(steps) == 4 * (len(ep) - 1)
+    assert steps.observations.shape == (len(steps) + 1, 39) and steps.actions.shape[1] == 4
+    assert np.abs(steps.actions).max() <= 1.0 and steps.truncations[-1]
+    assert np.allclose(steps.timestamps[::4], ep.timestamps)
+    assert steps.success.any() and not ds.load(rnd).steps.success.any()
     assert len(ds.load(rnd)) == len(ep)  # the same length rule for every mode of a seed
     again = tmp_path / "mw2"
     assert main([*args[:3], str(again), *args[4:]]) == 0  # deterministic by seed

@@ -7,6 +7,7 @@ import argparse
 from pathlib import Path
 
 from dream2reward.cli.options import add_inference_option, positive_int
+from dream2reward_client.step_reward import BETWEEN, USES, RewardSettings
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -49,6 +50,35 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="with --ray: actors, each loading the model once and taking --threads CPUs "
         "(default: %(default)s)",
     )
+    p.add_argument(
+        "--step-reward",
+        choices=USES,
+        default=RewardSettings.use,
+        help="per-env-step reward of episodes with env steps: normalized ((raw - mu_task) / "
+        "sigma_task, the RL reward; needs a calibrated model) or raw",
+    )
+    p.add_argument(
+        "--between",
+        choices=BETWEEN,
+        default=RewardSettings.between,
+        help="env steps between scored frames: hold the last frame's reward, or spread it "
+        "over the steps it covers (as the Gym wrappers' option)",
+    )
+    p.add_argument(
+        "--not-ready-reward",
+        type=float,
+        default=RewardSettings.not_ready_reward,
+        metavar="R",
+        help="reward of the first steps, before the model has one",
+    )
+    p.add_argument(
+        "--minari",
+        metavar="ID",
+        default=None,
+        help="also write the episodes that have env steps as the Minari dataset ID (e.g. "
+        "metaworld/door-open/d2r-v0) under MINARI_DATASETS_PATH (~/.minari/datasets), "
+        "rewards = the step rewards (needs pip install 'dream2reward[minari]')",
+    )
     add_inference_option(p)
     p.set_defaults(run=run)
 
@@ -56,6 +86,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from dream2reward.cli.options import inference_settings
 
+    settings = RewardSettings(
+        use=args.step_reward, between=args.between, not_ready_reward=args.not_ready_reward
+    )
     if args.ray is not None:
         from dream2reward.offline.ray_labeling import label_dataset_on_ray
 
@@ -68,6 +101,7 @@ def run(args: argparse.Namespace) -> int:
             inference=inference_settings(args),
             actors=args.ray_actors,
             episodes_per_batch=args.episodes_per_batch,
+            settings=settings,
         )
     else:
         from dream2reward import RewardModel
@@ -76,6 +110,12 @@ def run(args: argparse.Namespace) -> int:
         model = RewardModel.load(
             args.model, threads=args.threads, inference=inference_settings(args)
         )
-        n = label_dataset(model, args.data, args.out, args.episodes_per_batch)
+        n = label_dataset(model, args.data, args.out, args.episodes_per_batch, settings=settings)
     print(f"labelled {n} episodes -> {args.out / 'index.jsonl'}")
+    if args.minari:
+        from dream2reward.offline.minari_export import export_minari
+
+        r = export_minari(args.data, args.out, args.minari)
+        left = f" ({r.skipped} without env steps left out)" if r.skipped else ""
+        print(f"minari dataset {r.dataset_id}: {r.episodes} episodes{left} -> {r.path}")
     return 0

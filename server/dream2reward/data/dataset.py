@@ -4,7 +4,8 @@ A dataset is a directory::
 
     DIR/episodes.jsonl      one JSON object per line (see EpisodeRecord)
     DIR/<path>              one file per episode: .npz (`frames` uint8 T×H×W×3, optional
-                            `timestamps` float seconds) or a video (.mp4, read with OpenCV)
+                            `timestamps` float seconds, optional `step_*` arrays: the env
+                            steps, `data.steps`) or a video (.mp4, read with OpenCV)
 
 Timestamps come from the npz when present, else from the record's `fps`, else from the
 video container's frame rate. `success` is true/false for labelled rollouts and absent
@@ -21,7 +22,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, ValidationError
 
 from dream2reward.data.episode import Episode, uniform_timestamps
-from dream2reward.data.video import read_frames, write_npz
+from dream2reward.data.video import read_frames, read_steps, write_npz
 from dream2reward.foundations.errors import DataError
 
 INDEX = "episodes.jsonl"
@@ -46,6 +47,8 @@ class EpisodeRecord(BaseModel):
     source: str = ""
     # Number of frames, when known (for progress bars and sanity checks).
     num_frames: int | None = None
+    # Env steps recorded with the episode (`step_*` arrays in its npz; see data.steps), if any.
+    env_steps: int | None = None
 
 
 class Dataset:
@@ -98,6 +101,7 @@ class Dataset:
             timestamps=ts,
             success=rec.success,
             source=rec.source,
+            steps=read_steps(path) if rec.env_steps else None,
         )
 
 
@@ -121,7 +125,8 @@ class DatasetWriter:
 
     def add(self, episode: Episode, **extra: object) -> EpisodeRecord:
         rel = f"episodes/{episode.id}.npz"
-        write_npz(self.root / rel, episode.frames, episode.timestamps)
+        steps = episode.steps
+        write_npz(self.root / rel, episode.frames, episode.timestamps, steps and steps.arrays())
         rec = EpisodeRecord(
             id=episode.id,
             task=episode.task,
@@ -129,6 +134,7 @@ class DatasetWriter:
             success=episode.success,
             source=episode.source,
             num_frames=len(episode),
+            env_steps=len(steps) if steps is not None else None,
             **extra,
         )
         self.append(rec)

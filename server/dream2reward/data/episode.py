@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dream2reward.data.steps import Steps
 from dream2reward.foundations.errors import InputError
 
 
@@ -15,6 +16,7 @@ class Episode:
 
     frames: (T, H, W, 3) uint8 RGB. timestamps: (T,) float64 seconds, strictly increasing.
     success: True/False when labelled, None for unlabelled demonstrations.
+    steps: the env steps (observations, actions) when recorded, for offline RL.
     """
 
     id: str
@@ -23,6 +25,7 @@ class Episode:
     timestamps: np.ndarray
     success: bool | None = None
     source: str = ""
+    steps: Steps | None = None
 
     def __post_init__(self) -> None:
         check_frames(self.frames, what=f"episode {self.id!r}")

@@ -20,6 +20,9 @@ post-success modes in `fixed` only; otherwise every mode in every protocol.
 `failures_per_seed` keeps a window of the failure modes per seed, rotating with task and seed.
 The camera of a (task, seed, protocol) is one of `cameras`, chosen by a hash of the three.
 
+Every episode also records its env steps (observations, the clipped actions, the env's reward
+and success flag per step: `data.steps`), so a dataset serves offline RL too.
+
 Label: `success` is the environment's own flag set at any step of the episode (the
 benchmark convention: door-open's flag stays on for only a few steps). The mode is recorded
 in `mode` and `source`, never used as a label.
@@ -44,6 +47,7 @@ from dream2reward.data.dataset import DatasetWriter
 from dream2reward.data.episode import Episode
 from dream2reward.data.metaworld_tasks import ALL_TASKS, INSTRUCTIONS
 from dream2reward.data.rollout_modes import MODES, POST_SUCCESS_MODES, RolloutContext, actor
+from dream2reward.data.steps import Steps
 from dream2reward.foundations.errors import D2RError
 
 SECONDS_PER_STEP = 5 * 0.0025
@@ -251,22 +255,40 @@ class _Sim:
     ) -> Episode:
         env = self.env(cam)
         act = actor(mode, ctx)
+        low, high = env.action_space.low, env.action_space.high
         obs, _ = env.reset()
-        frames, steps, success_step = [self._frame(env)], [0], None
+        frames, frame_steps, success_step = [self._frame(env)], [0], None
+        observations, actions, rewards, success = [obs], [], [], []
         for step in range(1, length + 1):
-            obs, _, _, _, info = env.step(act(step, obs, success_step))
+            action = np.clip(act(step, obs, success_step), low, high)
+            obs, reward, _, _, info = env.step(action)  # Meta-World clips to the same bounds
+            observations.append(obs)
+            actions.append(action)
+            rewards.append(reward)
+            success.append(bool(info["success"]))
             if success_step is None and info["success"]:
                 success_step = step
             if step % cam.frame_interval == 0:
                 frames.append(self._frame(env))
-                steps.append(step)
+                frame_steps.append(step)
+        truncations = np.zeros(length, bool)
+        truncations[-1] = True  # the protocol's horizon is a time limit, not a terminal state
         return Episode(
             id=episode_id(self.task, mode, self.seed, protocol),
             task=INSTRUCTIONS[self.task],
             frames=np.stack(frames),
-            timestamps=np.array(steps) * SECONDS_PER_STEP,
+            timestamps=np.array(frame_steps) * SECONDS_PER_STEP,
             success=success_step is not None,
             source=f"metaworld/{self.task}/{mode}",
+            steps=Steps(
+                observations=np.asarray(observations, np.float32),
+                actions=np.asarray(actions, np.float64),
+                timestamps=np.arange(length + 1) * SECONDS_PER_STEP,
+                terminations=np.zeros(length, bool),
+                truncations=truncations,
+                rewards=np.asarray(rewards, np.float64),
+                success=np.asarray(success),
+            ),
         )
 
     @staticmethod

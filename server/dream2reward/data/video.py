@@ -65,12 +65,29 @@ def _read_video(path: Path) -> tuple[np.ndarray, float | None]:
     return np.stack(frames), (float(fps) if fps and fps > 0 else None)
 
 
-def write_npz(path: str | Path, frames: np.ndarray, timestamps: np.ndarray | None = None) -> None:
-    """Write an episode as compressed npz (the dataset format's native episode file)."""
+def write_npz(
+    path: str | Path,
+    frames: np.ndarray,
+    timestamps: np.ndarray | None = None,
+    extra: dict[str, np.ndarray] | None = None,
+) -> None:
+    """Write an episode as compressed npz (the dataset format's native episode file); `extra`:
+    more arrays (an episode's `step_*` arrays)."""
     arrays = {"frames": np.ascontiguousarray(frames, dtype=np.uint8)}
     if timestamps is not None:
         arrays["timestamps"] = np.asarray(timestamps, dtype=np.float64)
-    np.savez_compressed(path, **arrays)
+    np.savez_compressed(path, **arrays, **(extra or {}))
+
+
+def read_steps(path: str | Path):
+    """The `step_*` arrays of an episode .npz as `Steps`, or None (videos have none)."""
+    from dream2reward.data.steps import Steps
+
+    path = Path(path)
+    if path.suffix.lower() != ".npz":
+        return None
+    with np.load(path, allow_pickle=False) as z:
+        return Steps.from_arrays(z, path)
 
 
 def write_mp4(path: str | Path, frames: np.ndarray, fps: float) -> None:

@@ -62,8 +62,8 @@ class EpisodeScores:
             for i in range(len(self))
         ]
 
-    def save(self, path: str | Path) -> Path:
-        """Write .csv or .json (by suffix), or .npz with one array per field."""
+    def save(self, path: str | Path, extra: dict[str, np.ndarray] | None = None) -> Path:
+        """Write .csv or .json (by suffix), or .npz with one array per field (and `extra`)."""
         path = Path(path)
         if path.suffix == ".csv":
             with path.open("w", newline="") as f:
@@ -79,6 +79,7 @@ class EpisodeScores:
                 grid_step=self.grid_step,
                 valid=self.valid,
                 **{f: getattr(self, f) for f in FIELDS},
+                **(extra or {}),
             )
         else:
             raise ValueError(f"unsupported output {path.suffix!r}; use .csv, .json or .npz")

@@ -3,7 +3,10 @@
     OUT/index.jsonl        one line per episode: id, task, file, steps, valid steps, mean raw,
                            success label (if any)
     OUT/<episode id>.npz   raw, angular, magnitude, log_ratio, normalized, valid, timestamps,
-                           grid_step (one entry per input frame)
+                           grid_step (one entry per input frame); for an episode with env
+                           steps (`data.steps`) also step_reward and step_ready (one entry
+                           per env step, `offline.step_rewards`, by the RewardSettings' `use`,
+                           `between` and `not_ready_reward`)
 
 Episodes are scored in shared batches; re-running skips episodes already labelled (each
 file is written atomically, the index line after it). `label_batch` and `append_index` are
@@ -20,7 +23,12 @@ from pathlib import Path
 import numpy as np
 
 from dream2reward.data.dataset import Dataset, EpisodeRecord
+from dream2reward.data.episode import Episode
+from dream2reward.foundations.errors import InputError
 from dream2reward.model.reward_model import EpisodeInput, RewardModel
+from dream2reward.model.scores import EpisodeScores
+from dream2reward.offline.step_rewards import step_rewards
+from dream2reward_client.step_reward import RewardSettings
 
 INDEX = "index.jsonl"
 
@@ -31,14 +39,17 @@ def label_dataset(
     out: str | Path,
     episodes_per_batch: int = 8,
     progress: bool = True,
+    settings: RewardSettings | None = None,
 ) -> int:
-    """Label every episode of `data` not yet in OUT/index.jsonl; returns how many."""
+    """Label every episode of `data` not yet in OUT/index.jsonl; returns how many. `settings`:
+    the per-env-step reward of episodes with steps (default RewardSettings(): normalized,
+    held between frames)."""
     ds, out = Dataset(data), Path(out)
     todo = pending(ds, out)
     with progress_bar(ds, todo, progress) as bar:
         for b in range(0, len(todo), episodes_per_batch):
             recs = todo[b : b + episodes_per_batch]
-            append_index(out, label_batch(model, ds, recs, out))
+            append_index(out, label_batch(model, ds, recs, out, settings))
             bar.update(len(recs))
     return len(todo)
 
@@ -57,7 +68,11 @@ def pending(ds: Dataset, out: Path) -> list[EpisodeRecord]:
 
 
 def label_batch(
-    model: RewardModel, ds: Dataset, recs: Sequence[EpisodeRecord], out: Path
+    model: RewardModel,
+    ds: Dataset,
+    recs: Sequence[EpisodeRecord],
+    out: Path,
+    settings: RewardSettings | None = None,
 ) -> list[str]:
     """Score `recs` in one shared batch, write each OUT/<id>.npz atomically (tmp + replace)
     and return their index lines, in order, for `append_index`."""
@@ -66,9 +81,9 @@ def label_batch(
         [EpisodeInput(e.frames, e.task, timestamps=e.timestamps) for e in eps]
     )
     lines = []
-    for rec, s in zip(recs, scores, strict=True):
+    for rec, ep, s in zip(recs, eps, scores, strict=True):
         tmp = out / f"{rec.id}.tmp.npz"
-        s.save(tmp)
+        s.save(tmp, episode_step_arrays(ep, s, settings or RewardSettings()))
         tmp.replace(out / f"{rec.id}.npz")
         record = {
             "id": rec.id,
@@ -78,9 +93,32 @@ def label_batch(
             "valid_steps": int(s.valid.sum()),
             "mean_raw": _finite(s.mean_raw),
             "success": rec.success,
+            **({"env_steps": rec.env_steps} if rec.env_steps else {}),
         }
         lines.append(json.dumps(record) + "\n")
     return lines
+
+
+def episode_step_arrays(ep: Episode, s: EpisodeScores, settings: RewardSettings) -> dict:
+    """{step_reward, step_ready} of an episode with env steps, else {}."""
+    if ep.steps is None:
+        return {}
+    values = getattr(s, settings.use)
+    if settings.use == "normalized" and s.valid.any() and np.isnan(values[s.valid]).all():
+        raise InputError(
+            f"episode {ep.id!r}: the model has no calibration for task {ep.task!r}, so the "
+            "normalized reward is undefined; label with --step-reward raw, or calibrate the "
+            "model first (d2r calibrate)"
+        )
+    reward, ready = step_rewards(
+        s.timestamps,
+        values,
+        s.valid,
+        ep.steps.timestamps,
+        settings.between,
+        settings.not_ready_reward,
+    )
+    return {"step_reward": reward, "step_ready": ready}
 
 
 def append_index(out: Path, lines: Sequence[str]) -> None:

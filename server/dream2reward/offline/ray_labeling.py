@@ -21,6 +21,7 @@ import logging
 import os
 import socket
 from collections.abc import Iterator
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +29,7 @@ import numpy as np
 from dream2reward.data.dataset import Dataset
 from dream2reward.foundations.errors import ClusterError, D2RError, MissingExtraError
 from dream2reward.offline.labeling import append_index, label_batch, pending, progress_bar
+from dream2reward_client.step_reward import RewardSettings
 
 # variables the actors must see whatever the cluster was started with: never reach for a hub
 OFFLINE_ENV = ("HF_HUB_OFFLINE", "TRANSFORMERS_OFFLINE")
@@ -44,6 +46,7 @@ def label_dataset_on_ray(
     actors: int = 1,
     episodes_per_batch: int = 8,
     progress: bool = True,
+    settings: RewardSettings | None = None,
 ) -> int:
     """Label every episode of `data` not yet in OUT/index.jsonl on the Ray cluster at
     `address` ("auto", "HOST:PORT", "ray://HOST:PORT", or "local" to start one in-process),
@@ -61,6 +64,7 @@ def label_dataset_on_ray(
         "model": None if model is None else str(Path(model).resolve()),
         "threads": threads,
         "inference": inference or {},
+        "settings": asdict(settings or RewardSettings()),
     }
     with _connected(ray, address), _data_context(ray), _original_errors(ray):
         labelled = ray.data.from_items([{"id": r.id} for r in todo]).map_batches(
@@ -82,12 +86,21 @@ def label_dataset_on_ray(
 class _Labeller:
     """A Ray Data actor: one RewardModel, loaded once, scoring a batch of episode ids."""
 
-    def __init__(self, data: str, out: str, model: str | None, threads: int, inference: dict):
+    def __init__(
+        self,
+        data: str,
+        out: str,
+        model: str | None,
+        threads: int,
+        inference: dict,
+        settings: dict,
+    ):
         for var in OFFLINE_ENV:
             os.environ.setdefault(var, "1")
         from dream2reward.model.reward_model import RewardModel
 
         self.ds, self.out = Dataset(data), Path(out)
+        self.settings = RewardSettings(**settings)
         self.records = {r.id: r for r in self.ds}
         # a model that won't load fails the first batch: Ray keeps a task's exception (which
         # the driver raises as itself) but only the text of an actor constructor's
@@ -101,7 +114,7 @@ class _Labeller:
         if self.error is not None:
             raise self.error
         recs = [self.records[str(i)] for i in batch["id"]]
-        lines = label_batch(self.model, self.ds, recs, self.out)
+        lines = label_batch(self.model, self.ds, recs, self.out, self.settings)
         return {"id": batch["id"], "line": np.array(lines, dtype=object)}
 
 

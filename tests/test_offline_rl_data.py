@@ -1,0 +1,146 @@
+"""Datasets for offline RL: episodes carry their env steps, `d2r label` gives every env step a
+reward by the Gym wrappers' own rule, and `--minari` writes a Minari dataset that reads back."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from conftest import moving_square
+from dream2reward.cli.main import main
+from dream2reward.data.dataset import Dataset, DatasetWriter
+from dream2reward.data.episode import Episode
+from dream2reward.data.steps import Steps
+from dream2reward.data.video import write_mp4
+from dream2reward.foundations.errors import DataError
+from dream2reward.offline.step_rewards import step_rewards
+from dream2reward_client.grid import StepGrid
+from dream2reward_client.step_reward import RewardSettings, StepRewards
+from dream2reward_client.types import FrameResult
+
+TASK = "push the square"
+
+
+def steps_of(n: int, seed: int = 0, dt: float = 0.1 / 3) -> Steps:
+    """n env steps at 30 Hz (3 a 10 fps frame) with random observations and actions."""
+    rng = np.random.default_rng(seed)
+    done = np.zeros(n, bool)
+    done[-1] = True
+    return Steps(
+        observations=rng.normal(size=(n + 1, 5)).astype(np.float32),
+        actions=rng.uniform(-1, 1, (n, 2)),
+        timestamps=np.arange(n + 1) * dt,
+        terminations=np.zeros(n, bool),
+        truncations=done,
+        rewards=rng.normal(size=n),
+        success=np.arange(n) > n // 2,
+    )
+
+
+def episode_with_steps(eid: str, frames: int = 12, seed: int = 0) -> Episode:
+    return Episode(
+        id=eid,
+        task=TASK,
+        frames=moving_square(frames, seed=seed),
+        timestamps=np.arange(frames) * 0.1,
+        success=True,
+        steps=steps_of(3 * (frames - 1), seed),
+    )
+
+
+def test_steps_round_trip_through_the_dataset_and_are_checked(tmp_path):
+    w = DatasetWriter(tmp_path / "d")
+    w.add(episode_with_steps("a"))
+    rec = Dataset(tmp_path / "d").records[0]
+    assert rec.env_steps == 33
+    back = Dataset(tmp_path / "d").load(rec).steps
+    want = episode_with_steps("a").steps
+    for name, arr in want.arrays().items():
+        assert np.array_equal(back.arrays()[name], arr), name
+    with pytest.raises(ValueError, match="observations of length 4"):
+        Steps(np.zeros((3, 1)), np.zeros((3, 1)), np.arange(4.0), np.zeros(3), np.zeros(3))
+    with pytest.raises(ValueError, match="strictly increasing"):
+        Steps(np.zeros((3, 1)), np.zeros((2, 1)), np.zeros(3), np.zeros(2), np.zeros(2))
+    arrays = want.arrays()
+    del arrays["step_actions"]
+    with pytest.raises(DataError, match="missing \\['step_actions'\\]"):
+        Steps.from_arrays(arrays, "x.npz")
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    frames=st.integers(1, 40),
+    h=st.integers(1, 4),  # the reset frame never has a reward (h >= 1)
+    between=st.sampled_from(["hold", "spread"]),
+    seed=st.integers(0, 10_000),
+)
+def test_step_rewards_are_what_the_online_wrapper_gives(frames, h, between, seed):
+    """Meta-World's 80 Hz steps on the default 26.7 fps grid: the offline rule gives every env
+    step exactly the reward `RewardWrapper` returns online (client.step_reward.StepRewards)."""
+    grid = StepGrid(dt=0.0125, fps=80 / 3)
+    n_steps = 3 * (frames - 1) + int(np.random.default_rng(seed).integers(0, 3))
+    values = np.random.default_rng(seed).normal(size=frames)
+    valid = np.arange(frames) >= h
+    cfg = RewardSettings(use="raw", between=between, not_ready_reward=-0.5)
+    online, rewards = StepRewards(cfg, TASK), []
+    for k in range(1, n_steps + 1):
+        if grid.on_grid(k):
+            g = k // 3
+            ready = bool(valid[g])
+            online.scored(_result(g, values[g] if ready else np.nan, ready), grid.span(k))
+        rewards.append(online.reward())
+    frame_times = np.array([grid.time(3 * g) for g in range(frames)])
+    step_times = np.array([grid.time(k) for k in range(n_steps + 1)])
+    offline, ready = step_rewards(frame_times, values, valid, step_times, between, -0.5)
+    assert offline.tolist() == rewards
+    assert ready.tolist() == [k >= 3 * h for k in range(1, n_steps + 1)]
+
+
+def _result(index: int, raw: float, ready: bool) -> FrameResult:
+    return FrameResult(
+        index=index, ready=ready, raw=raw, angular=raw, magnitude=1.0, normalized=raw
+    )
+
+
+def test_label_writes_step_rewards_and_a_minari_dataset(tiny_ckpt, tmp_path, monkeypatch, capsys):
+    minari = pytest.importorskip("minari")
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    w = DatasetWriter(tmp_path / "d")
+    for i in range(3):
+        w.add(episode_with_steps(f"ep{i}", frames=10 + i, seed=i))
+    write_mp4(tmp_path / "d" / "clip.mp4", moving_square(8), fps=10)  # a video: no steps
+    w.append(_video_record())
+    base = ["label", "--model", str(tiny_ckpt), "--data", str(tmp_path / "d")]
+    assert main([*base, "--out", str(tmp_path / "norm")]) != 0  # normalized needs calibration
+    assert "no calibration for task 'push the square'" in capsys.readouterr().err
+    assert not list((tmp_path / "norm").glob("*.npz"))
+    args = [*base, "--out", str(tmp_path / "l"), "--step-reward", "raw", "--between", "spread"]
+    assert main([*args, "--minari", "tests/square/d2r-v0"]) == 0
+    index = [json.loads(x) for x in (tmp_path / "l" / "index.jsonl").read_text().splitlines()]
+    assert [r.get("env_steps") for r in index] == [27, 30, 33, None]
+    data = minari.load_dataset("tests/square/d2r-v0")
+    assert data.total_episodes == 3 and data.total_steps == 27 + 30 + 33
+    ds = Dataset(tmp_path / "d")
+    for ep, rec in zip(data.iterate_episodes(), ds.records[:3], strict=True):
+        steps = ds.load(rec).steps
+        with np.load(tmp_path / "l" / f"{rec.id}.npz") as z:
+            assert np.array_equal(ep.rewards, z["step_reward"])
+            assert np.array_equal(ep.infos["d2r_ready"][1:], z["step_ready"])
+            raw = z["raw"][np.isfinite(z["raw"])]  # spread: the sum of the frames' rewards,
+            want = raw[:-1].sum() + raw[-1] / 3  # the last frame's 3 steps cut to 1
+            assert np.isclose(z["step_reward"].sum(), want)
+        assert np.array_equal(ep.observations, steps.observations)
+        assert np.array_equal(ep.actions, steps.actions)
+        assert np.array_equal(ep.truncations, steps.truncations)
+        assert np.array_equal(ep.infos["success"][1:], steps.success)
+    assert data.spec.action_space.low.tolist() == [-1.0, -1.0]
+
+
+def _video_record():
+    from dream2reward.data.dataset import EpisodeRecord
+
+    return EpisodeRecord(id="video", task=TASK, path="clip.mp4", success=True)
