@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from conftest import moving_square
+from conftest import moving_square, train_tiny_baseline
 from dream2reward.cli.main import main
 from dream2reward.data.dataset import Dataset, DatasetWriter
 from dream2reward.data.episode import Episode
@@ -144,3 +144,34 @@ def _video_record():
     from dream2reward.data.dataset import EpisodeRecord
 
     return EpisodeRecord(id="video", task=TASK, path="clip.mp4", success=True)
+
+
+def test_label_with_a_baseline_and_one_minari_dataset_per_task(tiny_ckpt, tmp_path, monkeypatch):
+    """`--model` may be a baseline checkpoint (its native reward, `--step-reward raw`), and
+    `{task}` in the Minari id gives one dataset per task, as offline-RL libraries expect."""
+    minari = pytest.importorskip("minari")
+    from dream2reward.model.reward_model import RewardModel
+    from dream2reward.offline.minari_export import slug
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    w = DatasetWriter(tmp_path / "d")
+    for i, task in enumerate([TASK, "Lift the Cube!", TASK]):
+        ep = episode_with_steps(f"ep{i}", frames=10, seed=i)
+        w.add(Episode(ep.id, task, ep.frames, ep.timestamps, True, steps=ep.steps), fps=10.0)
+    vision = RewardModel.load(tiny_ckpt).config.vision
+    progress = train_tiny_baseline(
+        "progress", tmp_path / "d", tmp_path / "p", vision, tmp_path / "cache", steps=2
+    )
+    args = ["label", "--model", str(progress), "--data", str(tmp_path / "d"), "--out"]
+    args += [str(tmp_path / "l"), "--step-reward", "raw", "--minari", "tests/{task}/progress-v0"]
+    assert main(args) == 0
+    assert slug("Lift the Cube!") == "lift-the-cube"
+    per_task = {
+        t: minari.load_dataset(f"tests/{t}/progress-v0")
+        for t in ("push-the-square", "lift-the-cube")
+    }
+    assert [d.total_episodes for d in per_task.values()] == [2, 1]
+    ep = next(per_task["lift-the-cube"].iterate_episodes())
+    with np.load(tmp_path / "l" / "ep1.npz") as z:
+        assert np.array_equal(ep.rewards, z["step_reward"])
+        assert np.all((z["raw"][z["valid"]] >= 0) & (z["raw"][z["valid"]] <= 1))  # progress

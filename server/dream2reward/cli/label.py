@@ -13,7 +13,11 @@ from dream2reward_client.step_reward import BETWEEN, USES, RewardSettings
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("label", help="write per-step rewards for every episode of a dataset")
     p.add_argument(
-        "--model", type=Path, default=None, help="checkpoint directory (default: embedded model)"
+        "--model",
+        type=Path,
+        default=None,
+        help="checkpoint directory (default: embedded model); a baseline checkpoint (d2r "
+        "train-baseline) labels with its native reward, with --step-reward raw",
     )
     p.add_argument("--data", type=Path, required=True, help="dataset directory (episodes.jsonl)")
     p.add_argument(
@@ -76,8 +80,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="ID",
         default=None,
         help="also write the episodes that have env steps as the Minari dataset ID (e.g. "
-        "metaworld/door-open/d2r-v0) under MINARI_DATASETS_PATH (~/.minari/datasets), "
-        "rewards = the step rewards (needs pip install 'dream2reward[minari]')",
+        "metaworld/d2r-v0; with {task} in it, one dataset per task: mw/{task}/d2r-v0) under "
+        "MINARI_DATASETS_PATH (~/.minari/datasets), rewards = the step rewards (needs pip "
+        "install 'dream2reward[minari]')",
     )
     add_inference_option(p)
     p.set_defaults(run=run)
@@ -105,17 +110,21 @@ def run(args: argparse.Namespace) -> int:
         )
     else:
         from dream2reward import RewardModel
+        from dream2reward.baselines import BASELINE_FILE, BaselineScorer
         from dream2reward.offline.labeling import label_dataset
 
-        model = RewardModel.load(
-            args.model, threads=args.threads, inference=inference_settings(args)
-        )
+        if args.model is not None and (args.model / BASELINE_FILE).is_file():
+            model = BaselineScorer.load(args.model)
+        else:
+            model = RewardModel.load(
+                args.model, threads=args.threads, inference=inference_settings(args)
+            )
         n = label_dataset(model, args.data, args.out, args.episodes_per_batch, settings=settings)
     print(f"labelled {n} episodes -> {args.out / 'index.jsonl'}")
     if args.minari:
-        from dream2reward.offline.minari_export import export_minari
+        from dream2reward.offline.minari_export import export_minari_datasets
 
-        r = export_minari(args.data, args.out, args.minari)
-        left = f" ({r.skipped} without env steps left out)" if r.skipped else ""
-        print(f"minari dataset {r.dataset_id}: {r.episodes} episodes{left} -> {r.path}")
+        for r in export_minari_datasets(args.data, args.out, args.minari):
+            left = f" ({r.skipped} without env steps left out)" if r.skipped else ""
+            print(f"minari dataset {r.dataset_id}: {r.episodes} episodes{left} -> {r.path}")
     return 0

@@ -14,6 +14,7 @@ Written under Minari's dataset root (`MINARI_DATASETS_PATH`, default ~/.minari/d
 from __future__ import annotations
 
 import json
+import re
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -99,6 +100,24 @@ def _create(minari, spaces, dataset_id, buffers, description, tasks):
         author="Dream2Reward (d2r label)",
         description=description or f"Dream2Reward step rewards for: {', '.join(sorted(tasks))}",
     )
+
+
+def export_minari_datasets(data: str | Path, labels: str | Path, dataset_id: str):
+    """`export_minari` of the whole dataset, or, with `{task}` in `dataset_id`, of each task
+    (its text as a slug: "open the door" -> open-the-door), in task order."""
+    if "{task}" not in dataset_id:
+        return [export_minari(data, labels, dataset_id)]
+    return [
+        export_minari(
+            data, labels, dataset_id.format(task=slug(t)), keep=lambda r, t=t: r.task == t
+        )
+        for t in Dataset(data).tasks
+    ]
+
+
+def slug(task: str) -> str:
+    """A task text as a Minari dataset-name part: lower case, runs of other characters -> '-'."""
+    return re.sub(r"[^a-z0-9]+", "-", task.lower()).strip("-") or "task"
 
 
 def _action_space(spaces, actions: np.ndarray):
