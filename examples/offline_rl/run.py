@@ -1,0 +1,174 @@
+"""Offline RL on Meta-World with relabelled rewards: the downstream proof (README, "Offline RL").
+
+For each task, the same IQL (TorchRL) is trained on the same transitions (states and actions
+of expert, noisy and failed rollouts) with three rewards, and compared with behaviour cloning:
+
+    d2r       Dream2Reward's normalised step reward (`d2r label --minari .../{task}/d2r-v0`)
+    progress  the progress-regression baseline's predicted progress (`.../progress-v0`)
+    sparse    the env's success flag after each step (infos["success"], no model at all)
+    bc        behaviour cloning on every action (no reward)
+
+The policies act on states only; frames were used only for the rewards. Each is evaluated on
+held-out task configurations (Meta-World `MT1(task, seed=EVAL_SEED)`; the data came from other
+configuration seeds) by the benchmark's rule, success if the flag was set at any step, at
+checkpoints during training (the learning curves) and at the end. Results go to
+OUT/results.jsonl (one line per task, method, seed and checkpoint; a rerun skips what is
+there), OUT/summary.md and OUT/curves.png.
+
+    python examples/offline_rl/run.py --minari mw-offline --out docs/rl/offline
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import warnings
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parent))
+from iql import TrainConfig, Transitions, train
+
+TASKS = ("door-open-v3", "drawer-open-v3", "window-open-v3")
+METHODS = ("d2r", "progress", "sparse", "bc")
+EVAL_SEED = 190  # MT1 configuration seed of the evaluation episodes; the data used 180
+HORIZON = 150  # env steps, the data's fixed protocol
+
+
+def load_task(prefix: str, task: str) -> dict[str, Transitions]:
+    """The task's transitions under each reward (the Minari datasets `d2r label` wrote)."""
+    import minari
+
+    from dream2reward.data.metaworld_tasks import INSTRUCTIONS
+    from dream2reward.offline.minari_export import slug
+
+    name = slug(INSTRUCTIONS[task])
+    d2r = list(minari.load_dataset(f"{prefix}/{name}/d2r-v0").iterate_episodes())
+    prog = list(minari.load_dataset(f"{prefix}/{name}/progress-v0").iterate_episodes())
+    for a, b in zip(d2r, prog, strict=True):  # the same episodes, only the rewards differ
+        assert np.array_equal(a.actions, b.actions) and np.array_equal(
+            a.observations, b.observations
+        )
+
+    def cat(eps, f):
+        return np.concatenate([f(e) for e in eps])
+
+    base = {
+        "obs": cat(d2r, lambda e: e.observations[:-1]),
+        "action": cat(d2r, lambda e: e.actions),
+        "next_obs": cat(d2r, lambda e: e.observations[1:]),
+        "terminated": cat(d2r, lambda e: e.terminations),
+    }
+    rewards = {
+        "d2r": cat(d2r, lambda e: e.rewards),
+        "progress": cat(prog, lambda e: e.rewards),
+        "sparse": cat(d2r, lambda e: e.infos["success"][1:].astype(np.float64)),
+    }
+    rewards["bc"] = rewards["sparse"]  # unused by BC
+    return {m: Transitions(reward=r, **base) for m, r in rewards.items()}
+
+
+def data_stats(prefix: str, task: str) -> dict:
+    """Episodes, transitions and the share of successful episodes in a task's data."""
+    d = load_task(prefix, task)["sparse"]
+    import minari
+
+    from dream2reward.data.metaworld_tasks import INSTRUCTIONS
+    from dream2reward.offline.minari_export import slug
+
+    eps = list(
+        minari.load_dataset(f"{prefix}/{slug(INSTRUCTIONS[task])}/d2r-v0").iterate_episodes()
+    )
+    won = [bool(e.infos["success"].any()) for e in eps]
+    return {"episodes": len(eps), "transitions": len(d.obs), "successful": float(np.mean(won))}
+
+
+def success_rate(policy, task: str, episodes: int) -> float:
+    """Fraction of `episodes` held-out configurations the policy solves within HORIZON."""
+    import metaworld
+    from metaworld.env_dict import ALL_V3_ENVIRONMENTS
+
+    env = ALL_V3_ENVIRONMENTS[task]()
+    configs = metaworld.MT1(task, seed=EVAL_SEED).train_tasks[:episodes]
+    wins = 0
+    for cfg in configs:
+        env.set_task(cfg)
+        obs, _ = env.reset()
+        for _ in range(HORIZON):
+            obs, _, _, _, info = env.step(policy(obs))
+            if info["success"]:
+                wins += 1
+                break
+    env.close()
+    return wins / len(configs)
+
+
+def run_one(job: tuple) -> list[dict]:
+    """Train one (task, method, seed), evaluating at checkpoints; returns result rows."""
+    prefix, task, method, seed, cfg, every, curve_eps, final_eps = job
+    import torch
+
+    torch.set_num_threads(1)
+    warnings.filterwarnings("ignore")
+    data = load_task(prefix, task)[method]
+    rows = []
+
+    def evaluate(step, policy):
+        n = final_eps if step == cfg.steps else curve_eps
+        row = {"task": task, "method": method, "seed": seed, "step": step, "episodes": n}
+        rows.append({**row, "success": success_rate(policy, task, n)})
+
+    train(data, "bc" if method == "bc" else "iql", seed, cfg, every, evaluate)
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--minari", default="mw-offline", help="Minari namespace of the datasets")
+    p.add_argument("--tasks", default=",".join(TASKS), help="comma-separated Meta-World envs")
+    p.add_argument(
+        "--methods", default=",".join(METHODS), help="comma-separated, of d2r,progress,sparse,bc"
+    )
+    p.add_argument("--seeds", type=int, default=3, help="training seeds per task and method")
+    p.add_argument("--steps", type=int, default=5000, help="gradient steps per run")
+    p.add_argument("--every", type=int, default=1000, help="gradient steps between curve points")
+    p.add_argument("--curve-episodes", type=int, default=10, help="eval episodes per curve point")
+    p.add_argument("--eval-episodes", type=int, default=20, help="eval episodes at the end")
+    p.add_argument("--workers", type=int, default=2, help="parallel runs (one thread each)")
+    p.add_argument("--out", type=Path, required=True, help="results.jsonl, summary.md, curves.png")
+    args = p.parse_args(argv)
+    os.environ.setdefault("MUJOCO_GL", "osmesa")
+    args.out.mkdir(parents=True, exist_ok=True)
+    results = args.out / "results.jsonl"
+    done = set()
+    if results.exists():
+        done = {(r["task"], r["method"], r["seed"]) for r in map(json.loads, results.open())}
+    tasks = args.tasks.split(",")
+    stats = {t: data_stats(args.minari, t) for t in tasks}
+    (args.out / "data.json").write_text(json.dumps(stats, indent=1) + "\n")
+    cfg = TrainConfig(steps=args.steps)
+    jobs = [
+        (args.minari, t, m, s, cfg, args.every, args.curve_episodes, args.eval_episodes)
+        for t in tasks
+        for s in range(args.seeds)
+        for m in args.methods.split(",")
+        if (t, m, s) not in done
+    ]
+    from tqdm import tqdm
+
+    with ProcessPoolExecutor(args.workers) as pool, results.open("a") as f:
+        for rows in tqdm(pool.map(run_one, jobs), total=len(jobs), desc="runs", unit="run"):
+            f.writelines(json.dumps(r) + "\n" for r in rows)
+            f.flush()
+    from report import write_report
+
+    write_report(args.out)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
