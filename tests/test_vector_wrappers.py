@@ -96,12 +96,17 @@ def test_gymnasium_vector_rewards_are_each_envs_own(server, tiny_model, autorese
     assert renders < 30 * 3 / 2  # about one step in three renders
 
 
-def test_sb3_vec_env_rewards_are_each_envs_own(server, tiny_model):
-    from stable_baselines3.common.vec_env import DummyVecEnv
+@pytest.mark.parametrize("monitor", [False, True])
+def test_sb3_vec_env_rewards_are_each_envs_own(server, tiny_model, monitor):
+    """Also with a VecEnvWrapper in between (VecMonitor keeps reset_infos of its own, empty):
+    the reset frames are read from the VecEnv under it."""
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor
 
     from dream2reward_client.sb3 import RewardVecEnv
 
-    venv = RewardVecEnv(DummyVecEnv(make_envs()), f"localhost:{server.port}", TASK, use="raw")
+    base = DummyVecEnv(make_envs())
+    inner = VecMonitor(base) if monitor else base
+    venv = RewardVecEnv(inner, f"localhost:{server.port}", TASK, use="raw")
     venv.reset()
     assert FRAME not in venv.reset_infos[0]
     rewards = []
@@ -111,7 +116,7 @@ def test_sb3_vec_env_rewards_are_each_envs_own(server, tiny_model):
         assert all(FRAME not in i for i in infos) and "d2r" in infos[0]
     venv.close()
     rewards = np.array(rewards)
-    for i, env in enumerate(e.unwrapped for e in venv.venv.envs):
+    for i, env in enumerate(e.unwrapped for e in base.envs):
         want = np.float32(expected(tiny_model, env, 30, reset_step=False))
         assert np.array_equal(rewards[:, i], want), i
 

@@ -48,7 +48,7 @@ class RewardVecEnv(VecEnvWrapper):
 
     def reset(self):
         obs = self.venv.reset()
-        self.reset_infos = [dict(i) for i in self.venv.reset_infos]
+        self.reset_infos = [dict(i) for i in _base(self.venv).reset_infos]
         firsts = {i: _required(info, i) for i, info in enumerate(self.reset_infos)}
         self.fleet.check(self.views, firsts)
         self.fleet.step({}, set(firsts), firsts)
@@ -64,7 +64,7 @@ class RewardVecEnv(VecEnvWrapper):
         ended = {i for i in range(self.num_envs) if dones[i]}
         started = {}
         for i in ended:  # SB3 has reset these already: their first frames are in reset_infos
-            self.reset_infos[i] = dict(self.venv.reset_infos[i])
+            self.reset_infos[i] = dict(_base(self.venv).reset_infos[i])
             started[i] = _required(self.reset_infos[i], i)
         self.fleet.check(self.views, started)
         out = self.fleet.step(frames, ended, started)
@@ -77,6 +77,14 @@ class RewardVecEnv(VecEnvWrapper):
     def close(self) -> None:
         self.fleet.close()
         self.venv.close()
+
+
+def _base(venv: VecEnv) -> VecEnv:
+    """The VecEnv under any VecEnvWrappers (VecMonitor, VecNormalize, ...): the one whose
+    `reset_infos` hold the sub-envs' reset frames (a wrapper's own stay empty)."""
+    while isinstance(venv, VecEnvWrapper):
+        venv = venv.venv
+    return venv
 
 
 def _required(info: dict, i: int) -> GridFrame:
