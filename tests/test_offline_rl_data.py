@@ -175,3 +175,41 @@ def test_label_with_a_baseline_and_one_minari_dataset_per_task(tiny_ckpt, tmp_pa
     with np.load(tmp_path / "l" / "ep1.npz") as z:
         assert np.array_equal(ep.rewards, z["step_reward"])
         assert np.all((z["raw"][z["valid"]] >= 0) & (z["raw"][z["valid"]] <= 1))  # progress
+
+
+def test_robomimic_hdf5_steps_import_label_and_export(tiny_ckpt, tmp_path, monkeypatch):
+    """A LIBERO / robomimic file with actions and low-dim obs becomes a Minari dataset: the
+    robotics engineer's relabelling path (d2r data hdf5 -> d2r label --minari)."""
+    h5py = pytest.importorskip("h5py")
+    minari = pytest.importorskip("minari")
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    rng = np.random.default_rng(0)
+    with h5py.File(tmp_path / "demos.hdf5", "w") as f:
+        for i, n in enumerate([9, 12]):
+            g = f.create_group(f"data/demo_{i}")
+            g["obs/agentview_rgb"] = moving_square(n, seed=i)[:, ::-1]
+            for key, d in [("ee_pos", 3), ("gripper_states", 2)]:
+                g[f"obs/{key}"] = rng.normal(size=(n, d))
+                g[f"next_obs/{key}"] = rng.normal(size=(n, d))
+            g["actions"] = rng.uniform(-1, 1, (n, 7))
+            g["dones"] = np.arange(n) == n - 1
+            g["rewards"] = (np.arange(n) == n - 1).astype(float)
+        f["data"].attrs["problem_info"] = json.dumps({"language_instruction": TASK})
+    data = str(tmp_path / "d")
+    cmd = ["data", "hdf5", str(tmp_path / "demos.hdf5"), "--flip", "--fps", "10", "--out", data]
+    assert main(cmd) == 0
+    ds = Dataset(data)
+    steps = ds.load(ds.records[1]).steps
+    with h5py.File(tmp_path / "demos.hdf5") as f:
+        g = f["data/demo_1"]
+        want = np.concatenate([g["obs/ee_pos"][:], g["obs/gripper_states"][:]], axis=1)
+        assert np.array_equal(steps.observations[:-1], want)  # keys in name order
+        assert np.array_equal(steps.observations[-1, :3], g["next_obs/ee_pos"][-1])
+    assert steps.terminations[-1] and not steps.truncations.any() and len(steps) == 12
+    args = ["label", "--model", str(tiny_ckpt), "--data", data, "--out", str(tmp_path / "l")]
+    assert main([*args, "--step-reward", "raw", "--minari", "libero/square-v0"]) == 0
+    out = minari.load_dataset("libero/square-v0")
+    assert out.total_episodes == 2 and out.total_steps == 21
+    assert out.spec.action_space.shape == (7,) and out.spec.observation_space.shape == (5,)
+    bad = ["data", "hdf5", str(tmp_path / "demos.hdf5"), "--state-keys", "joint_states"]
+    assert main([*bad, "--out", str(tmp_path / "bad")]) != 0  # every demo skipped, said why

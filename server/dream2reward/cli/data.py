@@ -88,6 +88,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     h.add_argument("--task", default=None, help="default: the file's language_instruction")
     h.add_argument("--fps", type=float, default=20.0, help="the recording rate of the files")
     h.add_argument("--flip", action="store_true", help="flip frames upright (LIBERO)")
+    h.add_argument(
+        "--state-keys",
+        default=None,
+        help="comma-separated obs keys concatenated into each step's observation, for offline "
+        "RL (d2r label --minari); default: every low-dimensional obs key, in name order",
+    )
     h.set_defaults(run=run_hdf5)
 
 
@@ -148,7 +154,10 @@ def run_hdf5(args: argparse.Namespace) -> int:
 
     total = ImportReport()
     for src in args.src:
-        rep = import_hdf5(src, args.out, args.camera, args.task, args.fps, args.flip)
+        keys = tuple(args.state_keys.split(",")) if args.state_keys else None
+        rep = import_hdf5(
+            src, args.out, args.camera, args.task, args.fps, args.flip, state_keys=keys
+        )
         total.written += rep.written
         total.skipped += rep.skipped
     return _report(total, args.out)

@@ -19,6 +19,7 @@ import numpy as np
 
 from dream2reward.data.dataset import DatasetWriter
 from dream2reward.data.episode import Episode, uniform_timestamps
+from dream2reward.data.steps import Steps
 from dream2reward.data.video import VIDEO_SUFFIXES, read_frames
 from dream2reward.foundations.errors import DataError
 
@@ -91,7 +92,12 @@ def import_hdf5(
     fps: float = 20.0,
     flip: bool = False,
     success: bool | None = None,
+    state_keys: tuple[str, ...] | None = None,
 ) -> ImportReport:
+    """Import robomimic / LIBERO demos: frames from obs/<camera>, and, when the demo has
+    `actions`, its env steps (`data.steps`): observations = the `state_keys` of obs (default:
+    every low-dimensional one, in name order) concatenated, the last from next_obs; frame i
+    is observation i."""
     import h5py
 
     path, rep = Path(path), ImportReport()
@@ -125,6 +131,7 @@ def import_hdf5(
                     )
                 if flip:  # LIBERO renders upside down
                     frames = np.ascontiguousarray(frames[:, ::-1])
+                demo = f["data"][name]
                 writer.add(
                     Episode(
                         eid,
@@ -133,6 +140,7 @@ def import_hdf5(
                         uniform_timestamps(len(frames), fps),
                         success=success,
                         source=where,
+                        steps=_hdf5_steps(demo, state_keys, fps, f"{path}:data/{name}"),
                     ),
                     fps=fps,
                 )
@@ -140,6 +148,44 @@ def import_hdf5(
             except DataError as e:
                 rep.skipped.append(str(e))
     return rep.check(path)
+
+
+def _hdf5_steps(demo, state_keys, fps: float, where: str) -> Steps | None:
+    """A robomimic demo's env steps, or None when it has no actions."""
+    if "actions" not in demo:
+        return None
+    actions = np.asarray(demo["actions"], np.float64)
+    obs, nxt = demo["obs"], demo.get("next_obs")
+    keys = state_keys or tuple(
+        sorted(k for k in obs if obs[k].ndim == 2 and obs[k].dtype.kind == "f")
+    )
+    missing = [k for k in keys if k not in obs or (nxt is not None and k not in nxt)]
+    if not keys or missing:
+        have = sorted(k for k in obs if obs[k].ndim == 2)
+        raise DataError(where, f"state keys {missing or 'none'} missing; low-dim obs: {have}")
+    states = np.concatenate([np.asarray(obs[k], np.float64) for k in keys], axis=1)
+    last = (
+        np.concatenate([np.asarray(nxt[k][-1:], np.float64) for k in keys], axis=1)
+        if nxt is not None
+        else states[-1:]  # no next_obs: the final observation repeats the last
+    )
+    n = len(actions)
+    if len(states) != n:
+        raise DataError(where, f"{n} actions but {len(states)} observations")
+    terminated = np.asarray(demo["dones"], bool) if "dones" in demo else np.zeros(n, bool)
+    truncated = np.zeros(n, bool)
+    truncated[-1] = not terminated[-1]
+    try:
+        return Steps(
+            observations=np.concatenate([states, last]),
+            actions=actions,
+            timestamps=np.arange(n + 1) / fps,
+            terminations=terminated,
+            truncations=truncated,
+            rewards=np.asarray(demo["rewards"], np.float64) if "rewards" in demo else None,
+        )
+    except ValueError as e:
+        raise DataError(where, str(e)) from None
 
 
 def _hdf5_task(data, path: Path) -> str:
