@@ -4,7 +4,8 @@ IQL: Kostrikov et al. 2021, the TorchRL implementation (expectile value loss, tw
 soft-updated target, advantage-weighted actor); the settings are TorchRL's offline
 Meta-World / D4RL defaults (256x2 MLPs, lr 3e-4, batch 256, expectile 0.7, temperature 3,
 gamma 0.99, tau 0.005). BC: the same actor trained by maximum likelihood on every action.
-Observations are standardised with the dataset's statistics; rewards are standardised per
+Observations are standardised with the dataset's statistics; actions are clamped to
+±ACTION_BOUND (a TanhNormal's log-density at ±1 is -inf); rewards are standardised per
 reward source (a shift changes nothing without terminal states, a scale would change IQL's
 temperature), so every reward gets the same algorithm with the same settings.
 """
@@ -22,6 +23,8 @@ from torch import nn
 from torchrl.data import Bounded
 from torchrl.modules import MLP, NormalParamExtractor, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import IQLLoss, SoftUpdate
+
+ACTION_BOUND = 0.999
 
 
 @dataclass(frozen=True)
@@ -78,7 +81,9 @@ def train(
     t = TensorDict(
         {
             "observation": _f((data.obs - mean) / std),
-            "action": _f(data.action),
+            # tanh policies have no density at +-1, where Meta-World's clipped actions often
+            # sit (30 % of components here): both losses see them just inside
+            "action": _f(data.action).clamp(-ACTION_BOUND, ACTION_BOUND),
             "next": {
                 "observation": _f((data.next_obs - mean) / std),
                 "reward": _f(r)[:, None],
@@ -105,7 +110,7 @@ def _bc_step(actor: ProbabilisticActor, cfg: TrainConfig) -> Callable[[TensorDic
     opt = torch.optim.Adam(actor.parameters(), cfg.lr)
 
     def step(b: TensorDict) -> None:
-        loss = -actor.get_dist(b).log_prob(b["action"].clamp(-0.999, 0.999)).mean()
+        loss = -actor.get_dist(b).log_prob(b["action"]).mean()
         opt.zero_grad()
         loss.backward()
         opt.step()

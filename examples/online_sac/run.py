@@ -109,18 +109,21 @@ def main(argv: list[str] | None = None) -> int:
 
         def _on_training_start(self) -> None:
             self.ret = np.zeros(args.envs)
+            self.env_ret = np.zeros(args.envs)
             self.won = np.zeros(args.envs, bool)
 
         def _on_step(self) -> bool:
             self.ret += self.locals["rewards"]
             for i, info in enumerate(self.locals["infos"]):
+                self.env_ret[i] += info["env_reward"]
                 self.won[i] |= bool(info.get("success", 0.0))
                 if self.locals["dones"][i]:
                     row = {"env_steps": self.num_timesteps, "d2r_return": float(self.ret[i])}
+                    row["env_return"] = float(self.env_ret[i])  # Meta-World's shaped reward
                     row["success"] = bool(self.won[i])
                     log.write(json.dumps(row) + "\n")
                     log.flush()
-                    self.ret[i], self.won[i] = 0.0, False
+                    self.ret[i], self.env_ret[i], self.won[i] = 0.0, 0.0, False
             return True
 
     model = SAC("MlpPolicy", total_timer, learning_starts=args.learning_starts, seed=args.seed)
@@ -153,23 +156,29 @@ def plot(out: Path, window: int = 10) -> None:
 
     rows = [json.loads(x) for x in (out / "episodes.jsonl").read_text().splitlines()]
     x = np.array([r["env_steps"] for r in rows])
-    ret = np.array([r["d2r_return"] for r in rows])
-    won = np.array([r["success"] for r in rows], float)
     k = min(window, len(rows)) or 1
-    smooth = np.convolve(ret, np.ones(k) / k, mode="valid")
-    rate = np.convolve(won, np.ones(k) / k, mode="valid")
-    fig, (a, b) = plt.subplots(1, 2, figsize=(9, 3.4))
-    a.plot(x, ret, ".", alpha=0.3, label="episode")
-    a.plot(x[k - 1 :], smooth, "-", lw=2, label=f"mean of last {k}")
-    a.set_xlabel("env steps")
-    a.set_ylabel("Dream2Reward return\n(normalised, held between grid frames)")
-    a.legend(fontsize=8)
-    b.plot(x[k - 1 :], rate, "-", lw=2)
-    b.set_xlabel("env steps")
-    b.set_ylabel(f"success rate, last {k} episodes\n(env flag, not seen by the agent)")
-    b.set_ylim(-0.03, 1.03)
-    for ax in (a, b):
+    panels = [
+        ("d2r_return", "Dream2Reward return\n(what the agent maximises)"),
+        ("env_return", "Meta-World's shaped return\n(not seen by the agent)"),
+        ("success", "success (env flag, any step;\nnot seen by the agent)"),
+    ]
+    fig, axes = plt.subplots(1, 3, figsize=(12.5, 3.4))
+    for ax, (key, label) in zip(axes, panels, strict=True):
+        y = np.array([r[key] for r in rows], float)
+        if key != "success":
+            ax.plot(x, y, ".", alpha=0.3, label="episode")
+        ax.plot(
+            x[k - 1 :],
+            np.convolve(y, np.ones(k) / k, mode="valid"),
+            "-",
+            lw=2,
+            label=f"mean of last {k} episodes",
+        )
+        ax.set_xlabel("env steps")
+        ax.set_ylabel(label)
         ax.grid(alpha=0.3)
+    axes[2].set_ylim(-0.03, 1.03)
+    axes[0].legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(out / "curve.png", dpi=110)
     plt.close(fig)
