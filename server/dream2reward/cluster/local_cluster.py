@@ -44,7 +44,8 @@ class LocalCluster:
         if not 1 <= replicas <= slots:
             raise ClusterError(f"replicas must be 1..{slots} (--slots), got {replicas}")
         self._tmp = None if workdir else tempfile.TemporaryDirectory(prefix="d2r-cluster-")
-        self.workdir = Path(workdir or self._tmp.name)
+        # absolute: nginx reads relative paths in its config from its prefix, not from here
+        self.workdir = Path(workdir or self._tmp.name).resolve()
         self.workdir.mkdir(parents=True, exist_ok=True)
         self.port = port or free_port()
 
