@@ -1,4 +1,6 @@
-"""`d2r data metaworld`: render Meta-World demonstrations or labelled evaluation rollouts."""
+"""`d2r data`: build datasets: render Meta-World episodes (`metaworld`), import a folder of
+videos (`folder`) or robomimic / LIBERO HDF5 (`hdf5`), or write stand-ins for one's own
+recordings from the bundled sample clip (`sample`)."""
 
 from __future__ import annotations
 
@@ -89,6 +91,29 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     h.add_argument("--fps", type=float, default=20.0, help="the recording rate of the files")
     h.add_argument("--flip", action="store_true", help="flip frames upright (LIBERO)")
     h.set_defaults(run=run_hdf5)
+    from dream2reward.cli.sample_data import FORMATS
+
+    s = dsub.add_parser(
+        "sample",
+        help="stand-ins for your own recordings, from the bundled sample clip (door-open)",
+        description=(
+            "Write the bundled sample clip (a Meta-World door-open expert episode) as a "
+            "stand-in for a user's own data: a labelled dataset of six variants (forward, "
+            "reversed, first half, second half, every other frame, a still), a folder of the "
+            "three successful ones as .mp4, the same as LIBERO-style HDF5, or one .mp4."
+        ),
+    )
+    s.add_argument("out", type=Path, help="where to write: a directory, a .mp4 or a .hdf5 file")
+    s.add_argument(
+        "--format",
+        choices=FORMATS,
+        default=None,
+        help="dataset: six labelled variants (d2r label / eval); videos: a folder of the three "
+        "successful ones as .mp4 (d2r data folder); hdf5: the same three in the LIBERO layout, "
+        "upside down (d2r data hdf5 --flip); mp4: the clip (default: .mp4 -> mp4, "
+        ".hdf5/.h5 -> hdf5, else dataset)",
+    )
+    s.set_defaults(run=run_sample)
 
 
 def run_metaworld(args: argparse.Namespace) -> int:
@@ -119,6 +144,13 @@ def run_metaworld(args: argparse.Namespace) -> int:
     )
     n = generate(cfg, args.out)
     print(f"wrote {n} episodes to {args.out} (cameras {', '.join(map(str, cameras))})")
+    return 0
+
+
+def run_sample(args: argparse.Namespace) -> int:
+    from dream2reward.cli.sample_data import write_sample
+
+    print(f"wrote {write_sample(args.out, args.format)} -> {args.out}")
     return 0
 
 

@@ -1,0 +1,240 @@
+"""README.md runs as written, top to bottom: every fenced block is accounted for here.
+
+- ```python blocks are one session (test_python_examples): run in order as one script, from
+  the repository's root, against a real `d2r serve` on the embedded default model; the only
+  change is the address, `localhost:50051` -> the test server's free port. Each block's
+  printed output must read as the ```text block after it: exactly (floats within 2e-4) where
+  it is deterministic, in shape (the same text and integers, any floats) where Meta-World
+  draws a new goal on each reset.
+- ```bash commands and the `$ ` lines of ```text transcripts (test_shell_walkthrough) run in
+  README order in one working directory that reads like a fresh clone (the repository's
+  files linked in), so each step uses what an earlier step made, and a transcript's output
+  must read as the README shows it. PLAN says for each command how: as written ("run"), with
+  tiny-size flags appended ("tiny": argparse keeps the last value), as a server ("serve":
+  started, SERVING, then SIGTERM and exit 0) or not at all ("skip", with why). Every port the
+  README names (50051, 9464, 6000) becomes a free one. `d2r` commands run in this process
+  through the console script's function (`dream2reward.cli.main.main`; a `d2r` process spends
+  3-4 s importing on 2 cores); servers and all other programs run as processes.
+- test_every_block_is_accounted_for: every block has a handler, every command a PLAN entry
+  (and every entry a command), every `d2r` command parses with the real parser, `pip`
+  lines name files and extras that exist, and the input paths of the commands not run exist
+  when the walkthrough reaches them (checked there).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes.util
+import io
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import grpc
+import pytest
+import readme_blocks as rb
+from readme_walk import SAMPLE, Step, Walk, base_env, server
+
+from conftest import free_port
+
+HAS_NGINX = shutil.which("nginx") is not None or Path("/usr/sbin/nginx").exists()
+HAS_OSMESA = ctypes.util.find_library("OSMesa") is not None
+
+TRAIN = "--batch-size 8 --warmup-steps 1 --ckpt-every 1 --val-every 1 --width 16 --depth 1 "
+TRAIN += "--vision-option image_size=64 --steps"
+RAY = "Ray starts in ~45 s here; tests/test_ray_labeling.py runs this path (same bytes, resumes)"
+CLUSTER = "--replicas 1 --model {tiny} --port {port:50051} --first-replica-port {free} "
+CLUSTER += "--first-metrics-port {free}"
+SCALE = "--replicas 1 --ratio-pairs 1 --compare-at 2 --frames-per-stream 8 --model {tiny}"
+MW = "--tasks door-open-v3 --modes expert,stall --failures-per-seed 1 --cameras 3:64 "
+MW += "--protocols short"
+INSTALL = "python3 -m venv .venv && .venv/bin/pip install -q -c constraints.txt -e ./client -e "
+# Each README command (by how it starts; the longest match wins) and what the walkthrough does.
+PLAN: dict[str, Step] = {
+    INSTALL + ". &&": Step("skip", "an install (minutes): the tests run in the [dev] one; its "
+                           "`d2r serve` is the server test_python_examples starts"),
+    INSTALL + '".[dev]"': Step("skip", "the install the tests run in, and the suite itself "
+                               "(.ci/run runs this line)"),
+    '.venv/bin/pip install -q -c constraints.txt -e "./client[sb3]"': Step(
+        "skip", "extras the [dev] install includes"),
+    "export MUJOCO_GL=osmesa": Step("env", "test_python_examples runs the session with it"),
+    "d2r data sample": Step("run"),
+    "d2r data folder videos/": Step("run"),
+    "d2r data hdf5 demos.hdf5": Step("run"),
+    "d2r label --data data/mine": Step("run"),
+    "d2r score clip.mp4": Step("run"),
+    "d2r label --data data/demo --out labels/single": Step("run"),
+    "d2r label --data data/demo --out labels/demo --ray local": Step("skip", RAY),
+    "cmp labels/single/index.jsonl labels/demo/index.jsonl": Step(
+        "skip", "compares the Ray run's output: tests/test_ray_labeling.py checks exactly this"),
+    "d2r score": Step("run"),
+    "d2r train --data data/mine --out runs/mine --steps": Step("tiny", "~1 min", TRAIN + " 2"),
+    "d2r train --data data/mine --out runs/mine": Step("tiny", "~10 min", TRAIN + " 3"),
+    "torchrun --nproc-per-node 2": Step(
+        "skip", "tests/test_ddp.py runs `torchrun ... -m dream2reward.cli.main train`"),
+    "d2r calibrate --model runs/mine/model": Step("run"),
+    "d2r eval --model runs/mine/model --data data/demo": Step("run"),
+    "export TOKEN=": Step("env"),
+    "openssl req": Step("run"),
+    "printf 'max_sessions": Step("run"),
+    "d2r serve --host 0.0.0.0": Step("serve", until="curl -s localhost:9464/metrics"),
+    "D2R_PORT=6000": Step("serve", "the default model loads in the server above; a free "
+                          "metrics port", "--model {tiny} --metrics-port {free}"),
+    "docker compose": Step("skip", "needs a Docker daemon; tests/test_deploy.py checks the file"),
+    "kubectl apply": Step("skip", "needs a cluster; tests/test_deploy.py validates deploy/k8s/"),
+    "grpcurl -plaintext localhost:50051 grpc.health.v1.Health/Check": Step("run"),
+    "curl -s localhost:9464/metrics": Step("run"),
+    "apt-get install -y nginx-light": Step(
+        "skip", "a system package (root, network): .ci/run installs it"),
+    "d2r cluster up": Step("serve", "3 default-model replicas: ~1 min to load", CLUSTER,
+                           until="d2r bench --target", needs="nginx"),
+    "d2r bench --target": Step("tiny", "~30 s", "--concurrency 2 --frames-per-stream 8",
+                               needs="nginx"),
+    "d2r bench --replicas": Step("tiny", "~7 min", SCALE, needs="nginx"),
+    "d2r data metaworld --out data/mw-hard-test": Step("tiny", "~70 min", MW, needs="osmesa"),
+    "d2r eval --data data/mw-hard-test": Step("run", needs="osmesa"),
+}  # fmt: skip
+# (text in a Python block, how its output is compared with the ```text block after it)
+PYTHON_CHECKS = (
+    ("print(client.info().fps", "exact"),
+    ("score_many(frames[:6])", "exact"),
+    ("RewardWrapper(env, client", "shape"),  # Meta-World: a new goal on every reset
+    ("VectorRewardWrapper(SyncVectorEnv", "shape"),
+    ("RewardModel.load()", "exact"),
+)
+
+
+def plan_for(cmd: rb.Command) -> Step:
+    keys = [k for k in PLAN if cmd.text.startswith(k)]
+    assert keys, f"README line {cmd.line}: no PLAN entry for {cmd.text!r}"
+    return PLAN[max(keys, key=len)]
+
+
+def python_check(block: rb.Block) -> str:
+    found = [how for text, how in PYTHON_CHECKS if text in block.text]
+    assert len(found) == 1, f"README line {block.line}: not one entry in PYTHON_CHECKS"
+    return found[0]
+
+
+def shell_commands() -> list[rb.Command]:
+    out = []
+    for b in rb.blocks():
+        out += rb.shell_commands(b) if b.lang == "bash" else []
+        out += rb.transcript_commands(b) if b.lang == "text" else []
+    return out
+
+
+def test_every_block_is_accounted_for():
+    from dream2reward.cli.main import build_parser
+
+    bs = rb.blocks()
+    for i, b in enumerate(bs):
+        assert b.lang in ("python", "bash", "text"), f"README line {b.line}: ```{b.lang}"
+        if b.lang == "text":  # a Python example's output, or a transcript
+            assert bs[i - 1].lang == "python" or rb.transcript_commands(b), b.line
+        if b.lang == "python":  # compared with its output
+            assert python_check(b) and bs[i + 1].lang == "text", f"README line {b.line}"
+    cmds = shell_commands()
+    used = {max((k for k in PLAN if c.text.startswith(k)), key=len, default="") for c in cmds}
+    assert set(PLAN) <= used, f"PLAN entries no README command has: {set(PLAN) - used}"
+    parser = build_parser()
+    for c in cmds:
+        step = plan_for(c)
+        assert step.how not in ("skip", "tiny") or step.why, f"README line {c.line}: why?"
+        for seg in rb.segments(c.text):
+            argv = rb.d2r_argv(seg)
+            if argv is not None:
+                err = io.StringIO()
+                with contextlib.redirect_stderr(err), contextlib.suppress(SystemExit):
+                    parser.parse_args(argv)
+                assert not err.getvalue(), f"README line {c.line}: {seg}\n{err.getvalue()}"
+            if rb.words(seg)[:1] == [".venv/bin/pip"]:
+                rb.check_pip(seg)
+
+
+@pytest.fixture(scope="module")
+def clone(tmp_path_factory) -> Path:
+    """A directory that reads like a fresh clone: the repository's tracked files linked in."""
+    root = tmp_path_factory.mktemp("clone")
+    tracked = subprocess.run(
+        ["git", "ls-files"], cwd=rb.ROOT, capture_output=True, text=True, check=True
+    ).stdout.split()
+    for top in sorted({p.split("/")[0] for p in tracked}):
+        (root / top).symlink_to(rb.ROOT / top)
+    return root
+
+
+@pytest.mark.skipif(not HAS_OSMESA, reason="needs OSMesa: apt-get install -y libosmesa6")
+def test_python_examples(clone, tmp_path):
+    pytest.importorskip("metaworld")
+    pytest.importorskip("stable_baselines3")
+    bs, env, port = rb.blocks(), base_env(), free_port()
+    addr = f"localhost:{port}"
+    export = next(c for c in shell_commands() if c.text.startswith("export MUJOCO_GL="))
+    env.update(rb.env_assignments(export.text.removeprefix("export ")))
+    pys = [(i, b) for i, b in enumerate(bs) if b.lang == "python"]
+    script = []
+    for n, (_, b) in enumerate(pys):
+        script += [f"print('@@block {n}', flush=True)", b.text.replace("localhost:50051", addr)]
+    (tmp_path / "session.py").write_text("\n".join(script))
+    with server(f"d2r serve --port {port} --metrics-port 0", clone, env, port, tmp_path):
+        out = subprocess.run(
+            [sys.executable, str(tmp_path / "session.py")],
+            cwd=clone,
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=600,
+        )
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-5000:]
+    printed = re.split(r"^@@block \d+\n", out.stdout, flags=re.M)[1:]
+    assert len(printed) == len(pys), out.stdout
+    for (i, b), got in zip(pys, printed, strict=True):
+        why = rb.same_text(got, bs[i + 1].text, floats=python_check(b) == "exact")
+        assert why is None, f"README line {b.line}: {why}"
+
+
+def six_frames_with_a_token(port: int, env: dict) -> None:
+    """What the README's metrics transcript was run after: the six frames above streamed by a
+    client with token=, and one GetModelInfo without it."""
+    import numpy as np
+
+    from dream2reward_client import Episode, RewardClient, RewardServerError
+
+    frames = np.load(SAMPLE)["frames"]
+    episode = Episode(task="open the door with a revolving joint")
+    with (
+        RewardClient(f"localhost:{port}", token=env["TOKEN"]) as client,
+        client.stream(episode) as s,
+    ):
+        assert [r.ready for r in s.score_many(frames[:6])] == [False] * 2 + [True] * 4
+    with RewardClient(f"localhost:{port}") as anonymous, pytest.raises(RewardServerError) as e:
+        anonymous.info()
+    assert e.value.code == grpc.StatusCode.UNAUTHENTICATED
+
+
+def tls_client_sees_the_settings_file(port: int, env: dict) -> None:
+    """The README's TLS client line, and serve.yaml's max_sessions in effect."""
+    from dream2reward_client import TLS, RewardClient
+
+    pem = (Path(env["PWD"]) / env["D2R_TLS_CERT"]).read_bytes()
+    with RewardClient(f"localhost:{port}", tls=TLS(root_certificates=pem)) as client:
+        assert client.info().limits["max_sessions"] == 256
+
+
+def test_shell_walkthrough(clone, tiny_ckpt, tmp_path):
+    walk = Walk(plan_for, clone, tiny_ckpt, tmp_path)
+    walk.missing = {"nginx": not HAS_NGINX, "osmesa": not HAS_OSMESA}
+    walk.after_start = {
+        "d2r serve --host 0.0.0.0": six_frames_with_a_token,
+        "D2R_PORT=6000": tls_client_sees_the_settings_file,
+    }
+    try:
+        for cmd in shell_commands():
+            walk.step(cmd)
+    finally:
+        walk.close()
+    for made in ("labels/mine/index.jsonl", "runs/mine/model", "report/report.md"):
+        assert (clone / made).exists(), made
