@@ -191,3 +191,62 @@ def test_calibrate_chooses_eps_num(tmp_path, capsys):
     assert main([*base, "--eps-num", "paper"]) == 0
     assert RewardModel.load(ckpt).config.reward.eps_num == 1e-6
     assert main([*base, "--eps-num", "lots"]) == 2
+
+
+def test_data_sample_writes_stand_ins_that_the_importers_read(tmp_path, capsys):
+    """`d2r data sample`: the bundled clip as a labelled dataset of six variants, a folder of
+    the three successful ones as mp4, the same three as LIBERO HDF5 (upside down: `d2r data
+    hdf5 --flip` gives the clip back, lossless) and one mp4, each OUT's format from its name."""
+    from dream2reward.cli.sample_data import load_sample
+    from dream2reward.data import Dataset
+    from dream2reward.data.video import read_frames
+
+    frames, fps, task = load_sample()
+    assert frames.shape == (32, 128, 128, 3) and abs(fps - 80 / 3) < 1e-9
+    for _ in range(2):  # a rerun adds nothing
+        assert main(["data", "sample", str(tmp_path / "demo")]) == 0
+    ds = Dataset(tmp_path / "demo")
+    labels = {r.id: (r.success, r.num_frames) for r in ds}
+    assert labels == {
+        "forward": (True, 32),
+        "reversed": (False, 32),
+        "first-half": (False, 16),
+        "second-half": (True, 16),
+        "every-other": (True, 16),
+        "still": (False, 32),
+    }
+    ep = ds.load(ds.records[1])
+    assert ep.task == task and np.array_equal(ep.frames, frames[::-1])
+
+    assert main(["data", "sample", str(tmp_path / "videos"), "--format", "videos"]) == 0
+    videos = sorted((tmp_path / "videos").glob("*.mp4"))
+    assert [read_frames(v)[0].shape[0] for v in videos] == [16, 32, 16]  # every-other, fwd, 2nd
+
+    assert main(["data", "sample", str(tmp_path / "demos.hdf5")]) == 0
+    out = tmp_path / "libero"
+    assert main(["data", "hdf5", str(tmp_path / "demos.hdf5"), "--flip", "--out", str(out)]) == 0
+    libero = Dataset(out)
+    first = libero.load(libero.records[0])
+    assert first.task == task and np.array_equal(first.frames, frames)
+
+    assert main(["data", "sample", str(tmp_path / "clip.mp4")]) == 0
+    clip, _, clip_fps = read_frames(tmp_path / "clip.mp4")
+    assert clip.shape == frames.shape and round(clip_fps, 2) == 26.67
+    assert "wrote 6 episodes (3 successful, 3 failed)" in capsys.readouterr().out
+
+
+def test_cluster_workdir_is_absolute_whatever_the_cwd(tmp_path, monkeypatch):
+    """nginx reads the relative paths of its config from its prefix, so `d2r cluster up`'s
+    default workdir (`d2r-cluster`, relative) must reach it resolved."""
+    import pytest
+
+    from dream2reward.cluster.local_cluster import LocalCluster
+    from dream2reward.foundations.errors import ClusterError
+
+    monkeypatch.chdir(tmp_path)
+    try:
+        cluster = LocalCluster(1, workdir="d2r-cluster")
+    except ClusterError as e:  # no nginx here
+        pytest.skip(str(e))
+    assert cluster.workdir == tmp_path.resolve() / "d2r-cluster"
+    assert cluster.proxy.workdir == cluster.workdir
