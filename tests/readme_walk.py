@@ -129,6 +129,7 @@ class Walk:
         self.ports = {p: free_port() for p in PORTS}
         self.background: list[tuple[str | None, contextlib.ExitStack]] = []
         self.missing: dict[str, bool] = {}
+        self.in_process = True  # `d2r` commands through main(); False: as processes
         # run right after a server starts: what the README says was done before its output
         self.after_start: dict[str, Callable[[int, dict], None]] = {}
 
@@ -159,7 +160,8 @@ class Walk:
             self.start(cmd, text, step)
         else:
             argv = rb.d2r_argv(text) if len(rb.segments(text)) == 1 else None
-            got = run_d2r(argv, self.cwd) if argv is not None else self.shell(text)
+            in_process = argv is not None and self.in_process
+            got = run_d2r(argv, self.cwd) if in_process else self.shell(text)
             if cmd.output is not None:
                 check_output(cmd, got)
         for until, stack in list(self.background):

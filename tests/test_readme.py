@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes.util
+import importlib.util
 import io
 import re
 import shutil
@@ -152,18 +153,25 @@ def test_every_block_is_accounted_for():
                 assert not err.getvalue(), f"README line {c.line}: {seg}\n{err.getvalue()}"
             if rb.words(seg)[:1] == [".venv/bin/pip"]:
                 rb.check_pip(seg)
+            module = re.search(r"-m (dream2reward[\w.]*)", seg)
+            if module:  # python -m dream2reward...: a module that exists
+                assert importlib.util.find_spec(module[1]), f"README line {c.line}: {seg}"
 
 
-@pytest.fixture(scope="module")
-def clone(tmp_path_factory) -> Path:
+def make_clone(root: Path) -> Path:
     """A directory that reads like a fresh clone: the repository's tracked files linked in."""
-    root = tmp_path_factory.mktemp("clone")
+    root.mkdir(exist_ok=True)
     tracked = subprocess.run(
         ["git", "ls-files"], cwd=rb.ROOT, capture_output=True, text=True, check=True
     ).stdout.split()
     for top in sorted({p.split("/")[0] for p in tracked}):
         (root / top).symlink_to(rb.ROOT / top)
     return root
+
+
+@pytest.fixture(scope="module")
+def clone(tmp_path_factory) -> Path:
+    return make_clone(tmp_path_factory.mktemp("clone"))
 
 
 @pytest.mark.skipif(not HAS_OSMESA, reason="needs OSMesa: apt-get install -y libosmesa6")
@@ -238,3 +246,16 @@ def test_shell_walkthrough(clone, tiny_ckpt, tmp_path):
         walk.close()
     for made in ("labels/mine/index.jsonl", "runs/mine/model", "report/report.md"):
         assert (clone / made).exists(), made
+
+
+@pytest.mark.slow
+def test_ray_transcript(tmp_path, tiny_ckpt):
+    """The Ray labelling transcript, run as written (the walkthrough leaves it to
+    tests/test_ray_labeling.py: Ray's start-up costs about a minute here)."""
+    pytest.importorskip("ray")
+    ray = ("d2r data sample data/demo", "d2r label --data data/demo", "cmp labels/")
+    walk = Walk(lambda c: Step("run"), make_clone(tmp_path / "clone"), tiny_ckpt, tmp_path)
+    walk.env["RAY_USAGE_STATS_ENABLED"] = "0"
+    walk.in_process = False  # Ray's driver in its own process, as a user runs it
+    ran = [walk.step(c) or c for c in shell_commands() if c.text.startswith(ray)]
+    assert sum(c.output is not None for c in ran) == 4  # the transcript's four commands
