@@ -161,10 +161,12 @@ def test_every_block_is_accounted_for():
 def make_clone(root: Path) -> Path:
     """A directory that reads like a fresh clone: the repository's tracked files linked in."""
     root.mkdir(exist_ok=True)
-    tracked = subprocess.run(
-        ["git", "ls-files"], cwd=rb.ROOT, capture_output=True, text=True, check=True
-    ).stdout.split()
-    for top in sorted({p.split("/")[0] for p in tracked}):
+    git = subprocess.run(["git", "ls-files"], cwd=rb.ROOT, capture_output=True, text=True)
+    tops = {p.split("/")[0] for p in git.stdout.split()} if git.returncode == 0 else set()
+    skip = {".git", ".venv", "data", "runs", "labels", "report", "reports", "bench"}
+    if not tops:  # not a git checkout: everything but what a run makes
+        tops = {p.name for p in rb.ROOT.iterdir()} - skip
+    for top in sorted(tops):
         (root / top).symlink_to(rb.ROOT / top)
     return root
 
