@@ -158,6 +158,22 @@ def test_resume_after_client_disconnect(client, offline):
     assert same(first + rest, offline.raw)
 
 
+def test_a_client_that_vanishes_mid_stream_leaves_no_error_in_the_log(client, caplog):
+    """A dropped stream (a worker killed, a vector env never closed) ends the call quietly: the
+    server's pending read of the next request is retrieved, not logged as 'Task exception was
+    never retrieved ... StopAsyncIteration' when it is collected."""
+    import gc
+
+    for i in range(4):
+        s = client.stream(Episode(task="push the square", session_id=f"vanish-{i}")).__enter__()
+        s.score(FRAMES[0])
+        s._abandon()
+    time.sleep(1.0)
+    gc.collect()
+    time.sleep(0.2)
+    assert not [r for r in caplog.records if "never retrieved" in r.getMessage()]
+
+
 def test_resume_after_server_restart(tiny_model, offline):
     with running_server(tiny_model) as a:
         port = a.port

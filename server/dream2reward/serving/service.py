@@ -124,6 +124,9 @@ class RewardServicer(pb_grpc.RewardServiceServicer):
         """The next request, or None when the client is done; ends the call on shutdown
         (`stop`: the stream's waiter on the shutdown event) and after `timeout` seconds."""
         nxt = asyncio.ensure_future(requests.__anext__())
+        # a call cancelled during the wait (the client vanished) leaves `nxt` to end on its
+        # own, with StopAsyncIteration: retrieve it then, so it is not logged as an error
+        nxt.add_done_callback(_retrieve)
         done, _ = await asyncio.wait(
             {nxt, stop}, timeout=timeout, return_when=asyncio.FIRST_COMPLETED
         )
@@ -212,3 +215,8 @@ class RewardServicer(pb_grpc.RewardServiceServicer):
         finally:
             await _close(requests)
         await context.abort(*status)  # outside the except block, as in Score
+
+
+def _retrieve(task: asyncio.Future) -> None:
+    if not task.cancelled():
+        task.exception()
