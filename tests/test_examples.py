@@ -51,7 +51,9 @@ def test_offline_rl_example_runs(tmp_path, monkeypatch):
     subprocess.run(cmd, env=env, check=True, timeout=300, capture_output=True)
     rows = [json.loads(x) for x in (out / "results.jsonl").read_text().splitlines()]
     assert {(r["method"], r["step"]) for r in rows} == {
-        (m, s) for m in ("d2r", "progress", "sparse", "bc") for s in (2, 4)
+        (m, s)
+        for m in ("d2r", "progress", "sparse", "bc", "d2r-top", "progress-top", "sparse-top")
+        for s in (2, 4)
     }
     assert json.loads((out / "data.json").read_text())["drawer-open-v3"]["episodes"] == 2
     assert "behaviour cloning" in (out / "summary.md").read_text()

@@ -29,8 +29,10 @@ ACTION_BOUND = 0.999
 
 @dataclass(frozen=True)
 class Transitions:
-    """One task's data: obs (N, O), action (N, A), next_obs (N, O), reward (N,), done (N,)."""
+    """One task's data: the episode index of each transition (N,), obs (N, O), action (N, A),
+    next_obs (N, O), reward (N,), terminated (N,)."""
 
+    episode: np.ndarray
     obs: np.ndarray
     action: np.ndarray
     next_obs: np.ndarray

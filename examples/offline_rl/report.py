@@ -13,9 +13,17 @@ LABELS = {
     "d2r": "IQL + Dream2Reward (normalised)",
     "progress": "IQL + progress regression",
     "sparse": "IQL + sparse success flag",
-    "bc": "behaviour cloning",
+    "bc": "behaviour cloning, all episodes",
+    "d2r-top": "BC on the top 25 % by Dream2Reward",
+    "progress-top": "BC on the top 25 % by progress",
+    "sparse-top": "BC on the top 25 % by success",
 }
+PANELS = (
+    ("IQL (TorchRL)", ("d2r", "progress", "sparse", "bc")),
+    ("filtered BC", ("d2r-top", "progress-top", "sparse-top", "bc")),
+)
 STYLES = {"d2r": "-", "progress": "--", "sparse": "-.", "bc": ":"}
+STYLES |= {f"{m}-top": s for m, s in STYLES.items()}
 
 
 def write_report(out: Path) -> None:
@@ -30,26 +38,29 @@ def write_report(out: Path) -> None:
     tasks = sorted({t for t, _ in final})
     methods = [m for m in LABELS if any((t, m) in final for t in tasks)]
     stats = json.loads((out / "data.json").read_text()) if (out / "data.json").exists() else {}
+    data = [f"{stats[t]['successful']:.2f} of {stats[t]['episodes']}" for t in tasks if t in stats]
     lines = [
-        "Success rate on held-out configurations, mean ± std over seeds "
-        f"({_episodes(rows, last)} evaluation episodes per seed, after {last} gradient steps). "
-        "data: the share of the task's training episodes that succeed.",
+        "Success rate of the learned policies on held-out configurations, mean ± std over "
+        f"seeds ({_episodes(rows, last)} evaluation episodes per seed, after {last} gradient "
+        "steps); `mean` averages the tasks per seed.",
         "",
-        "| task | data | " + " | ".join(LABELS[m] for m in methods) + " |",
-        "|---|---|" + "---|" * len(methods),
+        "| method | " + " | ".join(tasks) + " | mean |",
+        "|---|" + "---|" * (len(tasks) + 1),
     ]
-    for t in [*tasks, "mean"]:
-        s = stats.get(t)
-        cells = [f"{s['successful']:.2f} of {s['episodes']}" if s else ""]
-        for m in methods:
-            v = _per_seed_mean(final, tasks, m) if t == "mean" else np.array(final[t, m])
-            cells.append(f"{v.mean():.2f} ± {v.std():.2f} (n={len(v)})" if len(v) else "")
-        lines.append(f"| {t} | " + " | ".join(cells) + " |")
+    if len(data) == len(tasks):
+        lines.append("| *successful episodes in the data* | " + " | ".join(data) + " | |")
+    for m in methods:
+        cells = [_cell(np.array(final[t, m])) for t in tasks] + [_cell(_mean(final, tasks, m))]
+        lines.append(f"| {LABELS[m]} | " + " | ".join(cells) + " |")
     (out / "summary.md").write_text("\n".join(lines) + "\n")
     _plot(out / "curves.png", tasks, methods, curve)
 
 
-def _per_seed_mean(final, tasks, m) -> np.ndarray:
+def _cell(v: np.ndarray) -> str:
+    return f"{v.mean():.2f} ± {v.std():.2f}" if len(v) else ""
+
+
+def _mean(final, tasks, m) -> np.ndarray:
     """The mean over tasks, per seed (seeds that ran on every task)."""
     per = [final[t, m] for t in tasks]
     n = min(len(x) for x in per)
@@ -66,23 +77,26 @@ def _plot(path: Path, tasks, methods, curve) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(tasks), figsize=(4.2 * len(tasks), 3.6), squeeze=False)
-    for ax, t in zip(axes[0], tasks, strict=True):
-        for m in methods:
-            pts = sorted(curve[t, m].items())
-            if not pts:
-                continue
-            x = [s for s, _ in pts]
-            mean = np.array([np.mean(v) for _, v in pts])
-            std = np.array([np.std(v) for _, v in pts])
-            ax.plot(x, mean, STYLES[m], label=LABELS[m], lw=2)
-            ax.fill_between(x, mean - std, mean + std, alpha=0.12)
-        ax.set_title(t)
-        ax.set_xlabel("gradient steps")
-        ax.set_ylim(-0.03, 1.03)
-        ax.grid(alpha=0.3)
-    axes[0][0].set_ylabel("success rate, held-out configs\n(mean ± std over seeds)")
-    axes[0][-1].legend(loc="lower right", fontsize=8)
+    panels = [(name, [m for m in ms if m in methods]) for name, ms in PANELS]
+    panels = [(n, ms) for n, ms in panels if any(m != "bc" for m in ms)]
+    fig, axes = plt.subplots(
+        len(panels), len(tasks), figsize=(4.2 * len(tasks), 3.4 * len(panels)), squeeze=False
+    )
+    for row, (name, ms) in zip(axes, panels, strict=True):
+        for ax, t in zip(row, tasks, strict=True):
+            for m in ms:
+                pts = sorted(curve[t, m].items())
+                x = [s for s, _ in pts]
+                mean = np.array([np.mean(v) for _, v in pts])
+                std = np.array([np.std(v) for _, v in pts])
+                ax.plot(x, mean, STYLES[m], label=LABELS[m], lw=2)
+                ax.fill_between(x, mean - std, mean + std, alpha=0.12)
+            ax.set_title(f"{t}: {name}")
+            ax.set_xlabel("gradient steps")
+            ax.set_ylim(-0.03, 1.03)
+            ax.grid(alpha=0.3)
+        row[0].set_ylabel("success rate, held-out configs\n(mean ± std over seeds)")
+        row[-1].legend(loc="upper right", fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -7,6 +7,8 @@ of expert, noisy and failed rollouts) with three rewards, and compared with beha
     progress  the progress-regression baseline's predicted progress (`.../progress-v0`)
     sparse    the env's success flag after each step (infos["success"], no model at all)
     bc        behaviour cloning on every action (no reward)
+    X-top     filtered behaviour cloning (%BC): BC on the top 25 % of episodes ranked by their
+              return under reward X (d2r, progress, sparse): how well each reward ranks them
 
 The policies act on states only; frames were used only for the rewards. Each is evaluated on
 held-out task configurations (Meta-World `MT1(task, seed=EVAL_SEED)`; the data came from other
@@ -34,7 +36,8 @@ sys.path.insert(0, str(Path(__file__).parent))
 from iql import TrainConfig, Transitions, train
 
 TASKS = ("door-open-v3", "drawer-open-v3", "window-open-v3")
-METHODS = ("d2r", "progress", "sparse", "bc")
+METHODS = ("d2r", "progress", "sparse", "bc", "d2r-top", "progress-top", "sparse-top")
+TOP = 0.25  # filtered BC keeps this share of the episodes, ranked by each reward's return
 EVAL_SEED = 190  # MT1 configuration seed of the evaluation episodes; the data used 180
 HORIZON = 150  # env steps, the data's fixed protocol
 
@@ -58,6 +61,7 @@ def load_task(prefix: str, task: str) -> dict[str, Transitions]:
         return np.concatenate([f(e) for e in eps])
 
     base = {
+        "episode": cat(enumerate(d2r), lambda ie: np.full(len(ie[1].actions), ie[0])),
         "obs": cat(d2r, lambda e: e.observations[:-1]),
         "action": cat(d2r, lambda e: e.actions),
         "next_obs": cat(d2r, lambda e: e.observations[1:]),
@@ -69,7 +73,18 @@ def load_task(prefix: str, task: str) -> dict[str, Transitions]:
         "sparse": cat(d2r, lambda e: e.infos["success"][1:].astype(np.float64)),
     }
     rewards["bc"] = rewards["sparse"]  # unused by BC
-    return {m: Transitions(reward=r, **base) for m, r in rewards.items()}
+    out = {m: Transitions(reward=r, **base) for m, r in rewards.items()}
+    for m in ("d2r", "progress", "sparse"):  # filtered BC (%BC): the top episodes by return
+        out[f"{m}-top"] = top_episodes(out[m], TOP)
+    return out
+
+
+def top_episodes(data: Transitions, fraction: float) -> Transitions:
+    """The transitions of the `fraction` of episodes with the highest return under `reward`."""
+    returns = np.bincount(data.episode, weights=data.reward)
+    keep = np.argsort(-returns, kind="stable")[: max(1, round(fraction * len(returns)))]
+    rows = np.isin(data.episode, keep)
+    return Transitions(**{k: getattr(data, k)[rows] for k in data.__dataclass_fields__})
 
 
 def data_stats(prefix: str, task: str) -> dict:
@@ -122,7 +137,8 @@ def run_one(job: tuple) -> list[dict]:
         row = {"task": task, "method": method, "seed": seed, "step": step, "episodes": n}
         rows.append({**row, "success": success_rate(policy, task, n)})
 
-    train(data, "bc" if method == "bc" else "iql", seed, cfg, every, evaluate)
+    algo = "bc" if method == "bc" or method.endswith("-top") else "iql"
+    train(data, algo, seed, cfg, every, evaluate)
     return rows
 
 
