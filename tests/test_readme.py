@@ -27,6 +27,7 @@ import contextlib
 import ctypes.util
 import importlib.util
 import io
+import json
 import re
 import shutil
 import subprocess
@@ -51,6 +52,11 @@ CLUSTER += "--first-metrics-port {free}"
 SCALE = "--replicas 1 --ratio-pairs 1 --compare-at 2 --frames-per-stream 8 --model {tiny}"
 MW = "--tasks door-open-v3 --modes expert,stall --failures-per-seed 1 --cameras 3:64 "
 MW += "--protocols short"
+RL_DATA = "--tasks drawer-open-v3 --seeds-per-task 1 --modes expert,random --episode-steps 30 "
+RL_DATA += "--cameras 3:64 --workers 1"
+RL_OFFLINE = "--tasks drawer-open-v3 --seeds 1 --steps 4 --every 2 --curve-episodes 1 "
+RL_OFFLINE += "--eval-episodes 1 --workers 1"
+RL_SAC = "--steps 48 --learning-starts 16 --horizon 12 --size 128"
 INSTALL = "python3 -m venv .venv && .venv/bin/pip install -q -c constraints.txt -e ./client -e "
 # Each README command (by how it starts; the longest match wins) and what the walkthrough does.
 PLAN: dict[str, Step] = {
@@ -61,6 +67,18 @@ PLAN: dict[str, Step] = {
     '.venv/bin/pip install -q -c constraints.txt -e "./client[sb3]"': Step(
         "skip", "extras the [dev] install includes"),
     "export MUJOCO_GL=osmesa": Step("env", "test_python_examples runs the session with it"),
+    '.venv/bin/pip install -q -c constraints.txt -e ".[rl]"': Step(
+        "skip", "extras the [dev] install includes"),
+    "export MINARI_DATASETS_PATH=": Step("env"),
+    "d2r data metaworld --tasks door-open-v3,drawer-open-v3": Step(
+        "tiny", "~29 min", RL_DATA, needs="osmesa"),
+    "d2r label --data data/rl-offline": Step("run", needs="osmesa"),
+    "d2r label --model examples/offline_rl/progress-v2": Step("run", needs="osmesa"),
+    "python examples/offline_rl/run.py": Step("tiny", "~40 min", RL_OFFLINE, needs="osmesa"),
+    "d2r serve": Step("serve", "the default model, for the SAC example",
+                       "--port {port:50051} --metrics-port {free}",
+                       until="python examples/online_sac/run.py"),
+    "python examples/online_sac/run.py": Step("tiny", "~30 min", RL_SAC, needs="osmesa"),
     "d2r data sample": Step("run"),
     "d2r data folder videos/": Step("run"),
     "d2r data hdf5 demos.hdf5": Step("run"),
@@ -246,8 +264,25 @@ def test_shell_walkthrough(clone, tiny_ckpt, tmp_path):
             walk.step(cmd)
     finally:
         walk.close()
-    for made in ("labels/mine/index.jsonl", "runs/mine/model", "report/report.md"):
-        assert (clone / made).exists(), made
+    made = ["labels/mine/index.jsonl", "runs/mine/model", "report/report.md"]
+    if HAS_OSMESA:
+        made += ["runs/rl-offline/summary.md", "runs/rl-online/summary.json"]
+    for path in made:
+        assert (clone / path).exists(), path
+    if HAS_OSMESA:  # the RL examples: every method trained and evaluated, the SAC split timed
+        rows = (clone / "runs/rl-offline/results.jsonl").read_text().splitlines()
+        methods = {json.loads(r)["method"] for r in rows}
+        assert methods == {
+            "d2r",
+            "progress",
+            "sparse",
+            "bc",
+            "d2r-top",
+            "progress-top",
+            "sparse-top",
+        }
+        sac = json.loads((clone / "runs/rl-online/summary.json").read_text())
+        assert sac["env_steps"] == 48 and 0 < sac["share_reward"] < 1
 
 
 @pytest.mark.slow
