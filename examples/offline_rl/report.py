@@ -80,7 +80,7 @@ def _plot(path: Path, tasks, methods, curve) -> None:
     panels = [(name, [m for m in ms if m in methods]) for name, ms in PANELS]
     panels = [(n, ms) for n, ms in panels if any(m != "bc" for m in ms)]
     fig, axes = plt.subplots(
-        len(panels), len(tasks), figsize=(4.2 * len(tasks), 3.4 * len(panels)), squeeze=False
+        len(panels), len(tasks), figsize=(4.2 * len(tasks) + 2.8, 3.4 * len(panels)), squeeze=False
     )
     for row, (name, ms) in zip(axes, panels, strict=True):
         for ax, t in zip(row, tasks, strict=True):
@@ -96,7 +96,7 @@ def _plot(path: Path, tasks, methods, curve) -> None:
             ax.set_ylim(-0.03, 1.03)
             ax.grid(alpha=0.3)
         row[0].set_ylabel("success rate, held-out configs\n(mean ± std over seeds)")
-        row[-1].legend(loc="upper right", fontsize=7)
+        row[-1].legend(loc="upper left", bbox_to_anchor=(1.02, 1), fontsize=8)  # off the lines
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
