@@ -46,8 +46,11 @@ def parse_d2r(argv: list[str]) -> argparse.Namespace:
     return build_parser().parse_args(argv)
 
 
-def run_d2r(argv: list[str], cwd: Path) -> str:
-    """`d2r ARGV` through the console script's function, in `cwd`; its stdout."""
+def run_d2r(argv: list[str], cwd: Path, exported: dict[str, str] | None = None) -> str:
+    """`d2r ARGV` through the console script's function, in `cwd`, with the variables the
+    README exported so far (`exported`) in its environment; its stdout."""
+    from unittest import mock
+
     import torch
 
     from dream2reward.cli.main import main
@@ -56,7 +59,11 @@ def run_d2r(argv: list[str], cwd: Path) -> str:
     here, rng, threads = os.getcwd(), torch.random.get_rng_state(), torch.get_num_threads()
     os.chdir(cwd)
     try:
-        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        with (
+            contextlib.redirect_stdout(out),
+            contextlib.redirect_stderr(err),
+            mock.patch.dict(os.environ, exported or {}),
+        ):
             rc = main(argv)
     finally:  # what a command may change in this process
         os.chdir(here)
@@ -130,6 +137,7 @@ class Walk:
         self.background: list[tuple[str | None, contextlib.ExitStack]] = []
         self.missing: dict[str, bool] = {}
         self.in_process = True  # `d2r` commands through main(); False: as processes
+        self.exported: dict[str, str] = {}  # what the README's `export` lines set
         # run right after a server starts: what the README says was done before its output
         self.after_start: dict[str, Callable[[int, dict], None]] = {}
 
@@ -155,13 +163,14 @@ class Walk:
         elif step.how == "env":  # export NAME=...: what later commands see
             for name in re.findall(r"(\w+)=", cmd.text.removeprefix("export ")):
                 self.env[name] = self.shell(f'{cmd.text} && printf %s "${name}"')
+                self.exported[name] = self.env[name]
                 assert self.env[name], f"README line {cmd.line}: {name} is empty"
         elif step.how == "serve":
             self.start(cmd, text, step)
         else:
             argv = rb.d2r_argv(text) if len(rb.segments(text)) == 1 else None
             in_process = argv is not None and self.in_process
-            got = run_d2r(argv, self.cwd) if in_process else self.shell(text)
+            got = run_d2r(argv, self.cwd, self.exported) if in_process else self.shell(text)
             if cmd.output is not None:
                 check_output(cmd, got)
         for until, stack in list(self.background):
