@@ -78,7 +78,7 @@ PLAN: dict[str, Step] = {
     "d2r serve": Step("serve", "the default model, for the SAC example",
                        "--port {port:50051} --metrics-port {free}",
                        until="python examples/online_sac/run.py"),
-    "python examples/online_sac/run.py": Step("tiny", "~30 min", RL_SAC, needs="osmesa"),
+    "python examples/online_sac/run.py": Step("tiny", "~25 min", RL_SAC, needs="osmesa"),
     "d2r data sample": Step("run"),
     "d2r data folder videos/": Step("run"),
     "d2r data hdf5 demos.hdf5": Step("run"),
