@@ -80,6 +80,21 @@ def test_inference_overrides(tmp_path):
         RewardModel.load(ckpt, inference={"width": 8})
 
 
+def test_deployment_horizon_is_an_inference_setting(tmp_path):
+    """h may be any trained offset κ ∈ K at inference: the field was trained for each."""
+    cfg = tiny_config()
+    ckpt = write_tiny_checkpoint(tmp_path / "m", cfg)
+    clip = moving_square(12)
+    h = 8
+    assert h in cfg.offsets and h != cfg.horizon
+    s = RewardModel.load(ckpt, inference={"horizon": str(h)}).score_episode(clip, "push")
+    assert s.valid.sum() == 12 - h and not s.valid[:h].any()
+    base = RewardModel.load(ckpt).score_episode(clip, "push")
+    assert not np.array_equal(s.raw[h:], base.raw[h:])
+    with pytest.raises(InputError, match="must be one of K"):
+        RewardModel.load(ckpt, inference={"horizon": 3})
+
+
 def test_displacement_checkpoint_round_trip(tmp_path):
     from dream2reward.model.checkpoint import load_weights
 

@@ -114,18 +114,20 @@ class ModelConfig:
 
     def with_inference(self, settings: dict[str, Any] | None) -> ModelConfig:
         """This config with inference-only settings overridden (nothing the weights depend
-        on): `noise_scale`, `readout`, and the reward constants `eps_num`, `tau_m`,
-        `lambda_pen`. Values may be strings (from a command line)."""
+        on): `noise_scale`, `readout`, the deployment horizon `horizon` (one of the trained
+        offsets K), and the reward constants `eps_num`, `tau_m`, `lambda_pen`. Values may be
+        strings (from a command line)."""
         if not settings:
             return self
         from dataclasses import replace
 
         reward_keys = {f.name for f in fields(RewardParams)}
-        unknown = set(settings) - reward_keys - {"noise_scale", "readout"}
+        own = {"noise_scale", "readout", "horizon"}
+        unknown = set(settings) - reward_keys - own
         if unknown:
             raise ValueError(
                 f"cannot override {sorted(unknown)} at inference; choose from "
-                f"{sorted(reward_keys | {'noise_scale', 'readout'})}"
+                f"{sorted(reward_keys | own)}"
             )
         reward = replace(
             self.reward, **{k: float(v) for k, v in settings.items() if k in reward_keys}
@@ -135,6 +137,8 @@ class ModelConfig:
             cfg = replace(cfg, noise_scale=float(settings["noise_scale"]))
         if "readout" in settings:
             cfg = replace(cfg, readout=Readout(settings["readout"]))
+        if "horizon" in settings:  # __post_init__ checks it is one of the trained offsets
+            cfg = replace(cfg, horizon=int(settings["horizon"]))
         return cfg
 
     def replace(self, **changes: Any) -> ModelConfig:
