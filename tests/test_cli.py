@@ -193,6 +193,43 @@ def test_calibrate_chooses_eps_num(tmp_path, capsys):
     assert main([*base, "--eps-num", "lots"]) == 2
 
 
+def test_calibrate_sets_the_deployment_horizon_and_its_floor(tmp_path, capsys):
+    from conftest import moving_square, write_tiny_checkpoint
+    from dream2reward import RewardModel
+    from dream2reward.data import DatasetWriter, Episode, uniform_timestamps
+    from dream2reward.model.checkpoint import load_weights
+    from dream2reward.serving.model_info import model_info
+    from dream2reward.serving.settings import ServerSettings
+
+    meta = {
+        "motion": {"horizon": 2, "percentiles": {"5": 2.5}},
+        "motion_by_offset": {"2": {"percentiles": {"5": 2.5}}, "8": {"percentiles": {"5": 6.5}}},
+    }
+    ckpt = write_tiny_checkpoint(tmp_path / "m", meta=meta)
+    w = DatasetWriter(tmp_path / "d")
+    w.add(Episode("e0", "push", moving_square(12), uniform_timestamps(12, 10)), fps=10.0)
+    base = ["calibrate", "--model", str(ckpt), "--data", str(tmp_path / "d")]
+    assert main([*base, "--horizon", "8"]) == 0  # ε kept, the new floor named
+    assert "the motion floor at h=8 is 6.5" in capsys.readouterr().out
+    assert main([*base, "--horizon", "8", "--eps-num", "floor"]) == 0
+    m = RewardModel.load(ckpt)
+    assert m.config.horizon == 8 and m.config.reward.eps_num == 6.5
+    assert model_info(m, ServerSettings(), "t").motion_floor == 6.5
+    assert main([*base, "--eps-rest", "floor"]) == 0
+    m = RewardModel.load(ckpt)
+    assert m.config.reward.eps_rest == 6.5
+    assert model_info(m, ServerSettings(), "t").reward.eps_rest == 6.5
+    assert main([*base, "--eps-rest", "off"]) == 0
+    assert RewardModel.load(ckpt).config.reward.eps_rest == 0.0
+    s = m.score_episode(moving_square(12), "push")
+    assert s.valid.sum() == 12 - 8 and np.isfinite(s.normalized[s.valid]).all()
+    assert main([*base, "--horizon", "3"]) == 2  # not a trained offset
+    assert "must be one of K" in capsys.readouterr().err
+    assert main([*base, "--horizon", "4", "--eps-num", "floor"]) == 2  # no statistics at 4
+    assert "no motion statistics at h=4" in capsys.readouterr().err
+    assert load_weights(ckpt).config.horizon == 4
+
+
 def test_data_sample_writes_stand_ins_that_the_importers_read(tmp_path, capsys):
     """`d2r data sample`: the bundled clip as a labelled dataset of six variants, a folder of
     the three successful ones as mp4, the same three as LIBERO HDF5 (upside down: `d2r data

@@ -100,6 +100,50 @@ def test_clip_bounds_and_variants():
     assert torch.all(t.raw >= -0.7 * t.magnitude - 0.3 - 1e-12)
 
 
+REST = RewardParams(eps_num=4.0, eps_rest=4.0)  # the shipped setting: both at the motion floor
+
+
+def test_rest_coordinate_by_hand_and_its_limits():
+    """a_t = (<u,v> + ε_r²) / sqrt((‖u‖² + ε_r²)(‖v‖² + ε_r²)): the cosine of (u, ε_r), (v, ε_r)."""
+    u, v = np.array([3.0, 0.0]), np.array([3.0, 3.0])
+    a = (9 + 16) / math.sqrt((9 + 16) * (18 + 16))
+    assert r(u, v, REST)["angular"] == pytest.approx(a, rel=1e-12)
+    # both at rest (the field predicts a held state, the arm holds): they agree
+    assert r(np.zeros(3), np.zeros(3), REST)["raw"] == 1.0
+    assert r([0.1, -0.2, 0.0], [-0.1, 0.1, 0.2], REST)["angular"] > 0.99
+    # an arm that froze while the field predicts motion: a ≈ ε_r / ‖v‖, and the penalty stays
+    frozen = r(np.zeros(3), [300.0, 0.0, 0.0], REST)
+    assert frozen["angular"] == pytest.approx(4 / math.sqrt(300**2 + 16), rel=1e-12)
+    assert frozen["raw"] < -0.25
+    # large motion: the paper's cosine, and the same sign
+    big_u, big_v = np.array([300.0, 10.0, -50.0]), np.array([-200.0, 40.0, 90.0])
+    plain = r(big_u, big_v, RewardParams(eps_num=4.0))["angular"]
+    assert r(big_u, big_v, REST)["angular"] == pytest.approx(plain, abs=1e-3)
+    assert r(-big_v, big_v, REST)["angular"] < -0.999
+
+
+def test_rest_coordinate_off_is_the_paper_bitwise():
+    g = torch.Generator().manual_seed(1)
+    u, v = torch.randn(64, 8, generator=g, dtype=torch.float64), torch.randn(64, 8, generator=g)
+    a, b = alignment_reward(u, v, P), alignment_reward(u, v, RewardParams(eps_rest=0.0))
+    assert torch.equal(a.raw, b.raw) and torch.equal(a.angular, b.angular)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.lists(st.floats(-1e3, 1e3), min_size=4, max_size=4),
+    st.lists(st.floats(-1e3, 1e3), min_size=4, max_size=4),
+    st.floats(1e-3, 1e2),
+)
+def test_rest_coordinate_keeps_prop1(u, v, rest):
+    """Cauchy–Schwarz on the augmented vectors: a_t ∈ [-1, 1], raw ≤ 1, raw = 1 iff u = v."""
+    p = RewardParams(eps_num=rest, eps_rest=rest)
+    t = r(u, v, p)
+    assert -1 - 1e-12 <= t["angular"] <= 1 + 1e-12 and t["raw"] <= 1 + 1e-12
+    if np.allclose(u, v, rtol=0, atol=0):
+        assert t["raw"] == pytest.approx(1.0, abs=1e-9)
+
+
 def test_symmetric_log_ratio():
     v = np.array([1.0, 2.0])
     assert r(2 * v, v, EXACT)["magnitude"] == pytest.approx(r(0.5 * v, v, EXACT)["magnitude"])

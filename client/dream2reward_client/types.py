@@ -74,7 +74,8 @@ class ModelInfo:
     field_call_sizes: tuple[int, int] = (0, 0)
     encoder_call_sizes: tuple[int, int] = (0, 0)
     torch_version: str = ""
-    # the reward's constants as served: eps_num (ε_num), tau_m (τ_m), lambda_pen (λ_pen)
+    # the reward's constants as served: eps_num (ε_num), tau_m (τ_m), lambda_pen (λ_pen),
+    # eps_rest (ε_rest, the cosine's rest coordinate; 0 = the paper's cosine)
     reward: dict = field(default_factory=dict)
     # 5th percentile of training displacement norms (normalised latents); 0 if not stored
     motion_floor: float = 0.0

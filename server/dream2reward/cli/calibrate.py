@@ -1,5 +1,6 @@
 """`d2r calibrate`: estimate per-task (μ, σ) of the raw reward and store them with the model;
-optionally choose the reward's ε_num first (the paper's 1e-6 or the checkpoint's motion floor)."""
+optionally choose the deployment horizon h (any trained offset) and the reward's ε_num first
+(the paper's 1e-6 or the checkpoint's motion floor at h)."""
 
 from __future__ import annotations
 
@@ -24,11 +25,25 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="use at most this many episodes of each task (default: all)",
     )
     p.add_argument(
+        "--horizon",
+        type=int,
+        default=None,
+        help="set the deployment horizon h (grid steps of the scored transition z_t - z_{t-h}; "
+        "one of the trained offsets K) before calibrating (default: keep the checkpoint's)",
+    )
+    p.add_argument(
         "--eps-num",
         default=None,
         help="set the reward's ε_num before calibrating: 'floor' (the motion noise floor "
-        "measured on the training latents, see MODEL_CARD.md), 'paper' (1e-6) or a number "
+        "measured on the training latents at h, see MODEL_CARD.md), 'paper' (1e-6) or a number "
         "(default: keep the checkpoint's)",
+    )
+    p.add_argument(
+        "--eps-rest",
+        default=None,
+        help="set the cosine's rest coordinate ε_rest before calibrating: 'floor' (the motion "
+        "floor at h: two displacements both below it agree), 'off' (0, the paper's cosine) or a "
+        "number (default: keep the checkpoint's)",
     )
     p.set_defaults(run=run)
 
@@ -40,8 +55,12 @@ def run(args: argparse.Namespace) -> int:
     from dream2reward.data.dataset import Dataset
     from dream2reward.model.calibration import POOLED, Calibration
 
+    if args.horizon is not None:
+        _set_horizon(args.model, args.horizon, keep_eps=args.eps_num is None)
     if args.eps_num is not None:
-        _set_eps(args.model, args.eps_num)
+        _set_constant(args.model, "eps_num", args.eps_num)
+    if args.eps_rest is not None:
+        _set_constant(args.model, "eps_rest", args.eps_rest)
     model = RewardModel.load(args.model)
     by_task: dict[str, list] = {}
     for d in args.data:
@@ -68,7 +87,9 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _set_eps(model: Path, choice: str) -> None:
+def _set_constant(model: Path, name: str, choice: str) -> None:
+    """Set the reward constant `name` (eps_num or eps_rest) from 'floor', the paper's value
+    ('paper' / 'off') or a number."""
     from dataclasses import replace
 
     from dream2reward.foundations.errors import CheckpointError, InputError
@@ -76,16 +97,39 @@ def _set_eps(model: Path, choice: str) -> None:
     from dream2reward.model.reward import RewardParams
 
     w = load_weights(model)
+    paper = {"eps_num": "paper", "eps_rest": "off"}[name]
+    flag = "--" + name.replace("_", "-")
     if choice == "floor":
-        eps = motion_floor(w.meta)
+        eps = motion_floor(w.meta, w.config.horizon)
         if eps is None:
-            raise CheckpointError(f"{model} stores no motion statistics; retrain, or pass a number")
-    elif choice == "paper":
-        eps = RewardParams().eps_num
+            raise CheckpointError(
+                f"{model} stores no motion statistics at h={w.config.horizon}; retrain, "
+                "or pass a number"
+            )
+    elif choice == paper:
+        eps = getattr(RewardParams(), name)
     else:
         try:
             eps = float(choice)
         except ValueError:
-            raise InputError(f"--eps-num {choice!r}: expected floor, paper or a number") from None
-    set_reward_params(model, replace(w.config.reward, eps_num=eps))
-    print(f"ε_num = {eps:.6g} -> {model / 'config.json'}")
+            raise InputError(f"{flag} {choice!r}: expected floor, {paper} or a number") from None
+    set_reward_params(model, replace(w.config.reward, **{name: eps}))
+    print(f"{name} = {eps:.6g} -> {model / 'config.json'}")
+
+
+def _set_horizon(model: Path, horizon: int, keep_eps: bool) -> None:
+    from dream2reward.foundations.errors import InputError
+    from dream2reward.model.checkpoint import load_weights, motion_floor, set_horizon
+
+    try:
+        set_horizon(model, horizon)
+    except ValueError as e:
+        raise InputError(f"--horizon {horizon}: {e}") from None
+    print(f"h = {horizon} -> {model / 'config.json'}")
+    w = load_weights(model)
+    floor = motion_floor(w.meta, horizon)
+    if keep_eps and floor is not None and floor != w.config.reward.eps_num:
+        print(
+            f"note: ε_num stays {w.config.reward.eps_num:.6g}; the motion floor at h={horizon} "
+            f"is {floor:.6g} (--eps-num floor uses it)"
+        )

@@ -47,10 +47,23 @@ class ModelWeights:
 FLOOR_PERCENTILE = "5"
 
 
-def motion_floor(meta: dict) -> float | None:
-    """The checkpoint's motion noise floor, or None for checkpoints trained before it."""
-    p = meta.get("motion", {}).get("percentiles", {})
+def motion_floor(meta: dict, horizon: int | None = None) -> float | None:
+    """The checkpoint's motion noise floor at deployment horizon `horizon` (default: the
+    horizon it was trained for), or None where it stores no statistics for that horizon."""
+    stats = meta.get("motion", {})
+    if horizon is not None and stats.get("horizon", horizon) != horizon:
+        stats = meta.get("motion_by_offset", {}).get(str(horizon), {})
+    p = stats.get("percentiles", {})
     return float(p[FLOOR_PERCENTILE]) if FLOOR_PERCENTILE in p else None
+
+
+def set_horizon(path: str | Path, horizon: int) -> None:
+    """Rewrite the deployment horizon h of a checkpoint's config.json (one of its offsets K)."""
+    p = Path(path) / CONFIG
+    doc = json.loads(p.read_text())
+    ModelConfig.from_dict({**doc["config"], "horizon": horizon})  # validates h ∈ K
+    doc["config"]["horizon"] = horizon
+    p.write_text(json.dumps(doc, indent=1))
 
 
 def set_reward_params(path: str | Path, reward: RewardParams) -> None:

@@ -12,6 +12,16 @@ Symbols. For the transition ending at grid step t over the deployment horizon h:
     r^raw_t = clip(s_t - λ_pen (1 - r^mag_t), -1, 1)           raw reward
 
 with ε_num = 1e-6, τ_m = 1, λ_pen = 0.3. Displacements are flattened latents (C·h·w).
+
+Rest coordinate (ours, off in the paper's setting ε_rest = 0): with ε_rest > 0 the cosine is
+taken between (u, ε_rest) and (v, ε_rest), a constant "at rest" coordinate appended to both:
+
+    a_t = (<u, v> + ε_rest²) / sqrt((‖u‖² + ε_rest²)(‖v‖² + ε_rest²))
+
+It is still in [-1, 1] (Cauchy–Schwarz) and equals the plain cosine once both norms are well
+above ε_rest; when both are below it (the field predicts a held state and the arm holds) a_t
+tends to 1 instead of the cosine of two jitters, and when only the observation is still,
+a_t ≈ ε_rest / ‖v‖ → 0. MODEL_CARD.md gives its measurements.
 Normalisation for policy learning (Eq. rl_reward): r_t = (q_t - μ) / σ with per-task μ, σ
 held fixed. Display smoothing (plots only): causal EMA, coefficient 0.35.
 """
@@ -33,6 +43,8 @@ class RewardParams:
     tau_m: float = 1.0
     # λ_pen: weight of the magnitude-shortfall penalty.
     lambda_pen: float = 0.3
+    # ε_rest: the "at rest" coordinate appended to u and v in the cosine (0: the paper's a_t).
+    eps_rest: float = 0.0
 
 
 class Readout(str, Enum):
@@ -64,7 +76,11 @@ def alignment_reward(
     v = v.reshape(len(v), -1).double()
     nu = torch.linalg.vector_norm(u, dim=1)  # (N,)
     nv = torch.linalg.vector_norm(v, dim=1)
-    a = (u * v).sum(1) / (nu * nv + p.eps_num)
+    if p.eps_rest > 0:
+        r2 = p.eps_rest * p.eps_rest
+        a = ((u * v).sum(1) + r2) / torch.sqrt((nu * nu + r2) * (nv * nv + r2))
+    else:
+        a = (u * v).sum(1) / (nu * nv + p.eps_num)
     log_rho = torch.log(nv + p.eps_num) - torch.log(nu + p.eps_num)
     r_mag = torch.exp(-log_rho.abs() / p.tau_m)
     if readout is Readout.FULL:

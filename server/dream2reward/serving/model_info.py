@@ -45,9 +45,12 @@ def model_info(model: RewardModel, s: ServerSettings, server_id: str) -> pb.Mode
         torch_version=torch.__version__,
         limits=RequestLimits(s, cfg.fps).to_proto(),
         reward=pb.RewardParams(
-            eps_num=cfg.reward.eps_num, tau_m=cfg.reward.tau_m, lambda_pen=cfg.reward.lambda_pen
+            eps_num=cfg.reward.eps_num,
+            tau_m=cfg.reward.tau_m,
+            lambda_pen=cfg.reward.lambda_pen,
+            eps_rest=cfg.reward.eps_rest,
         ),
-        motion_floor=motion_floor(model.meta) or 0.0,
+        motion_floor=motion_floor(model.meta, cfg.horizon) or 0.0,
         flow_target=cfg.target.value,
         server_id=server_id,
     )

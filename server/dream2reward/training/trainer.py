@@ -138,6 +138,10 @@ def train(
         val_sampler = _sampler(val_lat, [r.task for _, r in val_recs], goals, target, model_cfg)
         val_batch = val_sampler.sample(cfg.val_examples, torch.Generator().manual_seed(cfg.seed))
     motion = motion_statistics(train_lat[: len(train_recs)], model_cfg.horizon)
+    # every trained offset could be the deployment horizon (`d2r calibrate --horizon`)
+    motion_by_offset = {
+        str(k): motion_statistics(train_lat[: len(train_recs)], k) for k in model_cfg.offsets
+    }
 
     field = build_field(model_cfg)
     ema = EMA(field, cfg.ema_decay)
@@ -224,6 +228,7 @@ def train(
                         "tasks": sorted(goals),
                         "data": settings["data"],
                         "motion": motion,
+                        "motion_by_offset": motion_by_offset,
                     },
                     target=target,
                 )

@@ -291,14 +291,16 @@ class ModelInfo(_message.Message):
     def __init__(self, model_version: _Optional[str] = ..., server_version: _Optional[str] = ..., vision_encoder: _Optional[str] = ..., language_encoder: _Optional[str] = ..., latent_shape: _Optional[_Iterable[int]] = ..., history: _Optional[int] = ..., horizon: _Optional[int] = ..., offsets: _Optional[_Iterable[int]] = ..., fps: _Optional[float] = ..., ode_steps: _Optional[int] = ..., input_size: _Optional[int] = ..., calibrated: _Optional[bool] = ..., readout: _Optional[str] = ..., limits: _Optional[_Union[Limits, _Mapping]] = ..., precompute: _Optional[bool] = ..., batching: _Optional[bool] = ..., threads: _Optional[int] = ..., field_call_sizes: _Optional[_Union[CallSizes, _Mapping]] = ..., encoder_call_sizes: _Optional[_Union[CallSizes, _Mapping]] = ..., torch_version: _Optional[str] = ..., reward: _Optional[_Union[RewardParams, _Mapping]] = ..., motion_floor: _Optional[float] = ..., flow_target: _Optional[str] = ..., server_id: _Optional[str] = ...) -> None: ...
 
 class RewardParams(_message.Message):
-    __slots__ = ("eps_num", "tau_m", "lambda_pen")
+    __slots__ = ("eps_num", "tau_m", "lambda_pen", "eps_rest")
     EPS_NUM_FIELD_NUMBER: _ClassVar[int]
     TAU_M_FIELD_NUMBER: _ClassVar[int]
     LAMBDA_PEN_FIELD_NUMBER: _ClassVar[int]
+    EPS_REST_FIELD_NUMBER: _ClassVar[int]
     eps_num: float
     tau_m: float
     lambda_pen: float
-    def __init__(self, eps_num: _Optional[float] = ..., tau_m: _Optional[float] = ..., lambda_pen: _Optional[float] = ...) -> None: ...
+    eps_rest: float
+    def __init__(self, eps_num: _Optional[float] = ..., tau_m: _Optional[float] = ..., lambda_pen: _Optional[float] = ..., eps_rest: _Optional[float] = ...) -> None: ...
 
 class CallSizes(_message.Message):
     __slots__ = ("lo", "hi")
