@@ -118,7 +118,7 @@ PLAN: dict[str, Step] = {
 # (text in a Python block, how its output is compared with the ```text block after it)
 PYTHON_CHECKS = (
     ("print(client.info().fps", "exact"),
-    ("score_many(frames[:6])", "exact"),
+    ("score_many(frames[:12])", "exact"),
     ("RewardWrapper(env, client", "shape"),  # Meta-World: a new goal on every reset
     ("VectorRewardWrapper(SyncVectorEnv", "shape"),
     ("RewardModel.load()", "exact"),
@@ -224,8 +224,8 @@ def test_python_examples(clone, tmp_path):
         assert why is None, f"README line {b.line}: {why}"
 
 
-def six_frames_with_a_token(port: int, env: dict) -> None:
-    """What the README's metrics transcript was run after: the six frames above streamed by a
+def twelve_frames_with_a_token(port: int, env: dict) -> None:
+    """What the README's metrics transcript was run after: the twelve frames above streamed by a
     client with token=, and one GetModelInfo without it."""
     import numpy as np
 
@@ -237,7 +237,7 @@ def six_frames_with_a_token(port: int, env: dict) -> None:
         RewardClient(f"localhost:{port}", token=env["TOKEN"]) as client,
         client.stream(episode) as s,
     ):
-        assert [r.ready for r in s.score_many(frames[:6])] == [False] * 2 + [True] * 4
+        assert [r.ready for r in s.score_many(frames[:12])] == [False] * 8 + [True] * 4
     with RewardClient(f"localhost:{port}") as anonymous, pytest.raises(RewardServerError) as e:
         anonymous.info()
     assert e.value.code == grpc.StatusCode.UNAUTHENTICATED
@@ -256,7 +256,7 @@ def test_shell_walkthrough(clone, tiny_ckpt, tmp_path):
     walk = Walk(plan_for, clone, tiny_ckpt, tmp_path)
     walk.missing = {"nginx": not HAS_NGINX, "osmesa": not HAS_OSMESA}
     walk.after_start = {
-        "d2r serve --host 0.0.0.0": six_frames_with_a_token,
+        "d2r serve --host 0.0.0.0": twelve_frames_with_a_token,
         "D2R_PORT=6000": tls_client_sees_the_settings_file,
     }
     try:
