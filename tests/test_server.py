@@ -63,7 +63,12 @@ def test_model_info_handshake(client, tiny_model):
     assert info.encoder_call_sizes == (eng.encoder_sizes().lo, eng.encoder_sizes().hi)
     assert info.torch_version == torch.__version__ and info.threads == eng.threads
     r = tiny_model.config.reward  # the constants the reward is computed with, and why
-    assert info.reward == {"eps_num": r.eps_num, "tau_m": r.tau_m, "lambda_pen": r.lambda_pen}
+    assert info.reward == {
+        "eps_num": r.eps_num,
+        "tau_m": r.tau_m,
+        "lambda_pen": r.lambda_pen,
+        "eps_rest": r.eps_rest,
+    }
     assert info.flow_target == tiny_model.config.target.value
     assert info.motion_floor == motion_floor(tiny_model.meta) == 0.25
 

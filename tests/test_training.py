@@ -87,7 +87,7 @@ def test_train_then_resume_equals_uninterrupted(tmp_path):
 
 
 def test_displacement_target_with_augmentation_trains_and_resumes(tmp_path):
-    from dream2reward.model.checkpoint import load_weights
+    from dream2reward.model.checkpoint import load_weights, motion_floor
     from dream2reward.model.target import TargetSpace
 
     data = make_dataset(tmp_path / "d")
@@ -105,6 +105,11 @@ def test_displacement_target_with_augmentation_trains_and_resumes(tmp_path):
     motion = a.meta["motion"]
     assert motion["horizon"] == mcfg.horizon and motion["transitions"] > 0
     assert 0 < motion["percentiles"]["5"] <= motion["percentiles"]["50"]
+    by = a.meta["motion_by_offset"]  # every trained offset could be the deployment horizon
+    assert by[str(mcfg.horizon)] == motion and set(by) == {str(k) for k in mcfg.offsets}
+    floors = [motion_floor(a.meta, k) for k in mcfg.offsets[:4]]
+    assert all(f > 0 for f in floors) and floors == sorted(floors)  # longer offsets move further
+    assert by["16"] == {"horizon": 16, "transitions": 0} and motion_floor(a.meta, 16) is None
 
 
 def test_resume_with_other_settings_is_refused(tmp_path):

@@ -283,9 +283,16 @@ def motion_statistics(episodes: list[torch.Tensor], h: int) -> dict:
     transitions (normalised latents), and the fraction that are exactly zero (a still arm in
     a deterministic renderer): what the reward's ε_num is weighed against."""
     norms = torch.cat(
-        [torch.linalg.vector_norm((z[h:] - z[:-h]).flatten(1).double(), dim=1) for z in episodes]
+        [
+            torch.linalg.vector_norm((z[h:] - z[:-h]).flatten(1).double(), dim=1)
+            for z in episodes
+            if len(z) > h
+        ]
+        or [torch.empty(0, dtype=torch.float64)]
     ).numpy()
     qs = (1, 5, 10, 25, 50, 75, 90)
+    if len(norms) == 0:  # every episode shorter than h: no floor at this horizon
+        return {"horizon": h, "transitions": 0}
     return {
         "horizon": h,
         "transitions": len(norms),
