@@ -29,7 +29,8 @@ def add_inference_option(p: argparse.ArgumentParser) -> None:
         default=[],
         metavar="KEY=VALUE",
         help="override an inference-only setting of the checkpoint: noise_scale, readout, "
-        "eps_num, tau_m, lambda_pen (repeatable; e.g. --set eps_num=1e-6 for the paper's ε)",
+        "horizon (a trained offset), eps_num, eps_rest, tau_m, lambda_pen (repeatable; e.g. "
+        "--set eps_num=1e-6 --set eps_rest=0 for the paper's reward)",
     )
 
 
