@@ -90,13 +90,20 @@ def tiny_model(tiny_ckpt):
 
 @pytest.fixture(scope="session", params=["endpoint", "displacement"])
 def any_model(request, tmp_path_factory):
-    """The tiny model in both flow spaces (displacement: also a scaled start noise)."""
+    """The tiny model in both flow spaces (displacement: also a scaled start noise, and the
+    default model's kind of readout: a longer horizon and the rest coordinate at a floor)."""
     from dream2reward import RewardModel
+    from dream2reward.model.reward import RewardParams
     from dream2reward.model.target import TargetSpace
 
     if request.param == "endpoint":
         return RewardModel.load(request.getfixturevalue("tiny_ckpt"))
-    cfg = tiny_config(target=TargetSpace.DISPLACEMENT, noise_scale=0.5)
+    cfg = tiny_config(
+        target=TargetSpace.DISPLACEMENT,
+        noise_scale=0.5,
+        horizon=4,
+        reward=RewardParams(eps_num=2.0, eps_rest=2.0),
+    )
     return RewardModel.load(write_tiny_checkpoint(tmp_path_factory.mktemp("disp") / "d", cfg))
 
 

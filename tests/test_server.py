@@ -87,6 +87,27 @@ def test_streamed_equals_offline_exactly(server, offline, fmt):
     assert all(r.error is None and r.server_ms > 0 for r in results)
 
 
+def test_streamed_equals_offline_with_the_default_models_readout(tmp_path):
+    """A longer horizon and the rest coordinate (as the default model serves) stream bitwise
+    as scored offline, and the handshake says so."""
+    from conftest import tiny_config, write_tiny_checkpoint
+    from dream2reward import RewardModel
+    from dream2reward.model.reward import RewardParams
+
+    cfg = tiny_config(horizon=8, reward=RewardParams(eps_num=3.0, eps_rest=3.0))
+    model = RewardModel.load(write_tiny_checkpoint(tmp_path / "m", cfg))
+    offline = model.score_episode(FRAMES, "push the square")
+    assert offline.valid.sum() == len(FRAMES) - 8
+    with running_server(model) as srv, RewardClient(f"localhost:{srv.port}") as c:
+        info = c.info()
+        assert info.horizon == 8 and info.reward["eps_rest"] == 3.0
+        with c.stream(Episode(task="push the square")) as s:
+            results = list(s.score_many(FRAMES))
+    assert [r.ready for r in results] == list(offline.valid)
+    assert same([r.raw for r in results], offline.raw)
+    assert same([r.angular for r in results], offline.angular)
+
+
 def test_pipelined_and_encoded_bytes(client, offline):
     with client.stream(Episode(task="push the square")) as s:
         results = list(s.score_many([encode_png(f) for f in FRAMES], ahead=5))
