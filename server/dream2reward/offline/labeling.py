@@ -63,8 +63,18 @@ def pending(ds: Dataset, out: Path) -> list[EpisodeRecord]:
     if text and not text.endswith("\n"):  # a run killed mid-line: drop the partial line
         text = text[: text.rfind("\n") + 1]
         index.write_text(text)
-    done = {json.loads(line)["id"] for line in text.splitlines() if line.strip()}
+    done = _ids(text)
     return [r for r in ds if r.id not in done]
+
+
+def labelled_ids(out: Path) -> set[str]:
+    """Episode ids with a complete line in OUT/index.jsonl (a partial last line is not one)."""
+    text = (out / INDEX).read_text()
+    return _ids(text[: text.rfind("\n") + 1])
+
+
+def _ids(text: str) -> set[str]:
+    return {json.loads(line)["id"] for line in text.splitlines() if line.strip()}
 
 
 def label_batch(

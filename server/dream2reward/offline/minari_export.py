@@ -13,7 +13,6 @@ Written under Minari's dataset root (`MINARI_DATASETS_PATH`, default ~/.minari/d
 
 from __future__ import annotations
 
-import json
 import re
 import warnings
 from collections.abc import Callable
@@ -24,7 +23,7 @@ import numpy as np
 
 from dream2reward.data.dataset import Dataset, EpisodeRecord
 from dream2reward.foundations.errors import D2RError, DataError, MissingExtraError
-from dream2reward.offline.labeling import INDEX
+from dream2reward.offline.labeling import INDEX, labelled_ids
 
 
 @dataclass(frozen=True)
@@ -131,7 +130,7 @@ def _labelled_ids(labels: Path) -> set[str]:
     index = labels / INDEX
     if not index.is_file():
         raise DataError(index, "no labels here: run d2r label first")
-    return {json.loads(line)["id"] for line in index.read_text().splitlines() if line.strip()}
+    return labelled_ids(labels)
 
 
 def _import_minari():
