@@ -4,6 +4,7 @@ reward by the Gym wrappers' own rule, and `--minari` writes a Minari dataset tha
 from __future__ import annotations
 
 import json
+import sys
 
 import numpy as np
 import pytest
@@ -213,3 +214,58 @@ def test_robomimic_hdf5_steps_import_label_and_export(tiny_ckpt, tmp_path, monke
     assert out.spec.action_space.shape == (7,) and out.spec.observation_space.shape == (5,)
     bad = ["data", "hdf5", str(tmp_path / "demos.hdf5"), "--state-keys", "joint_states"]
     assert main([*bad, "--out", str(tmp_path / "bad")]) != 0  # every demo skipped, said why
+
+
+POOL_SCRIPT = """
+import os, sys, time
+sys.path.insert(0, sys.argv[1])
+from concurrent.futures import ProcessPoolExecutor
+from run import die_with_parent
+
+def job(_):
+    open(os.path.join(sys.argv[2], str(os.getpid())), "w").close()
+    time.sleep(120)
+
+if __name__ == "__main__":
+    with ProcessPoolExecutor(2, initializer=die_with_parent) as pool:
+        list(pool.map(job, range(2)))
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
+def test_offline_rl_pool_workers_die_with_the_run(tmp_path):
+    """examples/offline_rl/run.py: a run killed outright (SIGKILL) leaves no pool worker."""
+    import os
+    import signal
+    import subprocess
+    import time
+    from pathlib import Path
+
+    example = Path(__file__).resolve().parents[1] / "examples" / "offline_rl"
+    (tmp_path / "pool.py").write_text(POOL_SCRIPT)
+    marks = tmp_path / "pids"
+    marks.mkdir()
+    run = subprocess.Popen([sys.executable, str(tmp_path / "pool.py"), str(example), str(marks)])
+    deadline = time.monotonic() + 120
+    while len(list(marks.iterdir())) < 2 and time.monotonic() < deadline:
+        assert run.poll() is None, "the pool script ended early"
+        time.sleep(0.2)
+    workers = [int(p.name) for p in marks.iterdir()]
+    assert len(workers) == 2
+    run.send_signal(signal.SIGKILL)
+    run.wait()
+
+    def alive(pid: int) -> bool:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return False
+        return Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"
+
+    deadline = time.monotonic() + 10
+    while any(alive(p) for p in workers) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    left = [p for p in workers if alive(p)]
+    for p in left:
+        os.kill(p, signal.SIGKILL)
+    assert not left, f"workers {left} outlived the run"

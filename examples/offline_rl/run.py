@@ -23,8 +23,10 @@ there), OUT/summary.md and OUT/curves.png.
 from __future__ import annotations
 
 import argparse
+import ctypes
 import json
 import os
+import signal
 import sys
 import warnings
 from concurrent.futures import ProcessPoolExecutor
@@ -176,7 +178,11 @@ def main(argv: list[str] | None = None) -> int:
     ]
     from tqdm import tqdm
 
-    with ProcessPoolExecutor(args.workers) as pool, results.open("a") as f:
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))  # `kill` runs the pool's cleanup
+    with (
+        ProcessPoolExecutor(args.workers, initializer=die_with_parent) as pool,
+        results.open("a") as f,
+    ):
         for rows in tqdm(pool.map(run_one, jobs), total=len(jobs), desc="runs", unit="run"):
             f.writelines(json.dumps(r) + "\n" for r in rows)
             f.flush()
@@ -184,6 +190,15 @@ def main(argv: list[str] | None = None) -> int:
 
     write_report(args.out)
     return 0
+
+
+def die_with_parent() -> None:
+    """Pool initializer: on Linux, the kernel sends this worker SIGTERM when the run's main
+    process exits, however it ends (Ctrl-C, `kill`, or SIGKILL), so no worker is left over
+    to finish its job unseen."""
+    if sys.platform.startswith("linux"):
+        PR_SET_PDEATHSIG = 1
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
 
 
 if __name__ == "__main__":
