@@ -221,6 +221,9 @@ def test_calibrate_sets_the_deployment_horizon_and_its_floor(tmp_path, capsys):
     assert model_info(m, ServerSettings(), "t").reward.eps_rest == 6.5
     assert main([*base, "--eps-rest", "off"]) == 0
     assert RewardModel.load(ckpt).config.reward.eps_rest == 0.0
+    assert main([*base, "--eps-rest", "-1"]) == 2  # refused; the checkpoint is unchanged
+    assert "out of range" in capsys.readouterr().err
+    assert RewardModel.load(ckpt).config.reward.eps_rest == 0.0
     s = m.score_episode(moving_square(12), "push")
     assert s.valid.sum() == 12 - 8 and np.isfinite(s.normalized[s.valid]).all()
     assert main([*base, "--horizon", "3"]) == 2  # not a trained offset

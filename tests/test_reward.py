@@ -142,6 +142,21 @@ def test_rest_coordinate_keeps_prop1(u, v, rest):
     assert -1 - 1e-12 <= t["angular"] <= 1 + 1e-12 and t["raw"] <= 1 + 1e-12
     if np.allclose(u, v, rtol=0, atol=0):
         assert t["raw"] == pytest.approx(1.0, abs=1e-9)
+    if t["raw"] > 1 - 1e-9:  # the "only if": a reward of 1 means the same displacement
+        assert np.allclose(u, v, rtol=1e-3, atol=1e-3 * max(rest, 1.0))
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.lists(st.floats(-1e3, 1e3), min_size=4, max_size=4), st.floats(1e-3, 1e2))
+def test_rest_coordinate_equality_at_the_same_vector(u, rest):
+    """The "if" of Prop. 1 with the rest coordinate: u = v scores exactly 1, at any norm."""
+    assert r(u, u, RewardParams(eps_num=rest, eps_rest=rest))["raw"] == pytest.approx(1, abs=1e-12)
+
+
+def test_reward_constants_out_of_range_are_refused():
+    for bad in ({"eps_rest": -1.0}, {"eps_num": -1e-6}, {"tau_m": 0.0}):
+        with pytest.raises(ValueError, match="out of range"):
+            RewardParams(**bad)
 
 
 def test_symmetric_log_ratio():

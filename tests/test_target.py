@@ -78,6 +78,8 @@ def test_inference_overrides(tmp_path):
     assert not np.array_equal(zero.raw[v], base.raw[v])
     with pytest.raises(InputError, match="cannot override"):
         RewardModel.load(ckpt, inference={"width": 8})
+    with pytest.raises(InputError, match="out of range"):
+        RewardModel.load(ckpt, inference={"eps_rest": -1})
 
 
 def test_deployment_horizon_is_an_inference_setting(tmp_path):

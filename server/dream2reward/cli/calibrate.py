@@ -93,7 +93,7 @@ def _set_constant(model: Path, name: str, choice: str) -> None:
     from dataclasses import replace
 
     from dream2reward.foundations.errors import CheckpointError, InputError
-    from dream2reward.model.checkpoint import load_weights, motion_floor, set_reward_params
+    from dream2reward.model.checkpoint import load_weights, motion_floor, update_config
     from dream2reward.model.reward import RewardParams
 
     w = load_weights(model)
@@ -113,16 +113,19 @@ def _set_constant(model: Path, name: str, choice: str) -> None:
             eps = float(choice)
         except ValueError:
             raise InputError(f"{flag} {choice!r}: expected floor, {paper} or a number") from None
-    set_reward_params(model, replace(w.config.reward, **{name: eps}))
+    try:
+        update_config(model, reward=replace(w.config.reward, **{name: eps}))
+    except ValueError as e:
+        raise InputError(f"{flag} {choice!r}: {e}") from None
     print(f"{name} = {eps:.6g} -> {model / 'config.json'}")
 
 
 def _set_horizon(model: Path, horizon: int, keep_eps: bool) -> None:
     from dream2reward.foundations.errors import InputError
-    from dream2reward.model.checkpoint import load_weights, motion_floor, set_horizon
+    from dream2reward.model.checkpoint import load_weights, motion_floor, update_config
 
     try:
-        set_horizon(model, horizon)
+        update_config(model, horizon=horizon)
     except ValueError as e:
         raise InputError(f"--horizon {horizon}: {e}") from None
     print(f"h = {horizon} -> {model / 'config.json'}")

@@ -57,20 +57,17 @@ def motion_floor(meta: dict, horizon: int | None = None) -> float | None:
     return float(p[FLOOR_PERCENTILE]) if FLOOR_PERCENTILE in p else None
 
 
-def set_horizon(path: str | Path, horizon: int) -> None:
-    """Rewrite the deployment horizon h of a checkpoint's config.json (one of its offsets K)."""
+def update_config(path: str | Path, horizon: int | None = None, reward: RewardParams | None = None):
+    """Rewrite inference settings of a checkpoint's config.json: the deployment horizon h
+    and/or the reward constants. The result is validated as a ModelConfig first (h ∈ K),
+    so a refused change leaves the file as it was (ValueError)."""
     p = Path(path) / CONFIG
     doc = json.loads(p.read_text())
-    ModelConfig.from_dict({**doc["config"], "horizon": horizon})  # validates h ∈ K
-    doc["config"]["horizon"] = horizon
-    p.write_text(json.dumps(doc, indent=1))
-
-
-def set_reward_params(path: str | Path, reward: RewardParams) -> None:
-    """Rewrite the reward constants (ε_num, τ_m, λ_pen) of a checkpoint's config.json."""
-    p = Path(path) / CONFIG
-    doc = json.loads(p.read_text())
-    doc["config"]["reward"] = asdict(reward)
+    if horizon is not None:
+        doc["config"]["horizon"] = horizon
+    if reward is not None:
+        doc["config"]["reward"] = asdict(reward)
+    ModelConfig.from_dict(doc["config"])
     p.write_text(json.dumps(doc, indent=1))
 
 

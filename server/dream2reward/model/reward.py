@@ -46,6 +46,13 @@ class RewardParams:
     # ε_rest: the "at rest" coordinate appended to u and v in the cosine (0: the paper's a_t).
     eps_rest: float = 0.0
 
+    def __post_init__(self) -> None:
+        if not (self.eps_num >= 0 and self.eps_rest >= 0 and self.tau_m > 0):
+            raise ValueError(
+                f"reward constants out of range: eps_num={self.eps_num} and "
+                f"eps_rest={self.eps_rest} must be >= 0, tau_m={self.tau_m} > 0"
+            )
+
 
 class Readout(str, Enum):
     """Which score is the reward: the full product or one factor (the paper's ablations)."""

@@ -137,11 +137,12 @@ def train(
     if val_lat:
         val_sampler = _sampler(val_lat, [r.task for _, r in val_recs], goals, target, model_cfg)
         val_batch = val_sampler.sample(cfg.val_examples, torch.Generator().manual_seed(cfg.seed))
-    motion = motion_statistics(train_lat[: len(train_recs)], model_cfg.horizon)
-    # every trained offset could be the deployment horizon (`d2r calibrate --horizon`)
+    # every trained offset could be the deployment horizon (`d2r calibrate --horizon`);
+    # "motion" stays the trained h's entry, which older readers look up
     motion_by_offset = {
         str(k): motion_statistics(train_lat[: len(train_recs)], k) for k in model_cfg.offsets
     }
+    motion = motion_by_offset[str(model_cfg.horizon)]
 
     field = build_field(model_cfg)
     ema = EMA(field, cfg.ema_decay)
