@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -19,10 +21,10 @@ TINY_TRAIN = TrainConfig(
 )
 
 
-def make_dataset(root, n=4, success=None):
+def make_dataset(root, n=4, success=None, speed=2.0):
     w = DatasetWriter(root)
     for i in range(n):
-        f = moving_square(12, seed=i)
+        f = moving_square(12, seed=i, speed=speed)
         w.add(
             Episode(f"ep{i}", "push the square", f, uniform_timestamps(12, 10.0), success=success),
             fps=10.0,
@@ -124,6 +126,43 @@ def test_resume_with_other_settings_is_refused(tmp_path):
             TrainConfig(**{**cfg.__dict__, "lr": 1.0}),
             progress=False,
         )
+
+
+def test_warm_start_begins_from_the_checkpoint_and_keeps_its_input_space(tmp_path):
+    from dream2reward.foundations.errors import D2RError
+    from dream2reward.model.checkpoint import load_weights
+
+    base = load_weights(
+        train(
+            [make_dataset(tmp_path / "d")],
+            tmp_path / "base",
+            tiny_config(),
+            TINY_TRAIN,
+            progress=False,
+        )
+    )
+    other = make_dataset(tmp_path / "other", speed=3.0)  # other demonstrations, other statistics
+    still = TrainConfig(**{**TINY_TRAIN.__dict__, "lr": 0.0, "init": str(tmp_path / "base/model")})
+    warm = load_weights(train([other], tmp_path / "warm", tiny_config(), still, progress=False))
+    scratch = load_weights(
+        train([other], tmp_path / "new", tiny_config(), TINY_TRAIN, progress=False)
+    )
+    for k, v in base.normalizer.state_dict().items():  # the field's input space is kept
+        assert torch.equal(warm.normalizer.state_dict()[k], v), k
+        assert not torch.equal(scratch.normalizer.state_dict()[k], v), k
+    for k, v in base.field.state_dict().items():  # lr 0: the checkpoint's field, unchanged
+        assert torch.allclose(warm.field.state_dict()[k], v, atol=1e-6), k
+    assert warm.meta["init"] == str((tmp_path / "base/model").resolve())
+    assert warm.meta["motion"]["transitions"] > 0  # statistics are the new data's
+    with pytest.raises(D2RError, match=r"does not fit this run \(field: checkpoint"):
+        train(
+            [other],
+            tmp_path / "bad",
+            tiny_config(field=replace(tiny_config().field, width=8)),
+            still,
+            progress=False,
+        )
+    assert not (tmp_path / "bad" / "state").exists()
 
 
 def test_no_language_flag(tmp_path):

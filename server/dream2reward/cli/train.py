@@ -82,6 +82,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--val-every", type=int, default=t.val_every, help="steps between validation losses"
     )
     g.add_argument("--cache-dir", default=None, help="latent cache (default: next to --out)")
+    g.add_argument(
+        "--init",
+        default=None,
+        metavar="MODEL",
+        help="warm start from this checkpoint's field, normaliser and target scales "
+        "(its architecture settings must be passed too); optimiser and schedule start afresh",
+    )
     g = p.add_argument_group("augmentation")
     g.add_argument(
         "--history-dropout",
@@ -143,6 +150,7 @@ def run(args: argparse.Namespace) -> int:
         cache_dir=args.cache_dir,
         history_dropout=args.history_dropout,
         camera_rates=tuple(float(r) for r in args.camera_rates.split(",") if r.strip()),
+        init=str(args.init) if args.init else None,
     )
     path = train(args.data, args.out, model_cfg, cfg)
     print(f"model -> {path}")

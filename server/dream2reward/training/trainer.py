@@ -36,6 +36,7 @@ from dream2reward.model.update import EMA, train_step
 from dream2reward.training.latent_cache import LatentCache
 from dream2reward.training.sampler import TransitionSampler, simulate_camera
 from dream2reward.training.state import load_state, restore_optimizer, save_state
+from dream2reward.training.warm_start import warm_start
 
 
 @dataclass(frozen=True)
@@ -69,6 +70,8 @@ class TrainConfig:
     history_dropout: float = 0.0
     # Frame-rate augmentation: every training episode also as cameras at these rates see it.
     camera_rates: tuple[float, ...] = ()
+    # Warm start: begin from this exported checkpoint's field (see training.warm_start).
+    init: str | None = None
 
 
 def train(
@@ -108,6 +111,7 @@ def train(
                 "(or delete it) to start over"
             )
 
+    init = warm_start(cfg.init, model_cfg) if cfg.init else None  # checked before encoding
     records = positive_episodes(data)
     train_recs, val_recs = _split(records, cfg)
     cache = LatentCache(cfg.cache_dir or out.parent / "latent-cache", vision, model_cfg.fps)
@@ -119,11 +123,14 @@ def train(
     train_lat = [torch.from_numpy(cache.get(ds, r).astype(np.float32)) for ds, r in train_recs]
     val_lat = [torch.from_numpy(cache.get(ds, r).astype(np.float32)) for ds, r in val_recs]
 
-    normalizer = LatentNormalizer(model_cfg.latent_shape[0]).fit(torch.cat(train_lat))
+    if init is not None:  # the field's input space is the init checkpoint's: keep it
+        normalizer = init.normalizer
+    else:
+        normalizer = LatentNormalizer(model_cfg.latent_shape[0]).fit(torch.cat(train_lat))
     with torch.no_grad():
         train_lat = [normalizer(z) for z in train_lat]
         val_lat = [normalizer(z) for z in val_lat]
-    target = build_target(model_cfg).fit(train_lat)
+    target = init.target if init is not None else build_target(model_cfg).fit(train_lat)
     goals = {
         t: (language.embed_one(t) if model_cfg.use_language else torch.zeros(model_cfg.text_dim))
         for t in {r.task for _, r in records}
@@ -145,6 +152,8 @@ def train(
     motion = motion_by_offset[str(model_cfg.horizon)]
 
     field = build_field(model_cfg)
+    if init is not None:
+        field.load_state_dict(init.field.state_dict())
     ema = EMA(field, cfg.ema_decay)
     opt = torch.optim.AdamW(field.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     gen = torch.Generator().manual_seed(cfg.seed * 1000 + rank)
@@ -230,6 +239,7 @@ def train(
                         "data": settings["data"],
                         "motion": motion,
                         "motion_by_offset": motion_by_offset,
+                        **({"init": str(Path(cfg.init).resolve())} if cfg.init else {}),
                     },
                     target=target,
                 )
