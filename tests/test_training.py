@@ -204,3 +204,21 @@ def test_rewind_labels_decrease_on_the_rewound_part():
     assert ((labels >= 0) & (labels <= 1)).all()
     back = [i for i in range(400) if idx[i, -1] < idx[i, -2]]  # the current frame went back
     assert back and all(labels[i] == idx[i, -1] / 9 for i in back)
+
+
+def test_train_cli_init_takes_the_checkpoints_settings(tmp_path, capsys):
+    from dream2reward.cli.main import main
+    from dream2reward.model.checkpoint import load_weights
+
+    data = make_dataset(tmp_path / "d")
+    base = train([data], tmp_path / "base", tiny_config(), TINY_TRAIN, progress=False)
+    run = ["train", "--init", str(base), "--data", str(data), "--steps", "2", "--ckpt-every", "2"]
+    assert main([*run, "--out", str(tmp_path / "ft"), "--val-every", "2"]) == 0
+    ft = load_weights(tmp_path / "ft" / "model")
+    assert ft.config == load_weights(base).config  # 10 fps, width 16: not the CLI's defaults
+    assert ft.meta["step"] == 2 and ft.meta["init"] == str(base.resolve())
+    capsys.readouterr()
+    assert main([*run, "--out", str(tmp_path / "bad"), "--width", "64"]) == 2
+    err = capsys.readouterr().err
+    assert "--width: with --init the model settings are the checkpoint's" in err
+    assert not (tmp_path / "bad").exists()

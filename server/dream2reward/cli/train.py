@@ -59,6 +59,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="the sampler starts from this times the frozen noise (1 = the paper)",
     )
     g.add_argument("--noise-seed", type=int, default=m.noise_seed, help="seed of the frozen noise")
+    model_defaults = {a.dest: a.default for a in g._group_actions}
     g = p.add_argument_group("optimisation")
     g.add_argument("--steps", type=int, default=t.steps, help="optimiser steps")
     g.add_argument(
@@ -86,8 +87,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--init",
         default=None,
         metavar="MODEL",
-        help="warm start from this checkpoint's field, normaliser and target scales "
-        "(its architecture settings must be passed too); optimiser and schedule start afresh",
+        help="warm start from this checkpoint ('default': the embedded model): its field, "
+        "normaliser, target scales and model settings (so no model flag may be passed); "
+        "optimiser and schedule start afresh; run `d2r calibrate` on the result",
     )
     g = p.add_argument_group("augmentation")
     g.add_argument(
@@ -101,17 +103,60 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         default="",
         help="comma-separated camera rates (fps) every episode is also seen at, e.g. 16,10",
     )
-    p.set_defaults(run=run)
+    p.set_defaults(run=run, model_defaults=model_defaults)
 
 
 def run(args: argparse.Namespace) -> int:
+    from dream2reward.training.trainer import TrainConfig, train
+
+    if args.init:
+        model_cfg, init = _init_config(args)
+    else:
+        model_cfg, init = _model_config(args), None
+    cfg = TrainConfig(
+        steps=args.steps,
+        batch_size=args.batch_size,
+        lr=args.lr,
+        warmup_steps=args.warmup_steps,
+        ema_decay=args.ema_decay,
+        seed=args.seed,
+        val_fraction=args.val_fraction,
+        ckpt_every=args.ckpt_every,
+        val_every=args.val_every,
+        cache_dir=args.cache_dir,
+        history_dropout=args.history_dropout,
+        camera_rates=tuple(float(r) for r in args.camera_rates.split(",") if r.strip()),
+        init=init,
+    )
+    path = train(args.data, args.out, model_cfg, cfg)
+    print(f"model -> {path}")
+    return 0
+
+
+def _init_config(args: argparse.Namespace):
+    """--init: the model settings are the checkpoint's; a model flag besides them is refused."""
+    from dream2reward.foundations.errors import InputError
+    from dream2reward.model.checkpoint import load_weights
+    from dream2reward.model.reward_model import default_model_path
+
+    given = [d for d, v in args.model_defaults.items() if getattr(args, d) != v]
+    if given:
+        flags = ", ".join("--" + d.replace("_", "-") for d in given)
+        raise InputError(
+            f"{flags}: with --init the model settings are the checkpoint's; drop {flags} "
+            "or train from scratch without --init"
+        )
+    path = default_model_path() if str(args.init) == "default" else Path(args.init)
+    return load_weights(path).config, str(path)
+
+
+def _model_config(args: argparse.Namespace):
     from dream2reward.cli.options import parse_options
     from dream2reward.data.dataset import Dataset
     from dream2reward.encoders import EncoderSpec
     from dream2reward.foundations.errors import DataError
     from dream2reward.model.config import FieldConfig, ModelConfig
     from dream2reward.model.target import TargetSpace
-    from dream2reward.training.trainer import TrainConfig, train
 
     fps = args.fps
     if fps is None:
@@ -137,21 +182,4 @@ def run(args: argparse.Namespace) -> int:
         history=args.history,
         field=FieldConfig(width=args.width, depth=args.depth),
     )
-    cfg = TrainConfig(
-        steps=args.steps,
-        batch_size=args.batch_size,
-        lr=args.lr,
-        warmup_steps=args.warmup_steps,
-        ema_decay=args.ema_decay,
-        seed=args.seed,
-        val_fraction=args.val_fraction,
-        ckpt_every=args.ckpt_every,
-        val_every=args.val_every,
-        cache_dir=args.cache_dir,
-        history_dropout=args.history_dropout,
-        camera_rates=tuple(float(r) for r in args.camera_rates.split(",") if r.strip()),
-        init=str(args.init) if args.init else None,
-    )
-    path = train(args.data, args.out, model_cfg, cfg)
-    print(f"model -> {path}")
-    return 0
+    return model_cfg
