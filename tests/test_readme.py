@@ -46,6 +46,7 @@ HAS_OSMESA = ctypes.util.find_library("OSMesa") is not None
 
 TRAIN = "--batch-size 8 --warmup-steps 1 --ckpt-every 1 --val-every 1 --width 16 --depth 1 "
 TRAIN += "--vision-option image_size=64 --steps"
+INIT = "--batch-size 8 --warmup-steps 1 --ckpt-every 2 --val-every 2 --steps 2"  # the real field
 RAY = "Ray starts in ~45 s here; tests/test_ray_labeling.py runs this path (same bytes, resumes)"
 CLUSTER = "--replicas 1 --model {tiny} --port {port:50051} --first-replica-port {free} "
 CLUSTER += "--first-metrics-port {free}"
@@ -91,9 +92,11 @@ PLAN: dict[str, Step] = {
     "d2r score": Step("run"),
     "d2r train --data data/mine --out runs/mine --steps": Step("tiny", "~1 min", TRAIN + " 2"),
     "d2r train --data data/mine --out runs/mine": Step("tiny", "~10 min", TRAIN + " 3"),
+    "d2r train --init default": Step("tiny", "~9 min", INIT),
     "torchrun --nproc-per-node 2": Step(
         "skip", "tests/test_ddp.py runs `torchrun ... -m dream2reward.cli.main train`"),
     "d2r calibrate --model runs/mine/model": Step("run"),
+    "d2r calibrate --model runs/mine-ft/model": Step("run"),
     "d2r eval --model runs/mine/model --data data/demo": Step("run"),
     "export TOKEN=": Step("env"),
     "openssl req": Step("run"),
