@@ -97,6 +97,20 @@ def test_deployment_horizon_is_an_inference_setting(tmp_path):
         RewardModel.load(ckpt, inference={"horizon": 3})
 
 
+def test_euler_steps_are_an_inference_setting(tmp_path):
+    """Fewer Euler steps integrate the same field more coarsely: other rewards, same shape."""
+    ckpt = write_tiny_checkpoint(tmp_path / "m")
+    clip = moving_square(12)
+    base = RewardModel.load(ckpt).score_episode(clip, "push")
+    five = RewardModel.load(ckpt, inference={"ode_steps": "5"})
+    assert five.config.ode_steps == 5
+    s = five.score_episode(clip, "push")
+    assert np.array_equal(s.valid, base.valid) and not np.array_equal(s.raw, base.raw)
+    for bad in (0, 101):
+        with pytest.raises(InputError, match="ode_steps must be in 1..100"):
+            RewardModel.load(ckpt, inference={"ode_steps": bad})
+
+
 def test_displacement_checkpoint_round_trip(tmp_path):
     from dream2reward.model.checkpoint import load_weights
 

@@ -72,6 +72,8 @@ class ModelConfig:
             raise ValueError(f"deployment horizon h={self.horizon} must be one of K={self.offsets}")
         if not self.fps > 0:
             raise ValueError(f"fps must be positive, got {self.fps}")
+        if not 1 <= self.ode_steps <= 100:
+            raise ValueError(f"ode_steps must be in 1..100 Euler steps, got {self.ode_steps}")
 
     def to_dict(self) -> dict[str, Any]:
         d = {f.name: getattr(self, f.name) for f in fields(self)}
@@ -115,14 +117,14 @@ class ModelConfig:
     def with_inference(self, settings: dict[str, Any] | None) -> ModelConfig:
         """This config with inference-only settings overridden (nothing the weights depend
         on): `noise_scale`, `readout`, the deployment horizon `horizon` (one of the trained
-        offsets K), and the reward constants `eps_num`, `tau_m`, `lambda_pen`. Values may be
-        strings (from a command line)."""
+        offsets K), the Euler steps `ode_steps`, and the reward constants `eps_num`, `tau_m`,
+        `lambda_pen`, `eps_rest`. Values may be strings (from a command line)."""
         if not settings:
             return self
         from dataclasses import replace
 
         reward_keys = {f.name for f in fields(RewardParams)}
-        own = {"noise_scale", "readout", "horizon"}
+        own = {"noise_scale", "readout", "horizon", "ode_steps"}
         unknown = set(settings) - reward_keys - own
         if unknown:
             raise ValueError(
@@ -139,6 +141,8 @@ class ModelConfig:
             cfg = replace(cfg, readout=Readout(settings["readout"]))
         if "horizon" in settings:  # __post_init__ checks it is one of the trained offsets
             cfg = replace(cfg, horizon=int(settings["horizon"]))
+        if "ode_steps" in settings:  # __post_init__ checks its range
+            cfg = replace(cfg, ode_steps=int(settings["ode_steps"]))
         return cfg
 
     def replace(self, **changes: Any) -> ModelConfig:
