@@ -231,6 +231,11 @@ def test_calibrate_sets_the_deployment_horizon_and_its_floor(tmp_path, capsys):
     assert main([*base, "--horizon", "4", "--eps-num", "floor"]) == 2  # no statistics at 4
     assert "no motion statistics at h=4" in capsys.readouterr().err
     assert load_weights(ckpt).config.horizon == 4
+    assert main([*base, "--ode-steps", "5"]) == 0  # fewer Euler steps, then recalibrated
+    assert RewardModel.load(ckpt).config.ode_steps == 5
+    assert main([*base, "--ode-steps", "0"]) == 2
+    assert "ode_steps must be in 1..100" in capsys.readouterr().err
+    assert load_weights(ckpt).config.ode_steps == 5
 
 
 def test_data_sample_writes_stand_ins_that_the_importers_read(tmp_path, capsys):

@@ -107,7 +107,7 @@ def test_euler_steps_are_an_inference_setting(tmp_path):
     s = five.score_episode(clip, "push")
     assert np.array_equal(s.valid, base.valid) and not np.array_equal(s.raw, base.raw)
     for bad in (0, 101):
-        with pytest.raises(InputError, match="ode_steps must be in 1..100"):
+        with pytest.raises(InputError, match=r"ode_steps must be in 1\.\.100"):
             RewardModel.load(ckpt, inference={"ode_steps": bad})
 
 

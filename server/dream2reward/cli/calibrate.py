@@ -45,6 +45,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "floor at h: two displacements both below it agree), 'off' (0, the paper's cosine) or a "
         "number (default: keep the checkpoint's)",
     )
+    p.add_argument(
+        "--ode-steps",
+        type=int,
+        default=None,
+        help="set the Euler steps of the field's integration before calibrating (fewer: "
+        "faster, coarser; MODEL_CARD.md measures 5 against 10) (default: keep the checkpoint's)",
+    )
     p.set_defaults(run=run)
 
 
@@ -61,6 +68,8 @@ def run(args: argparse.Namespace) -> int:
         _set_constant(args.model, "eps_num", args.eps_num)
     if args.eps_rest is not None:
         _set_constant(args.model, "eps_rest", args.eps_rest)
+    if args.ode_steps is not None:
+        _set_ode_steps(args.model, args.ode_steps)
     model = RewardModel.load(args.model)
     by_task: dict[str, list] = {}
     for d in args.data:
@@ -136,3 +145,14 @@ def _set_horizon(model: Path, horizon: int, keep_eps: bool) -> None:
             f"note: ε_num stays {w.config.reward.eps_num:.6g}; the motion floor at h={horizon} "
             f"is {floor:.6g} (--eps-num floor uses it)"
         )
+
+
+def _set_ode_steps(model: Path, steps: int) -> None:
+    from dream2reward.foundations.errors import InputError
+    from dream2reward.model.checkpoint import update_config
+
+    try:
+        update_config(model, ode_steps=steps)
+    except ValueError as e:
+        raise InputError(f"--ode-steps {steps}: {e}") from None
+    print(f"ode_steps = {steps} -> {model / 'config.json'}")

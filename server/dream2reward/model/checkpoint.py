@@ -57,14 +57,22 @@ def motion_floor(meta: dict, horizon: int | None = None) -> float | None:
     return float(p[FLOOR_PERCENTILE]) if FLOOR_PERCENTILE in p else None
 
 
-def update_config(path: str | Path, horizon: int | None = None, reward: RewardParams | None = None):
-    """Rewrite inference settings of a checkpoint's config.json: the deployment horizon h
-    and/or the reward constants. The result is validated as a ModelConfig first (h ∈ K),
-    so a refused change leaves the file as it was (ValueError)."""
+def update_config(
+    path: str | Path,
+    horizon: int | None = None,
+    reward: RewardParams | None = None,
+    ode_steps: int | None = None,
+):
+    """Rewrite inference settings of a checkpoint's config.json: the deployment horizon h,
+    the reward constants and/or the Euler steps. The result is validated as a ModelConfig
+    first (h ∈ K, steps in range), so a refused change leaves the file as it was
+    (ValueError)."""
     p = Path(path) / CONFIG
     doc = json.loads(p.read_text())
     if horizon is not None:
         doc["config"]["horizon"] = horizon
+    if ode_steps is not None:
+        doc["config"]["ode_steps"] = ode_steps
     if reward is not None:
         doc["config"]["reward"] = asdict(reward)
     ModelConfig.from_dict(doc["config"])
