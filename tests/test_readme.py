@@ -97,6 +97,8 @@ PLAN: dict[str, Step] = {
         "skip", "tests/test_ddp.py runs `torchrun ... -m dream2reward.cli.main train`"),
     "d2r calibrate --model runs/mine/model": Step("run"),
     "d2r calibrate --model runs/mine-ft/model": Step("run"),
+    "cp -r \"$(python -c": Step("run"),
+    "d2r calibrate --model runs/fast": Step("run"),
     "d2r eval --model runs/mine/model --data data/demo": Step("run"),
     "export TOKEN=": Step("env"),
     "openssl req": Step("run"),
