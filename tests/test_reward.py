@@ -143,7 +143,8 @@ def test_rest_coordinate_keeps_prop1(u, v, rest):
     if np.allclose(u, v, rtol=0, atol=0):
         assert t["raw"] == pytest.approx(1.0, abs=1e-9)
     if t["raw"] > 1 - 1e-9:  # the "only if": a reward of 1 means the same displacement
-        assert np.allclose(u, v, rtol=1e-3, atol=1e-3 * max(rest, 1.0))
+        scale = max(rest, float(np.linalg.norm(v)), 1.0)  # up to float resolution at that norm
+        assert np.allclose(u, v, rtol=1e-3, atol=1e-3 * scale)
 
 
 @settings(max_examples=100, deadline=None)
@@ -184,8 +185,8 @@ def test_prop1_reward_at_most_one_with_equality_iff_same_vector(u, v):
     assume(_nonzero(u) and _nonzero(v))
     s = core(u, v)
     assert s <= 1 + 1e-12
-    if s > 1 - 1e-9:
-        assert np.allclose(u, v, rtol=1e-3, atol=1e-3)
+    if s > 1 - 1e-9:  # up to float resolution at the vectors' norm
+        assert np.allclose(u, v, rtol=1e-3, atol=1e-3 * max(float(np.linalg.norm(v)), 1.0))
 
 
 @settings(max_examples=200, deadline=None)
