@@ -102,7 +102,7 @@ def _set_constant(model: Path, name: str, choice: str) -> None:
     from dataclasses import replace
 
     from dream2reward.foundations.errors import CheckpointError, InputError
-    from dream2reward.model.checkpoint import load_weights, motion_floor, update_config
+    from dream2reward.model.checkpoint import load_weights, motion_floor
     from dream2reward.model.reward import RewardParams
 
     w = load_weights(model)
@@ -122,22 +122,22 @@ def _set_constant(model: Path, name: str, choice: str) -> None:
             eps = float(choice)
         except ValueError:
             raise InputError(f"{flag} {choice!r}: expected floor, {paper} or a number") from None
-    try:
-        update_config(model, reward=replace(w.config.reward, **{name: eps}))
+    try:  # RewardParams range-checks the constants
+        reward = replace(w.config.reward, **{name: eps})
     except ValueError as e:
         raise InputError(f"{flag} {choice!r}: {e}") from None
-    print(f"{name} = {eps:.6g} -> {model / 'config.json'}")
+    _update(
+        model,
+        f"{flag} {choice!r}",
+        f"{name} = {eps:.6g}",
+        reward=reward,
+    )
 
 
 def _set_horizon(model: Path, horizon: int, keep_eps: bool) -> None:
-    from dream2reward.foundations.errors import InputError
-    from dream2reward.model.checkpoint import load_weights, motion_floor, update_config
+    from dream2reward.model.checkpoint import load_weights, motion_floor
 
-    try:
-        update_config(model, horizon=horizon)
-    except ValueError as e:
-        raise InputError(f"--horizon {horizon}: {e}") from None
-    print(f"h = {horizon} -> {model / 'config.json'}")
+    _update(model, f"--horizon {horizon}", f"h = {horizon}", horizon=horizon)
     w = load_weights(model)
     floor = motion_floor(w.meta, horizon)
     if keep_eps and floor is not None and floor != w.config.reward.eps_num:
@@ -148,11 +148,16 @@ def _set_horizon(model: Path, horizon: int, keep_eps: bool) -> None:
 
 
 def _set_ode_steps(model: Path, steps: int) -> None:
+    _update(model, f"--ode-steps {steps}", f"ode_steps = {steps}", ode_steps=steps)
+
+
+def _update(model: Path, flag: str, done: str, **changes) -> None:
+    """checkpoint.update_config, its refusal as a one-line InputError naming the flag."""
     from dream2reward.foundations.errors import InputError
     from dream2reward.model.checkpoint import update_config
 
     try:
-        update_config(model, ode_steps=steps)
+        update_config(model, **changes)
     except ValueError as e:
-        raise InputError(f"--ode-steps {steps}: {e}") from None
-    print(f"ode_steps = {steps} -> {model / 'config.json'}")
+        raise InputError(f"{flag}: {e}") from None
+    print(f"{done} -> {model / 'config.json'}")
