@@ -98,7 +98,7 @@ PLAN: dict[str, Step] = {
     "d2r calibrate --model runs/mine/model": Step("run"),
     "d2r calibrate --model runs/mine-ft/model": Step("run"),
     "cp -r \"$(python -c": Step("run"),
-    "d2r calibrate --model runs/fast": Step("run"),
+    "d2r calibrate --model runs/ten-steps": Step("run"),
     "d2r eval --model runs/mine/model --data data/demo": Step("run"),
     "export TOKEN=": Step("env"),
     "openssl req": Step("run"),

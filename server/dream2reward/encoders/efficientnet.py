@@ -10,7 +10,7 @@ constant within a robot episode. We therefore tap the network mid-way and keep t
   `head` (1280 ch, stride 32) are available for comparison.
 - input resolution 128 px -> an 8×8 grid (112×8×8 = 7168-d latent): one cell covers a
   gripper-sized region of a Meta-World `corner` frame, and the field that must integrate
-  10 Euler steps per reward stays cheap on a CPU.
+  its Euler steps (5 in the default, 10 the paper's) per reward stays cheap on a CPU.
 
 Preprocessing (owned here and recorded in the spec options): with `crop="center"` a
 non-square frame is first cut to its central square (a MuJoCo camera of another aspect has the
