@@ -112,6 +112,25 @@ def test_every_flag_has_help_and_shows_its_default():
             assert "open episodes held at once (default: 1024)" in text
 
 
+def test_set_help_names_every_inference_setting():
+    """`--set`'s help lists by hand what ModelConfig.with_inference accepts (the parser must
+    not import torch); this keeps the two the same."""
+    import re
+
+    import pytest
+
+    from dream2reward.model.config import ModelConfig
+
+    with pytest.raises(ValueError, match="choose from") as e:
+        ModelConfig().with_inference({"no_such_setting": 1})
+    accepted = set(re.findall(r"'(\w+)'", str(e.value).split("choose from")[1]))
+    assert {"ode_steps", "horizon", "eps_rest"} <= accepted
+    for name, p in _parsers():
+        for a in p._actions:
+            if "--set" in a.option_strings:
+                assert all(k in a.help for k in accepted), (name, accepted)
+
+
 def test_d2r_alone_shows_the_commands_and_version_works(capsys):
     from dream2reward import __version__
 

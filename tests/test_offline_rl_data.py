@@ -269,3 +269,56 @@ def test_offline_rl_pool_workers_die_with_the_run(tmp_path):
     for p in left:
         os.kill(p, signal.SIGKILL)
     assert not left, f"workers {left} outlived the run"
+
+
+def test_eval_env_spec_needs_one_metaworld_task_with_known_seeds():
+    pytest.importorskip("gymnasium")
+    from dream2reward.data.dataset import EpisodeRecord
+    from dream2reward.data.metaworld_env import ENTRY_POINT, eval_env_spec
+
+    def rec(env: str, seed: int | None, steps: int = 150) -> EpisodeRecord:
+        extra = {} if seed is None else {"seed": seed}
+        src = f"metaworld/{env}/expert"
+        return EpisodeRecord(
+            id=f"{env}{seed}", task="t", path="p", source=src, env_steps=steps, **extra
+        )
+
+    spec = eval_env_spec([rec("door-open-v3", 9000), rec("door-open-v3", 9007, 120)])
+    assert spec.entry_point == ENTRY_POINT and spec.max_episode_steps == 150
+    assert spec.kwargs == {"env_name": "door-open-v3", "seed": 180 + 10}  # MT1 seed 180 held out
+    assert spec.to_json()  # serialisable, unlike Meta-World's own registration
+    assert eval_env_spec([rec("door-open-v3", 0), rec("reach-v3", 1)]) is None  # two tasks
+    assert eval_env_spec([rec("door-open-v3", None)]) is None  # an older dataset: no seed
+    assert eval_env_spec([_video_record()]) is None  # not Meta-World
+
+
+@pytest.mark.sim
+@pytest.mark.skipif(
+    __import__("ctypes.util").util.find_library("OSMesa") is None,
+    reason="needs OSMesa: apt-get install -y libosmesa6",
+)
+def test_minari_export_of_a_metaworld_task_recovers_its_eval_env(tiny_ckpt, tmp_path, monkeypatch):
+    """A one-task Meta-World dataset's Minari export names an evaluation env that gym.make
+    builds on configurations the data did not use, with the data's observations and actions."""
+    minari = pytest.importorskip("minari")
+    pytest.importorskip("metaworld")
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    data = ["data", "metaworld", "--out", str(tmp_path / "mw"), "--tasks", "reach-v3"]
+    data += ["--seeds-per-task", "1", "--seed-start", "7", "--modes", "expert"]
+    data += ["--protocols", "fixed", "--episode-steps", "30", "--cameras", "3:48"]
+    assert main(data) == 0
+    label = ["label", "--model", str(tiny_ckpt), "--data", str(tmp_path / "mw"), "--out"]
+    label += [str(tmp_path / "l"), "--step-reward", "raw", "--minari", "tests/{task}/d2r-v0"]
+    assert main(label) == 0
+    ds = minari.load_dataset("tests/reach-the-goal-position/d2r-v0")
+    env = ds.recover_environment(eval_env=True)
+    try:
+        assert env.spec.kwargs["env_name"] == "reach-v3" and env.spec.kwargs["seed"] == 10
+        assert env.spec.max_episode_steps == 30
+        ep = next(ds.iterate_episodes())
+        obs, _ = env.reset(seed=0)
+        assert obs.shape == ep.observations.shape[1:] and env.action_space.shape == (4,)
+        _, _, _, _, info = env.step(ep.actions[0])
+        assert "success" in info
+    finally:
+        env.close()

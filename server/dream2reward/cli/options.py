@@ -29,8 +29,9 @@ def add_inference_option(p: argparse.ArgumentParser) -> None:
         default=[],
         metavar="KEY=VALUE",
         help="override an inference-only setting of the checkpoint: noise_scale, readout, "
-        "horizon (a trained offset), eps_num, eps_rest, tau_m, lambda_pen (repeatable; e.g. "
-        "--set eps_num=1e-6 --set eps_rest=0 for the paper's reward)",
+        "horizon (a trained offset), ode_steps (Euler steps, 1..100), eps_num, eps_rest, tau_m, "
+        "lambda_pen (repeatable; e.g. --set eps_num=1e-6 --set eps_rest=0 for the paper's "
+        "reward)",
     )
 
 

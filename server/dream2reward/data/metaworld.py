@@ -203,6 +203,7 @@ def _rollouts(cfg: GeneratorConfig, task: str, seed: int, sim: _Sim) -> list[tup
         cam = cfg.camera(task, seed, protocol)
         ep = sim.rollout(mode, protocol, lengths[protocol], cam, ctx)
         extra = {"fps": cam.fps, "mode": mode, "protocol": protocol, "camera": str(cam)}
+        extra["seed"] = seed  # the configuration: task seed % 50 of MT1(task, seed // 50)
         out.append((ep, extra))
     return out
 

@@ -8,7 +8,9 @@ the model has a reward). Episodes without steps (videos) have no actions and are
 and the count says so.
 
 Written under Minari's dataset root (`MINARI_DATASETS_PATH`, default ~/.minari/datasets);
-`minari.load_dataset(ID)` reads it back (the `dream2reward[minari]` extra).
+`minari.load_dataset(ID)` reads it back (the `dream2reward[minari]` extra). A dataset of one
+Meta-World task from `d2r data metaworld` also names its evaluation env, on configurations
+the data did not use (data.metaworld_env): `recover_environment(eval_env=True)` builds it.
 """
 
 from __future__ import annotations
@@ -48,7 +50,7 @@ def export_minari(
 
     ds, labels = Dataset(data), Path(labels)
     labelled = _labelled_ids(labels)
-    buffers, skipped, tasks = [], 0, set()
+    buffers, skipped, tasks, kept = [], 0, set(), []
     for rec in ds:
         if rec.id not in labelled or (keep is not None and not keep(rec)):
             continue
@@ -76,6 +78,7 @@ def export_minari(
             )
         )
         tasks.add(rec.task)
+        kept.append(rec)
     if not buffers:
         raise D2RError(
             f"no labelled episode of {ds.root} has env steps (observations and actions), so "
@@ -84,15 +87,20 @@ def export_minari(
         )
     with warnings.catch_warnings():  # Minari asks for an author e-mail and code link we lack
         warnings.simplefilter("ignore", UserWarning)
-        out = _create(minari, spaces, dataset_id, buffers, description, tasks)
+        out = _create(minari, spaces, dataset_id, buffers, description, tasks, kept)
     return MinariExport(dataset_id, Path(out.spec.data_path), len(buffers), skipped)
 
 
-def _create(minari, spaces, dataset_id, buffers, description, tasks):
+def _create(minari, spaces, dataset_id, buffers, description, tasks, records):
+    from dream2reward.data.metaworld_env import eval_env_spec
+
     obs = buffers[0].observations
+    eval_env = eval_env_spec(records)
     return minari.create_dataset_from_buffers(
         dataset_id,
         buffers,
+        eval_env=eval_env,
+        requirements=["dream2reward", "metaworld"] if eval_env else None,
         observation_space=spaces.Box(-np.inf, np.inf, obs.shape[1:], obs.dtype),
         action_space=_action_space(spaces, np.concatenate([b.actions for b in buffers])),
         algorithm_name="dream2reward relabelling",
