@@ -61,3 +61,26 @@ def test_newer_format_is_refused(tmp_path):
     (ckpt / "config.json").write_text(json.dumps(doc))
     with pytest.raises(CheckpointError, match="upgrade"):
         RewardModel.load(ckpt)
+
+
+def test_model_version_changes_with_what_is_served(tmp_path):
+    """GetModelInfo's model_version hashes weights, settings and calibration: a copy set to
+    other Euler steps or recalibrated is another version; an identical copy is the same."""
+    import shutil
+
+    from dream2reward.model.checkpoint import update_config
+    from dream2reward.serving.model_info import model_info
+    from dream2reward.serving.settings import ServerSettings
+
+    def version(path):
+        return model_info(RewardModel.load(path), ServerSettings(), "t").model_version.split("@")[1]
+
+    a = write_tiny_checkpoint(tmp_path / "a")
+    b = tmp_path / "b"
+    shutil.copytree(a, b)
+    assert version(a) == version(b)
+    update_config(b, ode_steps=5)
+    stepped = version(b)
+    assert stepped != version(a)
+    (b / "calibration.json").write_text(json.dumps({"*": {"mu": 0.1, "sigma": 0.2}}))
+    assert version(b) not in (stepped, version(a))

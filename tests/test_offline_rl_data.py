@@ -272,24 +272,36 @@ def test_offline_rl_pool_workers_die_with_the_run(tmp_path):
 
 
 def test_eval_env_spec_needs_one_metaworld_task_with_known_seeds():
-    pytest.importorskip("gymnasium")
+    """The spec: held-out MT1 configurations, the `fixed` protocol's horizon (else Meta-World's
+    500), serialisable; gym.make of its JSON builds the env (no rendering: no OSMesa needed)."""
+    gym = pytest.importorskip("gymnasium")
+    from gymnasium.envs.registration import EnvSpec
+
     from dream2reward.data.dataset import EpisodeRecord
     from dream2reward.data.metaworld_env import ENTRY_POINT, eval_env_spec
 
-    def rec(env: str, seed: int | None, steps: int = 150) -> EpisodeRecord:
-        extra = {} if seed is None else {"seed": seed}
-        src = f"metaworld/{env}/expert"
-        return EpisodeRecord(
-            id=f"{env}{seed}", task="t", path="p", source=src, env_steps=steps, **extra
-        )
+    def rec(env: str | None, seed: int | None, steps: int = 150, protocol: str = "fixed"):
+        extra = {"env": env, "seed": seed, "protocol": protocol}
+        extra = {k: v for k, v in extra.items() if v is not None}
+        return EpisodeRecord(id=f"{env}{seed}", task="t", path="p", env_steps=steps, **extra)
 
-    spec = eval_env_spec([rec("door-open-v3", 9000), rec("door-open-v3", 9007, 120)])
-    assert spec.entry_point == ENTRY_POINT and spec.max_episode_steps == 150
+    spec = eval_env_spec([rec("door-open-v3", 9000), rec("door-open-v3", 9007, 120, "short")])
+    assert spec.entry_point == ENTRY_POINT and spec.max_episode_steps == 150  # fixed's length
     assert spec.kwargs == {"env_name": "door-open-v3", "seed": 180 + 10}  # MT1 seed 180 held out
-    assert spec.to_json()  # serialisable, unlike Meta-World's own registration
+    assert eval_env_spec([rec("reach-v3", 7, 499, "short")]).max_episode_steps == 500
     assert eval_env_spec([rec("door-open-v3", 0), rec("reach-v3", 1)]) is None  # two tasks
     assert eval_env_spec([rec("door-open-v3", None)]) is None  # an older dataset: no seed
     assert eval_env_spec([_video_record()]) is None  # not Meta-World
+    pytest.importorskip("metaworld")
+    env = gym.make(EnvSpec.from_json(spec.to_json()))  # what recover_environment does
+    try:
+        obs, _ = env.reset(seed=0)
+        assert obs.shape == (39,) and env.action_space.shape == (4,)
+        for _ in range(150):
+            *_, truncated, info = env.step(env.action_space.sample())
+        assert truncated and "success" in info  # the spec's horizon
+    finally:
+        env.close()
 
 
 @pytest.mark.sim
@@ -297,7 +309,9 @@ def test_eval_env_spec_needs_one_metaworld_task_with_known_seeds():
     __import__("ctypes.util").util.find_library("OSMesa") is None,
     reason="needs OSMesa: apt-get install -y libosmesa6",
 )
-def test_minari_export_of_a_metaworld_task_recovers_its_eval_env(tiny_ckpt, tmp_path, monkeypatch):
+def test_minari_export_of_a_metaworld_task_recovers_its_eval_env(
+    tiny_ckpt, tmp_path, monkeypatch, capsys
+):
     """A one-task Meta-World dataset's Minari export names an evaluation env that gym.make
     builds on configurations the data did not use, with the data's observations and actions."""
     minari = pytest.importorskip("minari")
@@ -310,6 +324,7 @@ def test_minari_export_of_a_metaworld_task_recovers_its_eval_env(tiny_ckpt, tmp_
     label = ["label", "--model", str(tiny_ckpt), "--data", str(tmp_path / "mw"), "--out"]
     label += [str(tmp_path / "l"), "--step-reward", "raw", "--minari", "tests/{task}/d2r-v0"]
     assert main(label) == 0
+    assert "  eval env: reach-v3 MT1 seed 10, 30 steps" in capsys.readouterr().out
     ds = minari.load_dataset("tests/reach-the-goal-position/d2r-v0")
     env = ds.recover_environment(eval_env=True)
     try:

@@ -11,7 +11,7 @@ Calls made by the server's periodic tasks (session reaper, health watchdog) are 
 Counted (docs/architecture.md): files (distinct source files a call lands in), file
 boundaries (distinct caller-file -> callee-file pairs, the caller being the nearest frame in
 the package), cross-file call sites (distinct caller-file -> callee function pairs), cross-file
-calls (every such call, repeats such as the 10 Euler steps included), and the threads that
+calls (every such call, repeats such as the Euler steps included), and the threads that
 ran package code, each with the files it ran and, in time order, the hops between threads.
 """
 

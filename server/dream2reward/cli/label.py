@@ -127,4 +127,10 @@ def run(args: argparse.Namespace) -> int:
         for r in export_minari_datasets(args.data, args.out, args.minari):
             left = f" ({r.skipped} without env steps left out)" if r.skipped else ""
             print(f"minari dataset {r.dataset_id}: {r.episodes} episodes{left} -> {r.path}")
+            print(
+                f"  eval env: {r.eval_env}"
+                if r.eval_env
+                else "  no eval env recorded: only a dataset of one Meta-World task from d2r data "
+                "metaworld names one ('{task}' in the id splits by task; older data: regenerate)"
+            )
     return 0

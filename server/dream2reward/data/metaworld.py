@@ -51,6 +51,7 @@ from dream2reward.data.steps import Steps
 from dream2reward.foundations.errors import D2RError
 
 SECONDS_PER_STEP = 5 * 0.0025
+HORIZON = 500  # Meta-World's own episode limit (max_path_length), env steps
 PROTOCOLS = ("short", "fixed")
 
 
@@ -118,8 +119,10 @@ class GeneratorConfig:
         bad = [p for p in self.protocols if p not in PROTOCOLS]
         if bad or not self.protocols:
             raise D2RError(f"protocols must be among {list(PROTOCOLS)}, got {self.protocols}")
-        if not 0 < self.episode_steps < 500:
-            raise D2RError("episode_steps must be in 1..499 (Meta-World's horizon is 500)")
+        if not 0 < self.episode_steps < HORIZON:
+            raise D2RError(
+                f"episode_steps must be in 1..{HORIZON - 1} (Meta-World's horizon is {HORIZON})"
+            )
         if self.tail_steps_max is not None and self.tail_steps_max < self.tail_steps:
             raise D2RError("tail_steps_max must be at least tail_steps")
 
@@ -174,6 +177,12 @@ def generate(cfg: GeneratorConfig, out: str | Path, progress: bool = True) -> in
     return written
 
 
+def configuration(seed: int) -> tuple[int, int]:
+    """Configuration seed -> (MT1 seed, task index): seed s is `MT1(env, seed=s // 50)
+    .train_tasks[s % 50]`, so seeds 50k..50k+49 share one MT1 seed."""
+    return seed // 50, seed % 50
+
+
 def episode_id(task: str, mode: str, seed: int, protocol: str = "short") -> str:
     tag = "" if protocol == "short" else f"-{protocol}"
     return f"{task.removesuffix('-v3')}-{mode}{tag}-s{seed:06d}"
@@ -196,14 +205,14 @@ def _rollouts(cfg: GeneratorConfig, task: str, seed: int, sim: _Sim) -> list[tup
     if cfg.tail_steps_max is not None:
         rng = np.random.default_rng([seed, 1_000_003, zlib.crc32(task.encode())])
         tail = int(rng.integers(cfg.tail_steps, cfg.tail_steps_max + 1))
-    lengths = {"short": min(success_step + tail, 499), "fixed": cfg.episode_steps}
+    lengths = {"short": min(success_step + tail, HORIZON - 1), "fixed": cfg.episode_steps}
     ctx = RolloutContext(task, seed, sim.expert, sim.policies, success_step, cfg.noise_std)
     out = []
     for mode, protocol in cfg.plan(task, seed):
         cam = cfg.camera(task, seed, protocol)
         ep = sim.rollout(mode, protocol, lengths[protocol], cam, ctx)
         extra = {"fps": cam.fps, "mode": mode, "protocol": protocol, "camera": str(cam)}
-        extra["seed"] = seed  # the configuration: task seed % 50 of MT1(task, seed // 50)
+        extra |= {"env": task, "seed": seed}  # the configuration, see `configuration`
         out.append((ep, extra))
     return out
 
@@ -219,7 +228,8 @@ class _Sim:
         from metaworld.policies import ENV_POLICY_MAP
 
         self.task, self.seed, self.cfg = task, seed, cfg
-        self.mt_task = metaworld.MT1(task, seed=seed // 50).train_tasks[seed % 50]
+        mt1_seed, index = configuration(seed)
+        self.mt_task = metaworld.MT1(task, seed=mt1_seed).train_tasks[index]
         self.envs: dict[tuple[int, int], object] = {}
         self.policies = ENV_POLICY_MAP
         self.expert = ENV_POLICY_MAP[task]()

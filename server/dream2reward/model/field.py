@@ -8,7 +8,7 @@ conditioning vector built from the goal embedding g, sinusoidal τ and sinusoida
 A zero-initialised 1×1 conv maps back to C channels (the velocity). Sizes with C=112, 8×8,
 H=4: width 64 / depth 4 (v1) 0.87 M parameters; width 128 / depth 4 (the embedded default
 since v2) 2.1 M. Width 128 trains at ~3.7 steps/s (batch 64) on one CPU core; a prediction
-costs ~7.4 ms at the default's 5 Euler steps (~14.7 ms at the paper's 10), one thread.
+costs ~6.7 ms at the default's 5 Euler steps (~13.5 ms at the paper's 10), one thread.
 
 Numerics: at inference the field is only called at call sizes verified batch-invariant
 (foundations.batch_invariance), so a sample's output never depends on its batch-mates; `RowLinear`

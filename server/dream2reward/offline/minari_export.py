@@ -34,6 +34,7 @@ class MinariExport:
     path: Path
     episodes: int
     skipped: int  # labelled episodes without env steps
+    eval_env: str | None  # what `recover_environment(eval_env=True)` builds, or None
 
 
 def export_minari(
@@ -87,26 +88,30 @@ def export_minari(
         )
     with warnings.catch_warnings():  # Minari asks for an author e-mail and code link we lack
         warnings.simplefilter("ignore", UserWarning)
-        out = _create(minari, spaces, dataset_id, buffers, description, tasks, kept)
-    return MinariExport(dataset_id, Path(out.spec.data_path), len(buffers), skipped)
+        out, env = _create(minari, spaces, dataset_id, buffers, description, tasks, kept)
+    return MinariExport(dataset_id, Path(out.spec.data_path), len(buffers), skipped, env)
 
 
 def _create(minari, spaces, dataset_id, buffers, description, tasks, records):
-    from dream2reward.data.metaworld_env import eval_env_spec
+    from dream2reward.data.metaworld_env import REQUIREMENT, eval_env_spec
 
     obs = buffers[0].observations
     eval_env = eval_env_spec(records)
-    return minari.create_dataset_from_buffers(
+    out = minari.create_dataset_from_buffers(
         dataset_id,
         buffers,
         eval_env=eval_env,
-        requirements=["dream2reward", "metaworld"] if eval_env else None,
+        requirements=["dream2reward", REQUIREMENT] if eval_env else None,
         observation_space=spaces.Box(-np.inf, np.inf, obs.shape[1:], obs.dtype),
         action_space=_action_space(spaces, np.concatenate([b.actions for b in buffers])),
         algorithm_name="dream2reward relabelling",
         author="Dream2Reward (d2r label)",
         description=description or f"Dream2Reward step rewards for: {', '.join(sorted(tasks))}",
     )
+    if eval_env is None:
+        return out, None
+    kw = eval_env.kwargs
+    return out, f"{kw['env_name']} MT1 seed {kw['seed']}, {eval_env.max_episode_steps} steps"
 
 
 def export_minari_datasets(data: str | Path, labels: str | Path, dataset_id: str):

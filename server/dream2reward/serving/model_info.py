@@ -17,11 +17,7 @@ from dream2reward_client.proto import pb
 
 def model_info(model: RewardModel, s: ServerSettings, server_id: str) -> pb.ModelInfo:
     cfg, path = model.config, model.path
-    digest = (
-        hashlib.sha256((path / "model.safetensors").read_bytes()).hexdigest()[:12]
-        if path
-        else "unknown"
-    )
+    digest = _digest(path) if path else "unknown"
     engine = model.engine
     return pb.ModelInfo(
         model_version=f"{model.meta.get('name') or (path.name if path else 'model')}@{digest}",
@@ -58,3 +54,14 @@ def model_info(model: RewardModel, s: ServerSettings, server_id: str) -> pb.Mode
 
 def _sizes(sizes: RowSizes) -> pb.CallSizes:
     return pb.CallSizes(lo=sizes.lo, hi=sizes.hi)
+
+
+def _digest(path) -> str:
+    """What the server serves, hashed: the weights, the settings (config.json: Euler steps,
+    horizon, reward constants) and the calibration, so a checkpoint recalibrated or set to
+    other inference settings reports another version than the one it was copied from."""
+    h = hashlib.sha256()
+    for name in ("model.safetensors", "config.json", "calibration.json"):
+        f = path / name
+        h.update(name.encode() + b"\0" + (f.read_bytes() if f.is_file() else b""))
+    return h.hexdigest()[:12]
