@@ -8,6 +8,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import secrets
 import shutil
 import signal
 import subprocess
@@ -27,7 +28,12 @@ D2R = str(Path(sys.executable).parent / "d2r")
 # a one-node Ray on loopback only (Ray's switch for a non-cluster node: it binds 127.0.0.1, not
 # the machine's address), reporting no usage stats, whose head stops at SIGTERM without its
 # 30 s drain
+# Ray's default is token authentication: the test cluster gets a token, as a user's would, and
+# the head and every driver read it (RAY_AUTH_TOKEN_PATH)
+TOKEN = Path(tempfile.mkdtemp(prefix="d2r-ray-token-")) / "auth_token"
+TOKEN.write_text(secrets.token_hex(32))
 RAY_ENV = {
+    "RAY_AUTH_TOKEN_PATH": str(TOKEN),
     "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0",
     "RAY_USAGE_STATS_ENABLED": "0",
     "RAY_GRACEFUL_SHUTDOWN_DRAIN_TIMEOUT_S": "0",
