@@ -61,6 +61,7 @@ def run(args: argparse.Namespace) -> int:
     from dream2reward import EpisodeInput, RewardModel
     from dream2reward.data.dataset import Dataset
     from dream2reward.model.calibration import POOLED, Calibration
+    from dream2reward.model.checkpoint import CALIBRATION
 
     if args.horizon is not None:
         _set_horizon(args.model, args.horizon, keep_eps=args.eps_num is None)
@@ -69,7 +70,12 @@ def run(args: argparse.Namespace) -> int:
     if args.eps_rest is not None:
         _set_constant(args.model, "eps_rest", args.eps_rest)
     if args.ode_steps is not None:
-        _set_ode_steps(args.model, args.ode_steps)
+        _update(
+            args.model,
+            f"--ode-steps {args.ode_steps}",
+            f"ode_steps = {args.ode_steps}",
+            ode_steps=args.ode_steps,
+        )
     model = RewardModel.load(args.model)
     by_task: dict[str, list] = {}
     for d in args.data:
@@ -87,11 +93,11 @@ def run(args: argparse.Namespace) -> int:
             ]
             by_task.setdefault(ep.task, []).append(s.raw[s.valid])
     cal = Calibration.estimate(by_task)
-    cal.save(Path(args.model) / "calibration.json")
+    cal.save(Path(args.model) / CALIBRATION)
     mu, sigma = cal.stats[POOLED]
     print(
         f"calibrated {len(cal.stats) - 1} tasks (pooled μ={mu:+.4f}, σ={sigma:.4f}) "
-        f"-> {Path(args.model) / 'calibration.json'}"
+        f"-> {Path(args.model) / CALIBRATION}"
     )
     return 0
 
@@ -147,17 +153,13 @@ def _set_horizon(model: Path, horizon: int, keep_eps: bool) -> None:
         )
 
 
-def _set_ode_steps(model: Path, steps: int) -> None:
-    _update(model, f"--ode-steps {steps}", f"ode_steps = {steps}", ode_steps=steps)
-
-
 def _update(model: Path, flag: str, done: str, **changes) -> None:
     """checkpoint.update_config, its refusal as a one-line InputError naming the flag."""
     from dream2reward.foundations.errors import InputError
-    from dream2reward.model.checkpoint import update_config
+    from dream2reward.model.checkpoint import CONFIG, update_config
 
     try:
         update_config(model, **changes)
     except ValueError as e:
         raise InputError(f"{flag}: {e}") from None
-    print(f"{done} -> {model / 'config.json'}")
+    print(f"{done} -> {model / CONFIG}")

@@ -127,9 +127,11 @@ def run(args: argparse.Namespace) -> int:
         for r in export_minari_datasets(args.data, args.out, args.minari):
             left = f" ({r.skipped} without env steps left out)" if r.skipped else ""
             print(f"minari dataset {r.dataset_id}: {r.episodes} episodes{left} -> {r.path}")
+            env = r.eval_env
             print(
-                f"  eval env: {r.eval_env}"
-                if r.eval_env
+                f"  eval env: {env.kwargs['env_name']} MT1 seed {env.kwargs['seed']}, "
+                f"{env.max_episode_steps} steps"
+                if env
                 else "  no eval env recorded: only a dataset of one Meta-World task from d2r data "
                 "metaworld names one ('{task}' in the id splits by task; older data: regenerate)"
             )

@@ -12,6 +12,7 @@ No pickle anywhere: tensors in safetensors, everything else JSON.
 
 from __future__ import annotations
 
+import hashlib
 import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -55,6 +56,17 @@ def motion_floor(meta: dict, horizon: int | None = None) -> float | None:
         stats = meta.get("motion_by_offset", {}).get(str(horizon), {})
     p = stats.get("percentiles", {})
     return float(p[FLOOR_PERCENTILE]) if FLOOR_PERCENTILE in p else None
+
+
+def digest(path: str | Path) -> str:
+    """A checkpoint's identity, 12 hex digits: the weights, the settings (config.json: Euler
+    steps, horizon, reward constants) and the calibration, so a copy recalibrated or set to
+    other inference settings is another version than the one it was copied from."""
+    h = hashlib.sha256()
+    for name in (WEIGHTS, CONFIG, CALIBRATION):
+        f = Path(path) / name
+        h.update(name.encode() + b"\0" + (f.read_bytes() if f.is_file() else b""))
+    return h.hexdigest()[:12]
 
 
 def update_config(

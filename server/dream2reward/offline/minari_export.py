@@ -20,6 +20,7 @@ import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -34,7 +35,7 @@ class MinariExport:
     path: Path
     episodes: int
     skipped: int  # labelled episodes without env steps
-    eval_env: str | None  # what `recover_environment(eval_env=True)` builds, or None
+    eval_env: Any  # the gymnasium EnvSpec `recover_environment(eval_env=True)` builds, or None
 
 
 def export_minari(
@@ -48,6 +49,8 @@ def export_minari(
     Minari dataset `dataset_id`; `keep` selects episodes (default: all with steps)."""
     minari, spaces = _import_minari()
     from minari.data_collector import EpisodeBuffer
+
+    from dream2reward.data.metaworld_env import eval_env_spec
 
     ds, labels = Dataset(data), Path(labels)
     labelled = _labelled_ids(labels)
@@ -88,16 +91,16 @@ def export_minari(
         )
     with warnings.catch_warnings():  # Minari asks for an author e-mail and code link we lack
         warnings.simplefilter("ignore", UserWarning)
-        out, env = _create(minari, spaces, dataset_id, buffers, description, tasks, kept)
+        env = eval_env_spec(kept)
+        out = _create(minari, spaces, dataset_id, buffers, description, tasks, env)
     return MinariExport(dataset_id, Path(out.spec.data_path), len(buffers), skipped, env)
 
 
-def _create(minari, spaces, dataset_id, buffers, description, tasks, records):
-    from dream2reward.data.metaworld_env import REQUIREMENT, eval_env_spec
+def _create(minari, spaces, dataset_id, buffers, description, tasks, eval_env):
+    from dream2reward.data.metaworld_env import REQUIREMENT
 
     obs = buffers[0].observations
-    eval_env = eval_env_spec(records)
-    out = minari.create_dataset_from_buffers(
+    return minari.create_dataset_from_buffers(
         dataset_id,
         buffers,
         eval_env=eval_env,
@@ -108,10 +111,6 @@ def _create(minari, spaces, dataset_id, buffers, description, tasks, records):
         author="Dream2Reward (d2r label)",
         description=description or f"Dream2Reward step rewards for: {', '.join(sorted(tasks))}",
     )
-    if eval_env is None:
-        return out, None
-    kw = eval_env.kwargs
-    return out, f"{kw['env_name']} MT1 seed {kw['seed']}, {eval_env.max_episode_steps} steps"
 
 
 def export_minari_datasets(data: str | Path, labels: str | Path, dataset_id: str):

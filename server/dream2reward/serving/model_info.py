@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
-import hashlib
-
 import torch
 
 from dream2reward import __version__
 from dream2reward.foundations.batch_invariance import RowSizes
-from dream2reward.model.checkpoint import motion_floor
+from dream2reward.model.checkpoint import digest, motion_floor
 from dream2reward.model.reward_model import RewardModel
 from dream2reward.serving.limits import RequestLimits
 from dream2reward.serving.settings import ServerSettings
@@ -17,10 +15,10 @@ from dream2reward_client.proto import pb
 
 def model_info(model: RewardModel, s: ServerSettings, server_id: str) -> pb.ModelInfo:
     cfg, path = model.config, model.path
-    digest = _digest(path) if path else "unknown"
     engine = model.engine
     return pb.ModelInfo(
-        model_version=f"{model.meta.get('name') or (path.name if path else 'model')}@{digest}",
+        model_version=f"{model.meta.get('name') or (path.name if path else 'model')}@"
+        f"{digest(path) if path else 'unknown'}",
         server_version=__version__,
         vision_encoder=cfg.vision.id,
         language_encoder=cfg.language.id,
@@ -54,14 +52,3 @@ def model_info(model: RewardModel, s: ServerSettings, server_id: str) -> pb.Mode
 
 def _sizes(sizes: RowSizes) -> pb.CallSizes:
     return pb.CallSizes(lo=sizes.lo, hi=sizes.hi)
-
-
-def _digest(path) -> str:
-    """What the server serves, hashed: the weights, the settings (config.json: Euler steps,
-    horizon, reward constants) and the calibration, so a checkpoint recalibrated or set to
-    other inference settings reports another version than the one it was copied from."""
-    h = hashlib.sha256()
-    for name in ("model.safetensors", "config.json", "calibration.json"):
-        f = path / name
-        h.update(name.encode() + b"\0" + (f.read_bytes() if f.is_file() else b""))
-    return h.hexdigest()[:12]
