@@ -131,6 +131,26 @@ def test_set_help_names_every_inference_setting():
                 assert all(k in a.help for k in accepted), (name, accepted)
 
 
+def test_set_values_of_the_wrong_kind_are_worded_errors():
+    """`--set ode_steps=abc` or `=2.5` names the setting and what it takes; 2.5 is never
+    silently truncated to 2."""
+    import pytest
+
+    from dream2reward.model.config import ModelConfig
+
+    cfg = ModelConfig()
+    for settings, what in [
+        ({"ode_steps": "abc"}, "ode_steps='abc' is not a whole number"),
+        ({"ode_steps": 2.5}, "ode_steps=2.5 is not a whole number"),
+        ({"horizon": "x"}, "horizon='x' is not a whole number"),
+        ({"eps_num": "tiny"}, "eps_num='tiny' is not a number"),
+        ({"readout": "foo"}, "readout='foo' is not one of full, angle, magnitude"),
+    ]:
+        with pytest.raises(ValueError, match=what):
+            cfg.with_inference(settings)
+    assert cfg.with_inference({"ode_steps": "4", "eps_num": "1e-6"}).ode_steps == 4
+
+
 def test_d2r_alone_shows_the_commands_and_version_works(capsys):
     from dream2reward import __version__
 

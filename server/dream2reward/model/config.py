@@ -131,18 +131,28 @@ class ModelConfig:
                 f"cannot override {sorted(unknown)} at inference; choose from "
                 f"{sorted(reward_keys | own)}"
             )
-        reward = replace(
-            self.reward, **{k: float(v) for k, v in settings.items() if k in reward_keys}
-        )
+
+        def value(key: str, kind: type) -> Any:
+            v = settings[key]
+            try:
+                if kind is int and float(v) != int(float(v)):  # 2.5 is not 2
+                    raise ValueError
+                return kind(float(v)) if kind is int else kind(v)
+            except (TypeError, ValueError, OverflowError):
+                choices = ", ".join(r.value for r in Readout)
+                what = {float: "a number", int: "a whole number"}.get(kind, f"one of {choices}")
+                raise ValueError(f"{key}={v!r} is not {what}") from None
+
+        reward = replace(self.reward, **{k: value(k, float) for k in settings if k in reward_keys})
         cfg = replace(self, reward=reward)
         if "noise_scale" in settings:
-            cfg = replace(cfg, noise_scale=float(settings["noise_scale"]))
+            cfg = replace(cfg, noise_scale=value("noise_scale", float))
         if "readout" in settings:
-            cfg = replace(cfg, readout=Readout(settings["readout"]))
+            cfg = replace(cfg, readout=value("readout", Readout))
         if "horizon" in settings:  # __post_init__ checks it is one of the trained offsets
-            cfg = replace(cfg, horizon=int(settings["horizon"]))
+            cfg = replace(cfg, horizon=value("horizon", int))
         if "ode_steps" in settings:  # __post_init__ checks its range
-            cfg = replace(cfg, ode_steps=int(settings["ode_steps"]))
+            cfg = replace(cfg, ode_steps=value("ode_steps", int))
         return cfg
 
     def replace(self, **changes: Any) -> ModelConfig:
