@@ -9,11 +9,26 @@ import numpy as np
 from conftest import moving_square, train_tiny_baseline
 from dream2reward.cli.main import main
 from dream2reward.data import DatasetWriter, Episode, uniform_timestamps
+from dream2reward.data.steps import Steps
 
 
-def _labelled(root):
+def _steps(reward: float) -> Steps:
+    """27 env steps under 10 frames at 10 fps (3 a frame, as Meta-World), each of `reward`."""
+    t = 27
+    return Steps(
+        np.zeros((t + 1, 4)),
+        np.zeros((t, 4)),
+        np.linspace(0.0, 0.9, t + 1),
+        np.zeros(t, bool),
+        np.r_[np.zeros(t - 1, bool), True],
+        rewards=np.full(t, reward),
+    )
+
+
+def _labelled(root, steps: bool = False):
     """Two tasks; per seed an expert (success) and a stalled square (failure), in both
-    protocols, plus a post-success episode, as the Meta-World generator records them."""
+    protocols, plus a post-success episode, as the Meta-World generator records them; with
+    `steps`, each episode also records its env steps and the env's reward (expert 1, else 0)."""
     w = DatasetWriter(root)
     for task in ("push the square", "pull the square"):
         for seed in range(2):
@@ -26,11 +41,19 @@ def _labelled(root):
                         f,
                         uniform_timestamps(10, 10.0),
                         success=mode == "expert",
+                        steps=_steps(float(mode == "expert")) if steps else None,
                     )
                     w.add(ep, fps=10.0, mode=mode, protocol=protocol, camera="1:64")
         f, ts = moving_square(10, speed=-2.0), uniform_timestamps(10, 10.0)
         w.add(
-            Episode(f"{task[:4]}-undo_after-s0", task, f, ts, success=True),
+            Episode(
+                f"{task[:4]}-undo_after-s0",
+                task,
+                f,
+                ts,
+                success=True,
+                steps=_steps(0.5) if steps else None,
+            ),
             fps=10.0,
             mode="undo_after",
             protocol="fixed",
@@ -80,6 +103,25 @@ def test_eval_quick_with_a_baseline_writes_every_breakdown(tmp_path, tiny_ckpt):
     for section in ("AUC by episode protocol", "AUC by failure family", "AUC by camera"):
         assert f"## {section}" in report, section
     assert "## AUC by task" in report and "## Direction" in report
+    assert "env reward (privileged)" not in m["methods"]  # no env steps recorded
+
+
+def test_eval_reports_the_env_reward_as_a_privileged_reference(tmp_path, tiny_ckpt):
+    """Where every episode recorded the env's own reward, `d2r eval` reports it beside the
+    model, pooled and per protocol (here it separates perfectly: expert 1, stall 0)."""
+    data, out = _labelled(tmp_path / "d", steps=True), tmp_path / "report"
+    args = ["eval", "--model", str(tiny_ckpt), "--data", str(data), "--out", str(out)]
+    assert main([*args, "--quick"]) == 0
+    m = json.loads((out / "metrics.json").read_text(), parse_constant=_no_nan)
+    env = "env reward (privileged)"
+    assert m["methods"][env]["auc"] == 1.0
+    assert {k: v[env] for k, v in m["breakdown"]["protocol"].items()} == {
+        "short": 1.0,
+        "fixed": 1.0,
+    }
+    assert m["post_success"]["undo_after"][env]["mean_post_success"] == 0.5
+    report = (out / "report.md").read_text()
+    assert f"| {env} |" in report and f"angle-only | {env} |" in report  # main and breakdowns
 
 
 def test_eval_of_an_unlabelled_dataset_says_how_to_label_it(tiny_ckpt, tmp_path, capsys):

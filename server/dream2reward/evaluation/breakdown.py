@@ -26,6 +26,8 @@ from sklearn.metrics import roc_auc_score
 from dream2reward.data.rollout_modes import POST_SUCCESS_MODES
 
 FREEZE_MODES = ("stall", "late_stall", "idle")
+# the simulator's own dense reward, a privileged reference row (`runner.evaluate`)
+ENV_REWARD = "env reward (privileged)"
 
 
 def episode_meta(rec) -> dict:

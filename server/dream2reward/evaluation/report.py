@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dream2reward.evaluation.breakdown import ENV_REWARD
 from dream2reward.foundations import strict_json
 from dream2reward.model.reward import ema_smooth
 
@@ -98,6 +99,17 @@ def write_report(
         "from the episode-mean native reward (pooled; macro over tasks); gap: success − "
         "failure after per-method min–max to [0, 1]; per-step statistics on per-task "
         "median/MAD-normalised streams, macro over tasks.",
+        *(
+            [
+                "",
+                f"*{ENV_REWARD}* is the simulator's own dense reward per env step, computed "
+                "from the true state (object and goal positions): a reference for how well a "
+                "hand-shaped reward with privileged information separates these episodes, "
+                "not a method that sees only frames.",
+            ]
+            if ENV_REWARD in results["methods"]
+            else []
+        ),
         "",
         "## Failure separation and signal quality",
         "",
@@ -140,7 +152,9 @@ def _mechanism_table(mech: dict) -> list[str]:
 def breakdown_tables(results: dict) -> list[str]:
     """Markdown for the per-protocol / family / task / camera AUCs and the paired probes."""
     methods = [
-        m for m in ("Dream2Reward", "angle-only", "progress-regression") if m in results["methods"]
+        m
+        for m in ("Dream2Reward", "angle-only", "progress-regression", ENV_REWARD)
+        if m in results["methods"]
     ]
     md: list[str] = []
     for key, title in (
@@ -263,7 +277,9 @@ def _traces(out: Path, streams: dict, examples: dict) -> Path:
             "no success and failure of one task, seed and protocol in this dataset to compare",
             fontsize=8,
         )
-    axes[-1, 0].set_xlabel("grid step (native reward; EMA 0.35 for display only)")
+    axes[-1, 0].set_xlabel(
+        "grid step (native reward; env step for the env reward; EMA 0.35 for display only)"
+    )
     fig.tight_layout()
     fig.savefig(out / "traces.png", dpi=100)
     plt.close(fig)

@@ -8,6 +8,10 @@ Methods (all from the same frozen encoders):
     no-language         r^raw of a model trained with --no-language (if given)
     denoising-energy    the same field, reward = -flow-matching loss (control)
     <baselines>         progress regression / goal similarity (if given)
+    env reward (privileged)  the simulator's own dense reward per env step, when every
+                        episode recorded it (Meta-World's hand-shaped reward, computed from
+                        the true state): a reference, not a method; it sees what no
+                        frame-based reward can
 """
 
 from __future__ import annotations
@@ -21,7 +25,14 @@ from dream2reward.baselines import load_scorer
 from dream2reward.data.dataset import Dataset
 from dream2reward.data.rollout_modes import POST_SUCCESS_MODES
 from dream2reward.evaluation import metrics as M
-from dream2reward.evaluation.breakdown import breakdown, direction, episode_meta, hold, post_success
+from dream2reward.evaluation.breakdown import (
+    ENV_REWARD,
+    breakdown,
+    direction,
+    episode_meta,
+    hold,
+    post_success,
+)
 from dream2reward.evaluation.energy import denoising_energy
 from dream2reward.foundations.errors import DataError
 from dream2reward.model.reward_model import EpisodeInput, RewardModel
@@ -69,12 +80,14 @@ def evaluate(
     for p in baselines:
         sc = load_scorer(p)
         extra[sc.name] = sc
+    env_reward = all(r.env_steps for r in recs)  # is checked per episode as it loads
     keys = (
         "Dream2Reward",
         "angle-only",
         "magnitude-only",
         *(() if quick else ("denoising-energy",)),
         *extra,
+        *((ENV_REWARD,) if env_reward else ()),
     )
     streams: dict[str, list[np.ndarray]] = {k: [] for k in keys}
     comp = {"raw": [], "angular": [], "abs_log_ratio": []}
@@ -116,6 +129,8 @@ def evaluate(
         for name, sc in extra.items():
             for s in sc.score_episodes(inputs):
                 streams[name].append(s.raw[s.valid])
+        if env_reward:
+            streams[ENV_REWARD] += [_env_rewards(ds, e) for e in eps]
         ok = [i for i, e in enumerate(eps) if e.success and pooled[b + i]]
         if ok and not quick:  # the same successful clips under a mismatched instruction
             mism = model.score_episodes(
@@ -176,6 +191,13 @@ def evaluate(
     kept = {k: [v[i] for i in keep] for k, v in streams.items()}
     write_report(out, results, kept, ps, comp_kept, wrong_kept, log_ratio)
     return results
+
+
+def _env_rewards(ds: Dataset, e) -> np.ndarray:
+    """The env's reward of every step of episode `e` (its record promised steps)."""
+    if e.steps is None or e.steps.rewards is None:
+        raise DataError(ds.root, f"episode {e.id!r} records env steps but no env rewards")
+    return np.asarray(e.steps.rewards, np.float64)
 
 
 def _reversed(e: EpisodeInput) -> EpisodeInput:
