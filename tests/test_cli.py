@@ -145,10 +145,15 @@ def test_set_values_of_the_wrong_kind_are_worded_errors():
         ({"horizon": "x"}, "horizon='x' is not a whole number"),
         ({"eps_num": "tiny"}, "eps_num='tiny' is not a number"),
         ({"readout": "foo"}, "readout='foo' is not one of full, angle, magnitude"),
+        ({"ode_steps": True}, "ode_steps=True is not a whole number"),  # JSON `true`
+        ({"eps_num": False}, "eps_num=False is not a number"),
     ]:
         with pytest.raises(ValueError, match=what):
             cfg.with_inference(settings)
     assert cfg.with_inference({"ode_steps": "4", "eps_num": "1e-6"}).ode_steps == 4
+    assert cfg.with_inference({"ode_steps": 8.0}).ode_steps == 8  # a whole number as a float
+    with pytest.raises(ValueError, match="ode_steps"):  # whole but out of range: the range check
+        cfg.with_inference({"ode_steps": 10**400})
 
 
 def test_d2r_alone_shows_the_commands_and_version_works(capsys):

@@ -12,8 +12,9 @@ from dream2reward.data import DatasetWriter, Episode, uniform_timestamps
 from dream2reward.data.steps import Steps
 
 
-def _steps(reward: float) -> Steps:
-    """27 env steps under 10 frames at 10 fps (3 a frame, as Meta-World), each of `reward`."""
+def _steps(reward: float | None) -> Steps:
+    """27 env steps under 10 frames at 10 fps (3 a frame, as Meta-World), each of `reward`
+    (None: steps recorded without the env's reward, as an HDF5 demo without `rewards`)."""
     t = 27
     return Steps(
         np.zeros((t + 1, 4)),
@@ -21,11 +22,11 @@ def _steps(reward: float) -> Steps:
         np.linspace(0.0, 0.9, t + 1),
         np.zeros(t, bool),
         np.r_[np.zeros(t - 1, bool), True],
-        rewards=np.full(t, reward),
+        rewards=None if reward is None else np.full(t, reward),
     )
 
 
-def _labelled(root, steps: bool = False):
+def _labelled(root, steps: bool = False, rewards: bool = True):
     """Two tasks; per seed an expert (success) and a stalled square (failure), in both
     protocols, plus a post-success episode, as the Meta-World generator records them; with
     `steps`, each episode also records its env steps and the env's reward (expert 1, else 0)."""
@@ -41,7 +42,9 @@ def _labelled(root, steps: bool = False):
                         f,
                         uniform_timestamps(10, 10.0),
                         success=mode == "expert",
-                        steps=_steps(float(mode == "expert")) if steps else None,
+                        steps=_steps(float(mode == "expert") if rewards else None)
+                        if steps
+                        else None,
                     )
                     w.add(ep, fps=10.0, mode=mode, protocol=protocol, camera="1:64")
         f, ts = moving_square(10, speed=-2.0), uniform_timestamps(10, 10.0)
@@ -52,7 +55,7 @@ def _labelled(root, steps: bool = False):
                 f,
                 ts,
                 success=True,
-                steps=_steps(0.5) if steps else None,
+                steps=_steps(0.5 if rewards else None) if steps else None,
             ),
             fps=10.0,
             mode="undo_after",
@@ -135,3 +138,13 @@ def test_eval_of_an_unlabelled_dataset_says_how_to_label_it(tiny_ckpt, tmp_path,
 
 def _no_nan(name: str):
     raise AssertionError(f"{name} in metrics.json: strict JSON parsers reject it")
+
+
+def test_eval_of_steps_without_env_rewards_has_no_reference_row(tmp_path, tiny_ckpt):
+    """Steps recorded without the env's reward (an HDF5 demo without `rewards`) evaluate as
+    before: no reference row, no error."""
+    data, out = _labelled(tmp_path / "d", steps=True, rewards=False), tmp_path / "report"
+    args = ["eval", "--model", str(tiny_ckpt), "--data", str(data), "--out", str(out)]
+    assert main([*args, "--quick"]) == 0
+    m = json.loads((out / "metrics.json").read_text(), parse_constant=_no_nan)
+    assert "env reward (privileged)" not in m["methods"] and "Dream2Reward" in m["methods"]

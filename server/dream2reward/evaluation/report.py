@@ -102,10 +102,11 @@ def write_report(
         *(
             [
                 "",
-                f"*{ENV_REWARD}* is the simulator's own dense reward per env step, computed "
-                "from the true state (object and goal positions): a reference for how well a "
-                "hand-shaped reward with privileged information separates these episodes, "
-                "not a method that sees only frames.",
+                f"*{ENV_REWARD}* is the reward the environment recorded with each step "
+                "(Meta-World: its hand-shaped dense reward, computed from the true object and "
+                "goal positions; robomimic and LIBERO files: their sparse success reward): a "
+                "reference for how a reward with privileged information separates these "
+                "episodes, not a method that sees only frames.",
             ]
             if ENV_REWARD in results["methods"]
             else []

@@ -8,10 +8,10 @@ Methods (all from the same frozen encoders):
     no-language         r^raw of a model trained with --no-language (if given)
     denoising-energy    the same field, reward = -flow-matching loss (control)
     <baselines>         progress regression / goal similarity (if given)
-    env reward (privileged)  the simulator's own dense reward per env step, when every
-                        episode recorded it (Meta-World's hand-shaped reward, computed from
-                        the true state): a reference, not a method; it sees what no
-                        frame-based reward can
+    env reward (privileged)  the reward the environment recorded with each step, when every
+                        episode has one (Meta-World: its hand-shaped dense reward, computed
+                        from the true state; robomimic / LIBERO files: their sparse success
+                        reward): a reference, not a method; it sees what frames cannot
 """
 
 from __future__ import annotations
@@ -80,7 +80,7 @@ def evaluate(
     for p in baselines:
         sc = load_scorer(p)
         extra[sc.name] = sc
-    env_reward = all(r.env_steps for r in recs)  # is checked per episode as it loads
+    env_reward = all(r.env_steps for r in recs)  # and every episode's steps carry rewards
     keys = (
         "Dream2Reward",
         "angle-only",
@@ -130,7 +130,7 @@ def evaluate(
             for s in sc.score_episodes(inputs):
                 streams[name].append(s.raw[s.valid])
         if env_reward:
-            streams[ENV_REWARD] += [_env_rewards(ds, e) for e in eps]
+            streams[ENV_REWARD] += [e.steps.rewards for e in eps]
         ok = [i for i, e in enumerate(eps) if e.success and pooled[b + i]]
         if ok and not quick:  # the same successful clips under a mismatched instruction
             mism = model.score_episodes(
@@ -148,6 +148,8 @@ def evaluate(
     bar.close()
     _pick_examples(examples, recs, meta, success, pooled)
 
+    if env_reward and any(r is None for r in streams[ENV_REWARD]):
+        del streams[ENV_REWARD]  # steps without the env's reward: no reference row
     means = {k: np.array([x.mean() if len(x) else np.nan for x in st]) for k, st in streams.items()}
     keep = np.flatnonzero(pooled)
     ps, pt = success[keep], [task[i] for i in keep]
@@ -191,13 +193,6 @@ def evaluate(
     kept = {k: [v[i] for i in keep] for k, v in streams.items()}
     write_report(out, results, kept, ps, comp_kept, wrong_kept, log_ratio)
     return results
-
-
-def _env_rewards(ds: Dataset, e) -> np.ndarray:
-    """The env's reward of every step of episode `e` (its record promised steps)."""
-    if e.steps is None or e.steps.rewards is None:
-        raise DataError(ds.root, f"episode {e.id!r} records env steps but no env rewards")
-    return np.asarray(e.steps.rewards, np.float64)
 
 
 def _reversed(e: EpisodeInput) -> EpisodeInput:

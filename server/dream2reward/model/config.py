@@ -135,12 +135,20 @@ class ModelConfig:
         def value(key: str, kind: type) -> Any:
             v = settings[key]
             try:
-                if kind is int and float(v) != int(float(v)):  # 2.5 is not 2
+                if isinstance(v, bool):  # JSON true/false is not a setting's value
                     raise ValueError
-                return kind(float(v)) if kind is int else kind(v)
+                if kind is int and not isinstance(v, int):
+                    if isinstance(v, str) and v.strip().lstrip("+-").isdigit():
+                        return int(v)  # "8"
+                    x = float(v)  # "8.0", 1e1; not 2.5 (int() would truncate it)
+                    if not x.is_integer():
+                        raise ValueError
+                    return int(x)
+                return kind(v)
             except (TypeError, ValueError, OverflowError):
-                choices = ", ".join(r.value for r in Readout)
-                what = {float: "a number", int: "a whole number"}.get(kind, f"one of {choices}")
+                what = {float: "a number", int: "a whole number"}.get(kind) or (
+                    "one of " + ", ".join(m.value for m in kind)
+                )
                 raise ValueError(f"{key}={v!r} is not {what}") from None
 
         reward = replace(self.reward, **{k: value(k, float) for k in settings if k in reward_keys})
