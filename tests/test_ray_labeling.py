@@ -30,8 +30,8 @@ D2R = str(Path(sys.executable).parent / "d2r")
 # 30 s drain
 # Ray's default is token authentication: the test cluster gets a token, as a user's would, and
 # the head and every driver read it (RAY_AUTH_TOKEN_PATH)
-TOKEN = Path(tempfile.mkdtemp(prefix="d2r-ray-token-")) / "auth_token"
-TOKEN.write_text(secrets.token_hex(32))
+# (written by the `ray_token` fixture, removed after the module)
+TOKEN = Path(tempfile.gettempdir()) / f"d2r-ray-token-{os.getpid()}-{secrets.token_hex(4)}"
 RAY_ENV = {
     "RAY_AUTH_TOKEN_PATH": str(TOKEN),
     "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0",
@@ -40,6 +40,16 @@ RAY_ENV = {
 }
 # the environment of every `d2r` these tests start
 ENV = {**os.environ, **RAY_ENV, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1"}
+
+
+@pytest.fixture(scope="module", autouse=True)
+def ray_token():
+    """The test cluster's token file (owner-only, as Ray's own), for this module's tests."""
+    fd = os.open(TOKEN, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(fd, "w") as f:
+        f.write(secrets.token_hex(32))
+    yield TOKEN
+    TOKEN.unlink(missing_ok=True)
 
 
 @pytest.fixture(scope="module")

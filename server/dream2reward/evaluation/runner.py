@@ -130,7 +130,7 @@ def evaluate(
             for s in sc.score_episodes(inputs):
                 streams[name].append(s.raw[s.valid])
         if env_reward:
-            streams[ENV_REWARD] += [e.steps.rewards for e in eps]
+            streams[ENV_REWARD] += [e.steps.rewards if e.steps else None for e in eps]
         ok = [i for i, e in enumerate(eps) if e.success and pooled[b + i]]
         if ok and not quick:  # the same successful clips under a mismatched instruction
             mism = model.score_episodes(

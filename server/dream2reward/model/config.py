@@ -133,23 +133,7 @@ class ModelConfig:
             )
 
         def value(key: str, kind: type) -> Any:
-            v = settings[key]
-            try:
-                if isinstance(v, bool):  # JSON true/false is not a setting's value
-                    raise ValueError
-                if kind is int and not isinstance(v, int):
-                    if isinstance(v, str) and v.strip().lstrip("+-").isdigit():
-                        return int(v)  # "8"
-                    x = float(v)  # "8.0", 1e1; not 2.5 (int() would truncate it)
-                    if not x.is_integer():
-                        raise ValueError
-                    return int(x)
-                return kind(v)
-            except (TypeError, ValueError, OverflowError):
-                what = {float: "a number", int: "a whole number"}.get(kind) or (
-                    "one of " + ", ".join(m.value for m in kind)
-                )
-                raise ValueError(f"{key}={v!r} is not {what}") from None
+            return _setting(key, settings[key], kind)
 
         reward = replace(self.reward, **{k: value(k, float) for k in settings if k in reward_keys})
         cfg = replace(self, reward=reward)
@@ -167,3 +151,22 @@ class ModelConfig:
         from dataclasses import replace
 
         return replace(self, **changes)
+
+
+def _setting(key: str, v: Any, kind: type) -> Any:
+    """An inference setting's value (a string from a command line, or JSON) as `kind`: float,
+    int or an Enum; a ValueError naming the setting otherwise. JSON true/false are refused,
+    and a whole number is never made by truncating a fraction (2.5 is not 2; 8.0 is 8)."""
+    try:
+        if isinstance(v, bool):
+            raise ValueError
+        if kind is not int or isinstance(v, int):
+            return kind(v)
+        x = int(v) if isinstance(v, str) and v.strip().lstrip("+-").isdigit() else float(v)
+        if x != int(x):
+            raise ValueError
+        return int(x)
+    except (TypeError, ValueError, OverflowError):
+        choices = "" if kind in (int, float) else ", ".join(m.value for m in kind)
+        what = {float: "a number", int: "a whole number"}.get(kind, f"one of {choices}")
+        raise ValueError(f"{key}={v!r} is not {what}") from None
