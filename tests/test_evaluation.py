@@ -143,8 +143,13 @@ def _no_nan(name: str):
 def test_eval_of_steps_without_env_rewards_has_no_reference_row(tmp_path, tiny_ckpt):
     """Steps recorded without the env's reward (an HDF5 demo without `rewards`) evaluate as
     before: no reference row, no error."""
-    data, out = _labelled(tmp_path / "d", steps=True, rewards=False), tmp_path / "report"
-    args = ["eval", "--model", str(tiny_ckpt), "--data", str(data), "--out", str(out)]
-    assert main([*args, "--quick"]) == 0
-    m = json.loads((out / "metrics.json").read_text(), parse_constant=_no_nan)
-    assert "env reward (privileged)" not in m["methods"] and "Dream2Reward" in m["methods"]
+    promised = _labelled(tmp_path / "p")  # records that name env steps their files lack
+    index = promised / "episodes.jsonl"
+    lines = [json.loads(x) | {"env_steps": 27} for x in index.read_text().splitlines()]
+    index.write_text("".join(json.dumps(x) + "\n" for x in lines))
+    for data in (_labelled(tmp_path / "d", steps=True, rewards=False), promised):
+        out = tmp_path / f"report-{data.name}"
+        args = ["eval", "--model", str(tiny_ckpt), "--data", str(data), "--out", str(out)]
+        assert main([*args, "--quick"]) == 0
+        m = json.loads((out / "metrics.json").read_text(), parse_constant=_no_nan)
+        assert "env reward (privileged)" not in m["methods"] and "Dream2Reward" in m["methods"]
