@@ -337,3 +337,10 @@ def test_minari_export_of_a_metaworld_task_recovers_its_eval_env(
         assert "success" in info
     finally:
         env.close()
+    # the offline-RL example evaluates its policies on that env's configurations and horizon
+    import importlib
+    from pathlib import Path
+
+    monkeypatch.syspath_prepend(Path(__file__).resolve().parents[1] / "examples" / "offline_rl")
+    run = importlib.import_module("run")
+    assert run.eval_protocol("tests", "reach-v3") == (10, 30)

@@ -11,8 +11,9 @@ of expert, noisy and failed rollouts) with three rewards, and compared with beha
               return under reward X (d2r, progress, sparse): how well each reward ranks them
 
 The policies act on states only; frames were used only for the rewards. Each is evaluated on
-held-out task configurations (Meta-World `MT1(task, seed=EVAL_SEED)`; the data came from other
-configuration seeds) by the benchmark's rule, success if the flag was set at any step, at
+held-out task configurations by the benchmark's rule (the MT1 seed and horizon of the evaluation
+env that the data's Minari export names, `recover_environment(eval_env=True)`; the data came
+from other configuration seeds), success if the flag was set at any step, at
 checkpoints during training (the learning curves) and at the end. Results go to
 OUT/results.jsonl (one line per task, method, seed and checkpoint; a rerun skips what is
 there), OUT/summary.md and OUT/curves.png.
@@ -40,8 +41,6 @@ from iql import TrainConfig, Transitions, train
 TASKS = ("door-open-v3", "drawer-open-v3", "window-open-v3")
 METHODS = ("d2r", "progress", "sparse", "bc", "d2r-top", "progress-top", "sparse-top")
 TOP = 0.25  # filtered BC keeps this share of the episodes, ranked by each reward's return
-EVAL_SEED = 190  # MT1 configuration seed of the evaluation episodes; the data used 180
-HORIZON = 150  # env steps, the data's fixed protocol
 
 
 def load_task(prefix: str, task: str) -> dict[str, Transitions]:
@@ -104,18 +103,42 @@ def data_stats(prefix: str, task: str) -> dict:
     return {"episodes": len(eps), "transitions": len(d.obs), "successful": float(np.mean(won))}
 
 
-def success_rate(policy, task: str, episodes: int) -> float:
-    """Fraction of `episodes` held-out configurations the policy solves within HORIZON."""
+def eval_protocol(prefix: str, task: str) -> tuple[int, int]:
+    """(MT1 configuration seed, horizon) of the evaluation env the task's Minari export names
+    (`d2r label --minari`, rule in dream2reward.data.metaworld_env.eval_env_spec)."""
+    import minari
+
+    from dream2reward.data.metaworld_env import SPEC_ID
+    from dream2reward.data.metaworld_tasks import INSTRUCTIONS
+    from dream2reward.offline.minari_export import slug
+
+    name = f"{prefix}/{slug(INSTRUCTIONS[task])}/d2r-v0"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the fallback's warning: checked below instead
+        env = minari.load_dataset(name).recover_environment(eval_env=True)
+    spec = env.spec
+    env.close()
+    if spec.id != SPEC_ID or not isinstance(spec.kwargs.get("seed"), int):
+        raise SystemExit(
+            f"{name} names no Meta-World evaluation env (it was exported before they were "
+            "recorded): relabel it with `d2r label --minari` from this version"
+        )
+    return spec.kwargs["seed"], spec.max_episode_steps
+
+
+def success_rate(policy, task: str, episodes: int, seed: int, horizon: int) -> float:
+    """Fraction of `episodes` configurations of `MT1(task, seed)` the policy solves within
+    `horizon` env steps."""
     import metaworld
     from metaworld.env_dict import ALL_V3_ENVIRONMENTS
 
     env = ALL_V3_ENVIRONMENTS[task]()
-    configs = metaworld.MT1(task, seed=EVAL_SEED).train_tasks[:episodes]
+    configs = metaworld.MT1(task, seed=seed).train_tasks[:episodes]
     wins = 0
     for cfg in configs:
         env.set_task(cfg)
         obs, _ = env.reset()
-        for _ in range(HORIZON):
+        for _ in range(horizon):
             obs, _, _, _, info = env.step(policy(obs))
             if info["success"]:
                 wins += 1
@@ -126,7 +149,7 @@ def success_rate(policy, task: str, episodes: int) -> float:
 
 def run_one(job: tuple) -> list[dict]:
     """Train one (task, method, seed), evaluating at checkpoints; returns result rows."""
-    prefix, task, method, seed, cfg, every, curve_eps, final_eps = job
+    prefix, task, method, seed, cfg, every, curve_eps, final_eps, protocol = job
     import torch
 
     torch.set_num_threads(1)
@@ -137,7 +160,7 @@ def run_one(job: tuple) -> list[dict]:
     def evaluate(step, policy):
         n = final_eps if step == cfg.steps else curve_eps
         row = {"task": task, "method": method, "seed": seed, "step": step, "episodes": n}
-        rows.append({**row, "success": success_rate(policy, task, n)})
+        rows.append({**row, "success": success_rate(policy, task, n, *protocol)})
 
     algo = "bc" if method == "bc" or method.endswith("-top") else "iql"
     train(data, algo, seed, cfg, every, evaluate)
@@ -166,11 +189,22 @@ def main(argv: list[str] | None = None) -> int:
     if results.exists():
         done = {(r["task"], r["method"], r["seed"]) for r in map(json.loads, results.open())}
     tasks = args.tasks.split(",")
-    stats = {t: data_stats(args.minari, t) for t in tasks}
+    protocols = {t: eval_protocol(args.minari, t) for t in tasks}
+    stats = {t: {**data_stats(args.minari, t), "eval_env": protocols[t]} for t in tasks}
     (args.out / "data.json").write_text(json.dumps(stats, indent=1) + "\n")
     cfg = TrainConfig(steps=args.steps)
     jobs = [
-        (args.minari, t, m, s, cfg, args.every, args.curve_episodes, args.eval_episodes)
+        (
+            args.minari,
+            t,
+            m,
+            s,
+            cfg,
+            args.every,
+            args.curve_episodes,
+            args.eval_episodes,
+            protocols[t],
+        )
         for t in tasks
         for s in range(args.seeds)
         for m in args.methods.split(",")
