@@ -338,9 +338,19 @@ def test_minari_export_of_a_metaworld_task_recovers_its_eval_env(
     finally:
         env.close()
     # the offline-RL example evaluates its policies on that env's configurations and horizon
-    import importlib
+    pytest.importorskip("torchrl")  # the example's IQL
+    import importlib.util
     from pathlib import Path
 
-    monkeypatch.syspath_prepend(Path(__file__).resolve().parents[1] / "examples" / "offline_rl")
-    run = importlib.import_module("run")
-    assert run.eval_protocol("tests", "reach-v3") == (10, 30)
+    path = Path(__file__).resolve().parents[1] / "examples" / "offline_rl" / "run.py"
+    spec = importlib.util.spec_from_file_location("offline_rl_example", path)
+    run = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(run)
+    assert run.eval_protocol("tests", "reach-v3") == {"mt1_seed": 10, "horizon": 30}
+    # a dataset without an evaluation env (a generic video dataset's export) is a worded exit
+    plain = ["label", "--model", str(tiny_ckpt), "--data", str(tmp_path / "mw"), "--out"]
+    plain += [str(tmp_path / "l2"), "--step-reward", "raw", "--minari", "plain/{task}/d2r-v0"]
+    monkeypatch.setattr("dream2reward.data.metaworld_env.eval_env_spec", lambda records: None)
+    assert main(plain) == 0
+    with pytest.raises(SystemExit, match="names no Meta-World evaluation env"):
+        run.eval_protocol("plain", "reach-v3")

@@ -11,9 +11,9 @@ of expert, noisy and failed rollouts) with three rewards, and compared with beha
               return under reward X (d2r, progress, sparse): how well each reward ranks them
 
 The policies act on states only; frames were used only for the rewards. Each is evaluated on
-held-out task configurations by the benchmark's rule (the MT1 seed and horizon of the evaluation
-env that the data's Minari export names, `recover_environment(eval_env=True)`; the data came
-from other configuration seeds), success if the flag was set at any step, at
+held-out task configurations (the MT1 seed and horizon of the evaluation env that the data's
+Minari export names, `recover_environment(eval_env=True)`; the data came from other
+configuration seeds) by the benchmark's rule, success if the flag was set at any step, at
 checkpoints during training (the learning curves) and at the end. Results go to
 OUT/results.jsonl (one line per task, method, seed and checkpoint; a rerun skips what is
 there), OUT/summary.md and OUT/curves.png.
@@ -103,37 +103,37 @@ def data_stats(prefix: str, task: str) -> dict:
     return {"episodes": len(eps), "transitions": len(d.obs), "successful": float(np.mean(won))}
 
 
-def eval_protocol(prefix: str, task: str) -> tuple[int, int]:
-    """(MT1 configuration seed, horizon) of the evaluation env the task's Minari export names
-    (`d2r label --minari`, rule in dream2reward.data.metaworld_env.eval_env_spec)."""
+def eval_protocol(prefix: str, task: str) -> dict[str, int]:
+    """The MT1 configuration seed and horizon of the evaluation env the task's Minari export
+    names (`d2r label --minari`; rule in dream2reward.data.metaworld_env.eval_env_spec), read
+    from the dataset's metadata (what `recover_environment(eval_env=True)` would build)."""
     import minari
+    from gymnasium.envs.registration import EnvSpec
 
     from dream2reward.data.metaworld_env import SPEC_ID
     from dream2reward.data.metaworld_tasks import INSTRUCTIONS
     from dream2reward.offline.minari_export import slug
 
     name = f"{prefix}/{slug(INSTRUCTIONS[task])}/d2r-v0"
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # the fallback's warning: checked below instead
-        env = minari.load_dataset(name).recover_environment(eval_env=True)
-    spec = env.spec
-    env.close()
-    if spec.id != SPEC_ID or not isinstance(spec.kwargs.get("seed"), int):
+    raw = minari.load_dataset(name).storage.metadata.get("eval_env_spec")
+    spec = EnvSpec.from_json(raw) if isinstance(raw, str) else None
+    if spec is None or spec.id != SPEC_ID or not isinstance(spec.kwargs.get("seed"), int):
         raise SystemExit(
-            f"{name} names no Meta-World evaluation env (it was exported before they were "
-            "recorded): relabel it with `d2r label --minari` from this version"
+            f"{name} names no Meta-World evaluation env (exported before they were recorded, "
+            "or not from `d2r data metaworld`): relabel it with this version's "
+            "`d2r label --minari`"
         )
-    return spec.kwargs["seed"], spec.max_episode_steps
+    return {"mt1_seed": spec.kwargs["seed"], "horizon": spec.max_episode_steps}
 
 
-def success_rate(policy, task: str, episodes: int, seed: int, horizon: int) -> float:
-    """Fraction of `episodes` configurations of `MT1(task, seed)` the policy solves within
+def success_rate(policy, task: str, episodes: int, mt1_seed: int, horizon: int) -> float:
+    """Fraction of `episodes` configurations of `MT1(task, mt1_seed)` the policy solves within
     `horizon` env steps."""
     import metaworld
     from metaworld.env_dict import ALL_V3_ENVIRONMENTS
 
     env = ALL_V3_ENVIRONMENTS[task]()
-    configs = metaworld.MT1(task, seed=seed).train_tasks[:episodes]
+    configs = metaworld.MT1(task, seed=mt1_seed).train_tasks[:episodes]
     wins = 0
     for cfg in configs:
         env.set_task(cfg)
@@ -160,7 +160,7 @@ def run_one(job: tuple) -> list[dict]:
     def evaluate(step, policy):
         n = final_eps if step == cfg.steps else curve_eps
         row = {"task": task, "method": method, "seed": seed, "step": step, "episodes": n}
-        rows.append({**row, "success": success_rate(policy, task, n, *protocol)})
+        rows.append({**row, "success": success_rate(policy, task, n, **protocol)})
 
     algo = "bc" if method == "bc" or method.endswith("-top") else "iql"
     train(data, algo, seed, cfg, every, evaluate)
