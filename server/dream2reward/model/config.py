@@ -124,28 +124,17 @@ class ModelConfig:
         from dataclasses import replace
 
         reward_keys = {f.name for f in fields(RewardParams)}
-        own = {"noise_scale", "readout", "horizon", "ode_steps"}
-        unknown = set(settings) - reward_keys - own
+        # __post_init__ checks horizon is a trained offset and ode_steps is in range
+        own = {"noise_scale": float, "readout": Readout, "horizon": int, "ode_steps": int}
+        unknown = set(settings) - reward_keys - set(own)
         if unknown:
             raise ValueError(
                 f"cannot override {sorted(unknown)} at inference; choose from "
-                f"{sorted(reward_keys | own)}"
+                f"{sorted(reward_keys | set(own))}"
             )
-
-        def value(key: str, kind: type) -> Any:
-            return _setting(key, settings[key], kind)
-
-        reward = replace(self.reward, **{k: value(k, float) for k in settings if k in reward_keys})
-        cfg = replace(self, reward=reward)
-        if "noise_scale" in settings:
-            cfg = replace(cfg, noise_scale=value("noise_scale", float))
-        if "readout" in settings:
-            cfg = replace(cfg, readout=value("readout", Readout))
-        if "horizon" in settings:  # __post_init__ checks it is one of the trained offsets
-            cfg = replace(cfg, horizon=value("horizon", int))
-        if "ode_steps" in settings:  # __post_init__ checks its range
-            cfg = replace(cfg, ode_steps=value("ode_steps", int))
-        return cfg
+        reward = {k: _setting(k, v, float) for k, v in settings.items() if k in reward_keys}
+        mine = {k: _setting(k, v, own[k]) for k, v in settings.items() if k in own}
+        return replace(self, reward=replace(self.reward, **reward), **mine)
 
     def replace(self, **changes: Any) -> ModelConfig:
         from dataclasses import replace
