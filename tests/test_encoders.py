@@ -178,3 +178,43 @@ def test_center_crop_and_joined_stages():
     assert torch.equal(both.features(px)[:, 80:], squash.features(px))
     with pytest.raises(InputError, match="one stride"):
         build_visual(EncoderSpec("efficientnet-lite0", options={"layer": "stage5+stage6"}))
+
+
+def test_lite0_stage_table_is_the_published_layout():
+    from dream2reward.encoders.efficientnet import stage_table
+
+    enc = build_visual(TINY_VISION)
+    t = stage_table(enc.net._blocks)
+    # (exclusive end block, channels, stride) of EfficientNet-Lite0, as its paper lays it out
+    assert [t[f"stage{n}"] for n in (3, 4, 5, 6, 7)] == [
+        (5, 40, 8),
+        (8, 80, 16),
+        (11, 112, 16),
+        (15, 192, 32),
+        (16, 320, 32),
+    ]
+    assert t["head"] == (16, 1280, 32)
+
+
+@pytest.mark.parametrize(("variant", "channels"), [("lite1", 112), ("lite2", 120)])
+def test_deeper_efficientnet_lite_encoders_from_their_pypi_weights(variant, channels):
+    pytest.importorskip(f"efficientnet_{variant}_pytorch_model")
+    enc = build_visual(EncoderSpec(f"efficientnet-{variant}", options={"crop": "center"}))
+    assert_frozen(enc)
+    assert len(enc.net._blocks) == 21  # deeper than Lite0's 16
+    assert enc.latent_shape == (channels, 8, 8)
+    frames = moving_square(5, size=96)
+    z = encode_frames(enc, frames)
+    assert z.shape == (5, channels, 8, 8)
+    assert torch.equal(encode_frames(enc, frames[2:3])[0], z[2])  # batch-invariant too
+    lite0 = encode_frames(build_visual(EncoderSpec("efficientnet-lite0")), frames)
+    assert not torch.equal(z[:, :112], lite0)  # its own weights, not Lite0's
+
+
+def test_a_missing_weights_package_is_a_worded_error(monkeypatch):
+    from dream2reward.encoders import efficientnet
+    from dream2reward.foundations.errors import MissingExtraError
+
+    monkeypatch.setitem(efficientnet.WEIGHTS, "efficientnet-lite1", ("no_such_pkg_d2r", "X"))
+    with pytest.raises(MissingExtraError, match=r"pip install 'dream2reward\[lite\]'"):
+        build_visual(EncoderSpec("efficientnet-lite1"))

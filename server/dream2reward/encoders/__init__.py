@@ -1,6 +1,7 @@
 """Frozen encoders, chosen by a string id plus an optional local path.
 
-Visual: `efficientnet-lite0` (embedded default), `hf-vision` (DINOv2/DINOv3/SigLIP from a
+Visual: `efficientnet-lite0` (embedded default), `efficientnet-lite1` and `-lite2` (weights in
+the `lite` extra), `hf-vision` (DINOv2/DINOv3/SigLIP from a
 local directory). Language: `minilm` (embedded default), `hf-text` (any local text model).
 """
 
@@ -14,17 +15,18 @@ from dream2reward.encoders.base import (
 )
 from dream2reward.foundations.errors import CheckpointError
 
-VISUAL_IDS = ("efficientnet-lite0", "hf-vision")
+EFFICIENTNET_IDS = ("efficientnet-lite0", "efficientnet-lite1", "efficientnet-lite2")
+VISUAL_IDS = (*EFFICIENTNET_IDS, "hf-vision")
 LANGUAGE_IDS = ("minilm", "hf-text")
 DEFAULT_VISUAL = EncoderSpec("efficientnet-lite0")
 DEFAULT_LANGUAGE = EncoderSpec("minilm")
 
 
 def build_visual(spec: EncoderSpec) -> VisualEncoder:
-    if spec.id == "efficientnet-lite0":
-        from dream2reward.encoders.efficientnet import EfficientNetLite0Encoder
+    if spec.id in EFFICIENTNET_IDS:
+        from dream2reward.encoders.efficientnet import EfficientNetLiteEncoder
 
-        return EfficientNetLite0Encoder(spec)
+        return EfficientNetLiteEncoder(spec)
     if spec.id == "hf-vision":
         from dream2reward.encoders.hf_vision import HFVisionEncoder
 
