@@ -261,8 +261,11 @@ def _traces(out: Path, streams: dict, examples: dict) -> Path:
         for key, color in (("success", "tab:green"), ("failure", "tab:red")):
             if key in examples:
                 s = streams[name][examples[key]["index"]]
-                ax.plot(s, color=color, alpha=0.25, lw=1)
+                # grid-step and env-step streams of one episode share its time span
+                t = np.linspace(0.0, 1.0, len(s))
+                ax.plot(t, s, color=color, alpha=0.25, lw=1)
                 ax.plot(
+                    t,
                     ema_smooth(s),
                     color=color,
                     lw=2,
@@ -279,7 +282,8 @@ def _traces(out: Path, streams: dict, examples: dict) -> Path:
             fontsize=8,
         )
     axes[-1, 0].set_xlabel(
-        "grid step (native reward; env step for the env reward; EMA 0.35 for display only)"
+        "fraction of the episode (rewards per grid step; the env reward per env step, on the "
+        "same time axis; EMA 0.35 for display only)"
     )
     fig.tight_layout()
     fig.savefig(out / "traces.png", dpi=100)
