@@ -180,35 +180,43 @@ def test_center_crop_and_joined_stages():
         build_visual(EncoderSpec("efficientnet-lite0", options={"layer": "stage5+stage6"}))
 
 
-def test_lite0_stage_table_is_the_published_layout():
+def test_efficientnet_lite_stage_tables_are_the_published_layouts():
     from dream2reward.encoders.efficientnet import stage_table
 
-    enc = build_visual(TINY_VISION)
-    t = stage_table(enc.net._blocks)
-    # (exclusive end block, channels, stride) of EfficientNet-Lite0, as its paper lays it out
-    assert [t[f"stage{n}"] for n in (3, 4, 5, 6, 7)] == [
+    # (exclusive end block, channels, stride): Lite0 as the hard-coded table before Lite1/2;
+    # Lite1 is deeper (21 blocks), Lite2 also 10 % wider (channels rounded to multiples of 8)
+    lite0 = stage_table(build_visual(TINY_VISION).net)
+    assert [lite0[f"stage{n}"] for n in (3, 4, 5, 6, 7)] == [
         (5, 40, 8),
         (8, 80, 16),
         (11, 112, 16),
         (15, 192, 32),
         (16, 320, 32),
     ]
-    assert t["head"] == (16, 1280, 32)
+    assert lite0["head"] == (16, 1280, 32)
+    lite1 = stage_table(build_visual(EncoderSpec("efficientnet-lite1")).net)
+    lite2 = stage_table(build_visual(EncoderSpec("efficientnet-lite2")).net)
+    assert lite1["stage5"] == (15, 112, 16) and lite1["head"] == (21, 1280, 32)
+    assert lite2["stage5"] == (15, 120, 16) and lite2["stage6"] == (20, 208, 32)
 
 
 @pytest.mark.parametrize(("variant", "channels"), [("lite1", 112), ("lite2", 120)])
 def test_deeper_efficientnet_lite_encoders_from_their_pypi_weights(variant, channels):
-    pytest.importorskip(f"efficientnet_{variant}_pytorch_model")
+    from dream2reward.encoders.efficientnet import weights_path
+
     enc = build_visual(EncoderSpec(f"efficientnet-{variant}", options={"crop": "center"}))
     assert_frozen(enc)
-    assert len(enc.net._blocks) == 21  # deeper than Lite0's 16
+    shipped = torch.load(weights_path(enc.spec.id), map_location="cpu", weights_only=True)
+    ours = enc.net.state_dict()
+    assert set(shipped) <= set(ours)  # the package's ImageNet weights, every tensor loaded
+    assert all(torch.equal(ours[k], v) for k, v in shipped.items())
     assert enc.latent_shape == (channels, 8, 8)
     frames = moving_square(5, size=96)
     z = encode_frames(enc, frames)
     assert z.shape == (5, channels, 8, 8)
     assert torch.equal(encode_frames(enc, frames[2:3])[0], z[2])  # batch-invariant too
-    lite0 = encode_frames(build_visual(EncoderSpec("efficientnet-lite0")), frames)
-    assert not torch.equal(z[:, :112], lite0)  # its own weights, not Lite0's
+    with pytest.raises(InputError, match="layer must be one of"):
+        build_visual(EncoderSpec(f"efficientnet-{variant}", options={"layer": "stage2"}))
 
 
 def test_a_missing_weights_package_is_a_worded_error(monkeypatch):

@@ -125,6 +125,14 @@ def test_eval_reports_the_env_reward_as_a_privileged_reference(tmp_path, tiny_ck
     assert m["post_success"]["undo_after"][env]["mean_post_success"] == 0.5
     report = (out / "report.md").read_text()
     assert f"| {env} |" in report and f"angle-only | {env} |" in report  # main and breakdowns
+    # one clock for both kinds of stream (the trace plot's axis): seconds from the first frame,
+    # each reward at the end of its transition, env steps 1..27 and grid frames h..9 at 10 fps
+    st = np.load(out / "streams.npz")
+    h = json.loads((tiny_ckpt / "config.json").read_text())["config"]["horizon"]
+    for i in range(m["episodes"]):
+        np.testing.assert_allclose(st[f"clock/{env}/{i}"], np.linspace(0.0, 0.9, 28)[1:])
+        np.testing.assert_allclose(st[f"clock/Dream2Reward/{i}"], np.arange(h, 10) / 10.0)
+        assert len(st[f"clock/Dream2Reward/{i}"]) == len(st[f"Dream2Reward/{i}"])
 
 
 def test_eval_of_an_unlabelled_dataset_says_how_to_label_it(tiny_ckpt, tmp_path, capsys):

@@ -74,19 +74,22 @@ def write_report(
     out: Path,
     results: dict,
     streams: dict,
+    clocks: dict,
     success: np.ndarray,
     comp: dict,
     wrong: dict,
     log_ratio: dict | None = None,
 ) -> None:
     (out / "metrics.json").write_text(strict_json.dumps(results, indent=1))
-    # every method's per-episode valid streams, to recompute or plot anything later
+    # every method's per-episode valid streams and their clocks (seconds from the episode's
+    # first frame), to recompute or plot anything later
     np.savez_compressed(
         out / "streams.npz",
         success=success,
         **{f"{name}/{i}": s for name, st in streams.items() for i, s in enumerate(st)},
+        **{f"clock/{name}/{i}": t for name in streams for i, t in enumerate(clocks[name])},
     )
-    figs = [_roc(out, streams, success), _traces(out, streams, results["examples"])]
+    figs = [_roc(out, streams, success), _traces(out, streams, clocks, results["examples"])]
     if "mechanism" in results:
         figs.append(_boxes(out, comp, wrong, success))
     if log_ratio and any(log_ratio.values()):
@@ -253,16 +256,14 @@ def _roc(out: Path, streams: dict, success: np.ndarray) -> Path:
     return out / "roc.png"
 
 
-def _traces(out: Path, streams: dict, examples: dict) -> Path:
+def _traces(out: Path, streams: dict, clocks: dict, examples: dict) -> Path:
     plt = _plt()
     names = list(streams)
     fig, axes = plt.subplots(len(names), 1, figsize=(8, 1.8 * len(names)), squeeze=False)
     for ax, name in zip(axes[:, 0], names, strict=True):
         for key, color in (("success", "tab:green"), ("failure", "tab:red")):
             if key in examples:
-                s = streams[name][examples[key]["index"]]
-                # grid-step and env-step streams of one episode share its time span
-                t = np.linspace(0.0, 1.0, len(s))
+                s, t = streams[name][examples[key]["index"]], clocks[name][examples[key]["index"]]
                 ax.plot(t, s, color=color, alpha=0.25, lw=1)
                 ax.plot(
                     t,
@@ -282,8 +283,8 @@ def _traces(out: Path, streams: dict, examples: dict) -> Path:
             fontsize=8,
         )
     axes[-1, 0].set_xlabel(
-        "fraction of the episode (rewards per grid step; the env reward per env step, on the "
-        "same time axis; EMA 0.35 for display only)"
+        "seconds from the episode's first frame (each reward at the end of its transition: "
+        "grid steps, env steps for the env reward; EMA 0.35 for display only)"
     )
     fig.tight_layout()
     fig.savefig(out / "traces.png", dpi=100)

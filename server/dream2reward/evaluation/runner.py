@@ -90,6 +90,8 @@ def evaluate(
         *((ENV_REWARD,) if env_reward else ()),
     )
     streams: dict[str, list[np.ndarray]] = {k: [] for k in keys}
+    # when each stream's entries happen: seconds from the episode's first frame (trace plot)
+    clocks: dict[str, list[np.ndarray]] = {k: [] for k in keys}
     comp = {"raw": [], "angular": [], "abs_log_ratio": []}
     wrong = {"raw": [], "angular": [], "abs_log_ratio": []}
     log_ratio: dict[str, list[np.ndarray]] = {"short": [], "fixed": []}
@@ -106,6 +108,8 @@ def evaluate(
             streams["Dream2Reward"].append(s.raw[v])
             streams["angle-only"].append(s.angular[v])
             streams["magnitude-only"].append(s.magnitude[v])
+            for k in ("Dream2Reward", "angle-only", "magnitude-only"):
+                clocks[k].append(s.timestamps[v] - s.timestamps[0])
             comp["raw"].append(s.raw[v].mean())
             comp["angular"].append(s.angular[v].mean())
             comp["abs_log_ratio"].append(np.abs(s.log_ratio[v]).mean())
@@ -126,11 +130,16 @@ def evaluate(
         if not quick:
             for s in denoising_energy(model, inputs):
                 streams["denoising-energy"].append(s.raw[s.valid])
+                clocks["denoising-energy"].append(s.timestamps[s.valid] - s.timestamps[0])
         for name, sc in extra.items():
             for s in sc.score_episodes(inputs):
                 streams[name].append(s.raw[s.valid])
-        if env_reward:
+                clocks[name].append(s.timestamps[s.valid] - s.timestamps[0])
+        if env_reward:  # step t's reward is that of the transition ending at observation t + 1
             streams[ENV_REWARD] += [e.steps.rewards if e.steps else None for e in eps]
+            clocks[ENV_REWARD] += [
+                e.steps.timestamps[1:] - e.timestamps[0] if e.steps else None for e in eps
+            ]
         ok = [i for i, e in enumerate(eps) if e.success and pooled[b + i]]
         if ok and not quick:  # the same successful clips under a mismatched instruction
             mism = model.score_episodes(
@@ -191,7 +200,8 @@ def evaluate(
     from dream2reward.evaluation.report import write_report
 
     kept = {k: [v[i] for i in keep] for k, v in streams.items()}
-    write_report(out, results, kept, ps, comp_kept, wrong_kept, log_ratio)
+    kept_clocks = {k: [clocks[k][i] for i in keep] for k in kept}
+    write_report(out, results, kept, kept_clocks, ps, comp_kept, wrong_kept, log_ratio)
     return results
 
 
