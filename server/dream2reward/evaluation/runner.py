@@ -92,6 +92,11 @@ def evaluate(
     streams: dict[str, list[np.ndarray]] = {k: [] for k in keys}
     # when each stream's entries happen: seconds from the episode's first frame (trace plot)
     clocks: dict[str, list[np.ndarray]] = {k: [] for k in keys}
+
+    def keep_valid(name: str, s, values: np.ndarray) -> None:
+        streams[name].append(values[s.valid])
+        clocks[name].append(s.timestamps[s.valid] - s.timestamps[0])
+
     comp = {"raw": [], "angular": [], "abs_log_ratio": []}
     wrong = {"raw": [], "angular": [], "abs_log_ratio": []}
     log_ratio: dict[str, list[np.ndarray]] = {"short": [], "fixed": []}
@@ -105,11 +110,9 @@ def evaluate(
         full = model.score_episodes(inputs)
         for i, s in enumerate(full):
             v, m = s.valid, meta[b + i]
-            streams["Dream2Reward"].append(s.raw[v])
-            streams["angle-only"].append(s.angular[v])
-            streams["magnitude-only"].append(s.magnitude[v])
-            for k in ("Dream2Reward", "angle-only", "magnitude-only"):
-                clocks[k].append(s.timestamps[v] - s.timestamps[0])
+            keep_valid("Dream2Reward", s, s.raw)
+            keep_valid("angle-only", s, s.angular)
+            keep_valid("magnitude-only", s, s.magnitude)
             comp["raw"].append(s.raw[v].mean())
             comp["angular"].append(s.angular[v].mean())
             comp["abs_log_ratio"].append(np.abs(s.log_ratio[v]).mean())
@@ -129,12 +132,10 @@ def evaluate(
                 rev["angle-only"].append(s.angular[s.valid].mean())
         if not quick:
             for s in denoising_energy(model, inputs):
-                streams["denoising-energy"].append(s.raw[s.valid])
-                clocks["denoising-energy"].append(s.timestamps[s.valid] - s.timestamps[0])
+                keep_valid("denoising-energy", s, s.raw)
         for name, sc in extra.items():
             for s in sc.score_episodes(inputs):
-                streams[name].append(s.raw[s.valid])
-                clocks[name].append(s.timestamps[s.valid] - s.timestamps[0])
+                keep_valid(name, s, s.raw)
         if env_reward:  # step t's reward is that of the transition ending at observation t + 1
             streams[ENV_REWARD] += [e.steps.rewards if e.steps else None for e in eps]
             clocks[ENV_REWARD] += [

@@ -38,6 +38,14 @@ class EncoderMismatchError(CheckpointError):
 class MissingExtraError(D2RError):
     """A feature needs an optional extra (`pip install 'dream2reward[EXTRA]'`) not installed."""
 
+    @classmethod
+    def needs(cls, what: str, extra: str) -> MissingExtraError:
+        """`what` (what needs which package) and the install commands of `extra`."""
+        return cls(
+            f"{what}; install the extra: pip install 'dream2reward[{extra}]' "
+            f"(from a checkout: pip install -c constraints.txt -e '.[{extra}]')"
+        )
+
 
 class ClusterError(D2RError):
     """A cluster to run on cannot be reached or started: the Ray cluster of `d2r label --ray`,

@@ -150,8 +150,5 @@ def _import_minari():
         import minari
         from gymnasium import spaces
     except ImportError:
-        raise MissingExtraError(
-            "Minari export needs Minari; install the extra: pip install 'dream2reward[minari]' "
-            "(from a checkout: pip install -c constraints.txt -e '.[minari]')"
-        ) from None
+        raise MissingExtraError.needs("Minari export needs Minari", "minari") from None
     return minari, spaces

@@ -123,10 +123,7 @@ def _import_ray():
         import ray
         import ray.data
     except ImportError:
-        raise MissingExtraError(
-            "labelling on Ray needs Ray; install the extra: pip install 'dream2reward[ray]' "
-            "(from a checkout: pip install -c constraints.txt -e '.[ray]')"
-        ) from None
+        raise MissingExtraError.needs("labelling on Ray needs Ray", "ray") from None
     return ray
 
 
