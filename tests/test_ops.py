@@ -27,6 +27,7 @@ from conftest import (
     running_server,
     with_engine,
 )
+from dream2reward.serving.metrics import REWARD_BUCKETS
 from dream2reward_client import Episode, RewardClient
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -109,13 +110,19 @@ def test_every_dashboard_query_is_filtered_by_job_and_instance_and_rate_interval
     $__rate_interval (the drift panel's 1h / 1d and the top-k's $__range are the question it
     asks, not a smoothing choice)."""
     selector = '{job=~"$job", instance=~"$instance"}'
+    # d2r_raw_reward has negative buckets. OpenMetrics, the format Prometheus scrapes first,
+    # has no _sum for such a histogram (_sum is a counter); prometheus-client 0.27 drops
+    # _count too. Its count is the +Inf bucket.
+    assert min(REWARD_BUCKETS) < 0
     for p in _dashboard()["panels"]:
         for t in p["targets"]:
             expr = t["expr"]
             names = re.findall(r"\b((?:d2r|process)_\w+)(\{[^}]*\})?", expr)
             assert names, expr
             for name, labels in names:
-                assert labels == selector, (p["title"], name)
+                # the +Inf bucket is a histogram's count where OpenMetrics has no _count
+                assert labels in (selector, '{le="+Inf", ' + selector[1:]), (p["title"], name)
+                assert name not in ("d2r_raw_reward_count", "d2r_raw_reward_sum"), p["title"]
             for window in re.findall(r"\[([^\]]+)\]", expr):
                 assert window in ("$__rate_interval", "$__range", "1h", "1d"), (p["title"], window)
             if "d2r_raw_reward" in expr:
