@@ -88,16 +88,20 @@ def tiny_model(tiny_ckpt):
     return RewardModel.load(tiny_ckpt)
 
 
-@pytest.fixture(scope="session", params=["endpoint", "displacement"])
+@pytest.fixture(scope="session", params=["endpoint", "displacement", "strided"])
 def any_model(request, tmp_path_factory):
     """The tiny model in both flow spaces (displacement: also a scaled start noise, and the
-    default model's kind of readout: a longer horizon and the rest coordinate at a floor)."""
+    default model's kind of readout: a longer horizon and the rest coordinate at a floor),
+    and with a spaced-out history (history stride 3)."""
     from dream2reward import RewardModel
     from dream2reward.model.reward import RewardParams
     from dream2reward.model.target import TargetSpace
 
     if request.param == "endpoint":
         return RewardModel.load(request.getfixturevalue("tiny_ckpt"))
+    if request.param == "strided":
+        cfg = tiny_config(history_stride=3)
+        return RewardModel.load(write_tiny_checkpoint(tmp_path_factory.mktemp("hs") / "s", cfg))
     cfg = tiny_config(
         target=TargetSpace.DISPLACEMENT,
         noise_scale=0.5,

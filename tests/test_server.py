@@ -108,6 +108,33 @@ def test_streamed_equals_offline_with_the_default_models_readout(tmp_path):
     assert same([r.angular for r in results], offline.angular)
 
 
+def test_a_spaced_out_history_streams_and_resumes_as_offline(tmp_path):
+    """A model whose context latents are 3 grid steps apart: the handshake reports the
+    stride, and a session rebuilt on a fresh server from the client's kept frames (it must
+    keep (H - 1)·s + h + 1 of them, not H + h) scores bitwise as offline."""
+    from conftest import tiny_config, write_tiny_checkpoint
+    from dream2reward import RewardModel
+
+    model = RewardModel.load(write_tiny_checkpoint(tmp_path / "m", tiny_config(history_stride=3)))
+    frames = moving_square(30)
+    offline = model.score_episode(frames, "push the square")
+    with running_server(model) as a:
+        port = a.port
+        c = RewardClient(f"localhost:{port}", retry=Retry(attempts=20, initial_backoff_s=0.05))
+        info = c.info()
+        assert info.history_stride == 3 and info.context_span == 3 * 3 + 2 + 1
+        s = c.stream(Episode(task="push the square")).__enter__()
+        first = [s.score(f) for f in frames[:20]]
+    with running_server(model, port=port):  # a fresh server: the session is replayed
+        rest = [s.score(f) for f in frames[20:]]
+        s.close()
+    assert s.reconnects >= 1
+    results = first + rest
+    assert [r.ready for r in results] == list(offline.valid)
+    assert same([r.raw for r in results], offline.raw)
+    c.close()
+
+
 def test_pipelined_and_encoded_bytes(client, offline):
     with client.stream(Episode(task="push the square")) as s:
         results = list(s.score_many([encode_png(f) for f in FRAMES], ahead=5))

@@ -9,6 +9,7 @@ import torch
 from conftest import moving_square, tiny_config, write_tiny_checkpoint
 from dream2reward import RewardModel
 from dream2reward.foundations.errors import InputError
+from dream2reward.model.context import context_index_matrix, context_span, context_steps
 from dream2reward.model.target import FlowTarget, TargetSpace
 from dream2reward.training.sampler import TransitionSampler, simulate_camera
 
@@ -47,6 +48,29 @@ def test_still_history_dropout_repeats_the_start_latent():
     plain = TransitionSampler([z], torch.zeros(1, 4), (1, 2), history=3)
     p = plain.sample(16, torch.Generator().manual_seed(0))
     assert not torch.equal(p.history, p.history[:, -1:].expand_as(p.history))
+
+
+def test_history_stride_spaces_the_context_out():
+    """Context latents z_{t-κ-(H-1)s} .. z_{t-κ}, padded with z_0 before the episode start."""
+    assert context_steps(30, 8, 4, 8).tolist() == [0, 6, 14, 22]
+    assert context_steps(30, 8, 4).tolist() == [19, 20, 21, 22]  # the paper's s = 1
+    ts, ks = np.array([30, 9, 40, 17]), np.array([8, 1, 16, 2])
+    for s in (1, 3, 8):
+        m = context_index_matrix(ts, ks, 4, s)
+        assert m.tolist() == [
+            context_steps(t, k, 4, s).tolist() for t, k in zip(ts, ks, strict=True)
+        ]
+    assert context_span(4, 1, 8) == 4 + 8  # H + h: the ring buffer before strides
+    assert context_span(4, 8, 8) == 3 * 8 + 8 + 1
+    z = torch.arange(60.0).view(60, 1, 1, 1)  # grid step k holds value k
+    b = TransitionSampler([z], torch.zeros(1, 4), (1, 2, 4), history=4, history_stride=5).sample(
+        32, torch.Generator().manual_seed(0)
+    )
+    start = b.z1[:, 0, 0, 0] - b.kappa  # t - κ
+    expect = (start[:, None] + 5 * torch.arange(-3, 1)[None]).clamp(min=0)
+    assert torch.equal(b.history[:, :, 0, 0, 0], expect)
+    with pytest.raises(ValueError, match="history_stride"):
+        tiny_config(history_stride=0)
 
 
 def test_simulated_camera_keeps_the_grid_and_interpolates_skipped_steps():

@@ -54,4 +54,5 @@ def model_info(m: pb.ModelInfo) -> ModelInfo:
         motion_floor=m.motion_floor,
         flow_target=m.flow_target,
         server_id=m.server_id,
+        history_stride=m.history_stride or 1,
     )

@@ -133,7 +133,7 @@ class StreamCore:
 
     def _remember(self, sent: _Sent, step: int) -> None:
         self.history.append((sent, step))
-        need_from = step - (self.info.history + self.info.horizon) + 1
+        need_from = step - self.info.context_span + 1
         while len(self.history) > 1 and self.history[1][1] <= need_from:
             self.history.popleft()  # keep the newest frame at or before need_from
 

@@ -81,6 +81,13 @@ class ModelInfo:
     motion_floor: float = 0.0
     flow_target: str = ""  # "endpoint" (the paper) or "displacement"
     server_id: str = ""  # the replica that answered (behind a load balancer: one of several)
+    # s: grid steps between the H context latents (1 = consecutive, the paper's)
+    history_stride: int = 1
+
+    @property
+    def context_span(self) -> int:
+        """Grid frames a stream must keep to rebuild a session: (H - 1)·s + h + 1."""
+        return (self.history - 1) * self.history_stride + self.horizon + 1
 
 
 class RewardServerError(Exception):

@@ -46,6 +46,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--depth", type=int, default=f.depth, help="residual blocks of the field")
     g.add_argument("--history", type=int, default=m.history, help="H: context latents")
     g.add_argument(
+        "--history-stride",
+        type=int,
+        default=m.history_stride,
+        help="grid steps between context latents (1 = the paper's consecutive frames)",
+    )
+    g.add_argument(
         "--target",
         choices=["endpoint", "displacement"],
         default=m.target.value,
@@ -180,6 +186,7 @@ def _model_config(args: argparse.Namespace):
         noise_scale=args.noise_scale,
         target=TargetSpace(args.target),
         history=args.history,
+        history_stride=args.history_stride,
         field=FieldConfig(width=args.width, depth=args.depth),
     )
     return model_cfg

@@ -38,7 +38,14 @@ def denoising_energy(
         for b in range(0, len(steps), batch_size):
             ks = steps[b : b + batch_size]
             hist = torch.stack(
-                [z[torch.from_numpy(context_steps(k, cfg.horizon, cfg.history))] for k in ks]
+                [
+                    z[
+                        torch.from_numpy(
+                            context_steps(k, cfg.horizon, cfg.history, cfg.history_stride)
+                        )
+                    ]
+                    for k in ks
+                ]
             )
             kappa = torch.full((len(ks),), cfg.horizon)
             z1 = eng.target.encode(z[torch.tensor(ks)], hist[:, -1], kappa)

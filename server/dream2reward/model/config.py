@@ -43,8 +43,10 @@ class ModelConfig:
     text_dim: int = 384
     # Temporal grid (frames per second) the model runs on; inputs are resampled onto it.
     fps: float = 4.0
-    # H: number of context latents z_{t-κ-H+1 .. t-κ}.
+    # H: number of context latents z_{t-κ-(H-1)s} .. z_{t-κ} (see model.context).
     history: int = 4
+    # s: grid steps between consecutive context latents (1 = the paper's consecutive frames).
+    history_stride: int = 1
     # h: deployment horizon (grid steps) of the scored transition z_t - z_{t-h}.
     horizon: int = 2
     # K: training offsets κ.
@@ -70,6 +72,10 @@ class ModelConfig:
     def __post_init__(self) -> None:
         if self.horizon not in self.offsets:
             raise ValueError(f"deployment horizon h={self.horizon} must be one of K={self.offsets}")
+        if not 1 <= self.history_stride <= 64:
+            raise ValueError(
+                f"history_stride must be in 1..64 grid steps, got {self.history_stride}"
+            )
         if not self.fps > 0:
             raise ValueError(f"fps must be positive, got {self.fps}")
         if not 1 <= self.ode_steps <= 100:

@@ -1,9 +1,12 @@
 """The non-trainable conditioning construction C (Eq. flow_context_target).
 
-For the transition ending at grid step t with offset κ, the context holds the H latents
-z_{t-κ-H+1 .. t-κ}, the goal embedding g and the offset code κ. Steps before the episode
-start (index < 0) are padded with the first frame's latent z_0: the episode is treated as
-having rested in its first observed state, which is what a robot at reset looks like.
+For the transition ending at grid step t with offset κ, the context holds H latents ending at
+the transition start, z_{t-κ-(H-1)s}, ..., z_{t-κ-s}, z_{t-κ}, the goal embedding g and the
+offset code κ. The history stride s is 1 in the paper (H consecutive frames of its 4 fps grid,
+750 ms); a model on a faster grid can space its history out to span a similar time. Steps
+before the episode start (index < 0) are padded with the first frame's latent z_0: the episode
+is treated as having rested in its first observed state, which is what a robot at reset looks
+like.
 """
 
 from __future__ import annotations
@@ -11,13 +14,21 @@ from __future__ import annotations
 import numpy as np
 
 
-def context_steps(t: int, kappa: int, history: int) -> np.ndarray:
+def context_steps(t: int, kappa: int, history: int, stride: int = 1) -> np.ndarray:
     """Grid indices of the H context latents for endpoint t and offset κ (padded with 0)."""
     start = t - kappa
-    return np.maximum(np.arange(start - history + 1, start + 1), 0)
+    return np.maximum(start + stride * np.arange(-history + 1, 1), 0)
 
 
-def context_index_matrix(ts: np.ndarray, kappa: np.ndarray, history: int) -> np.ndarray:
+def context_index_matrix(
+    ts: np.ndarray, kappa: np.ndarray, history: int, stride: int = 1
+) -> np.ndarray:
     """Vectorised context_steps: (N,), (N,) -> (N, H) int indices."""
     start = np.asarray(ts) - np.asarray(kappa)
-    return np.maximum(start[:, None] + np.arange(-history + 1, 1)[None], 0)
+    return np.maximum(start[:, None] + stride * np.arange(-history + 1, 1)[None], 0)
+
+
+def context_span(history: int, stride: int, horizon: int) -> int:
+    """Grid steps a stream must keep to score every later transition at `horizon`: the
+    oldest context latent of the next target, z_{t-h-(H-1)s}, through the newest step."""
+    return (history - 1) * stride + horizon + 1

@@ -9,8 +9,9 @@ Not thread-safe, on purpose: an episode has one owner at a time. Offline that is
 in the server it is the scheduler thread (dream2reward.serving.scheduler), the only thread
 that reads or writes a session's state once its first frame is submitted.
 
-Ring buffer: the last H + h grid latents (enough for every future context and start
-latent; padding with step 0 only happens while step 0 is still in the ring).
+Ring buffer: the last (H - 1)·s + h + 1 grid latents, H + h at the paper's history stride
+s = 1 (enough for every future context and start latent; padding with step 0 only happens
+while step 0 is still in the ring).
 Predictive precompute: when step s is filled, the context of target s + h is complete, so
 its prediction can be computed before frame s + h arrives (`ahead_targets`).
 """
@@ -19,10 +20,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
 from dream2reward.model.config import ModelConfig
-from dream2reward.model.context import context_steps
+from dream2reward.model.context import context_span, context_steps
 from dream2reward.model.grid import GridClock, Placement, gap_fill
 
 
@@ -55,7 +57,7 @@ class EpisodeState:
         self.cfg = cfg
         self.goal = goal  # (D_g,)
         self.clock = GridClock(cfg.fps, max_gap, origin)  # max_gap, origin: see GridClock
-        self.keep = cfg.history + cfg.horizon
+        self.keep = context_span(cfg.history, cfg.history_stride, cfg.horizon)
         self.latents: dict[int, torch.Tensor] = {}  # grid step -> (C, h, w)
         self.predictions: dict[int, torch.Tensor] = {}  # target step -> x_1 (C, h, w)
         self.last_step = -1
@@ -91,8 +93,12 @@ class EpisodeState:
 
     def history(self, target: int) -> torch.Tensor:
         """(H, C, h, w) context latents for `target` at the deployment horizon."""
-        idx = context_steps(target, self.cfg.horizon, self.cfg.history)
-        return torch.stack([self.latents[int(i)] for i in idx])
+        return torch.stack([self.latents[int(i)] for i in self.context_steps(target)])
+
+    def context_steps(self, target: int) -> np.ndarray:
+        """Grid steps of the context of `target` (model.context, at the model's stride)."""
+        cfg = self.cfg
+        return context_steps(target, cfg.horizon, cfg.history, cfg.history_stride)
 
     def context(self, target: int) -> Context:
         return Context(target, self.history(target), self.goal)
@@ -117,10 +123,7 @@ class EpisodeState:
 
     def has_context(self, target: int) -> bool:
         """False only in a session rebuilt by replay, for targets reaching before the replay."""
-        return all(
-            int(i) in self.latents
-            for i in context_steps(target, self.cfg.horizon, self.cfg.history)
-        )
+        return all(int(i) in self.latents for i in self.context_steps(target))
 
     def scorable(self, step: int) -> bool:
         return step >= self.cfg.horizon and step - self.cfg.horizon in self.latents

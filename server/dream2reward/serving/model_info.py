@@ -24,6 +24,7 @@ def model_info(model: RewardModel, s: ServerSettings, server_id: str) -> pb.Mode
         language_encoder=cfg.language.id,
         latent_shape=list(cfg.latent_shape),
         history=cfg.history,
+        history_stride=cfg.history_stride,
         horizon=cfg.horizon,
         offsets=list(cfg.offsets),
         fps=cfg.fps,

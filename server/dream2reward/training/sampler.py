@@ -2,10 +2,11 @@
 
 One example: an offset κ ~ U(K), then an endpoint t uniformly over every (episode, t) with
 t - κ ≥ 0 (episodes shorter than κ + 1 steps cannot supply that κ), its context
-z_{t-κ-H+1 .. t-κ} (padded with z_0) and target z_t^+, given to the flow in the coordinates
-of the model's `FlowTarget`. With `history_dropout` p, a fraction p of the contexts is replaced
-by a still history (H copies of z_{t-κ}), so the field must predict from the state it sees,
-not only continue the motion of the history. All randomness comes from one torch.Generator,
+z_{t-κ-(H-1)s} .. z_{t-κ} at history stride s (padded with z_0; model.context) and target
+z_t^+, given to the flow in the coordinates of the model's `FlowTarget`. With
+`history_dropout` p, a fraction p of the contexts is replaced by a still history (H copies
+of z_{t-κ}), so the field must predict from the state it sees, not only continue the motion
+of the history. All randomness comes from one torch.Generator,
 so a resumed run draws exactly the batches an uninterrupted run would.
 
 `simulate_camera` re-times an episode's grid latents as a slower camera would deliver them
@@ -33,6 +34,7 @@ class TransitionSampler:
         history: int,
         target: FlowTarget | None = None,
         history_dropout: float = 0.0,
+        history_stride: int = 1,
     ):
         """episodes: normalised grid latents (K_i, C, h, w); goals: (num_episodes, D_g)."""
         self.target = target or FlowTarget(TargetSpace.ENDPOINT, offsets)
@@ -41,6 +43,7 @@ class TransitionSampler:
         lengths = np.array([len(e) for e in episodes])
         self.starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
         self.lengths, self.goals, self.history = lengths, goals, history
+        self.history_stride = history_stride
         self.offsets = tuple(k for k in offsets if (lengths > k).any())
         if not self.offsets:
             raise ValueError("episodes are too short for any training offset")
@@ -56,7 +59,8 @@ class TransitionSampler:
             e = int(np.searchsorted(cum, u, side="right"))
             ep[i] = e
             t[i] = k + u - (cum[e - 1] if e else 0)
-        ctx = context_index_matrix(t, ks, self.history) + self.starts[ep][:, None]  # (n, H)
+        ctx = context_index_matrix(t, ks, self.history, self.history_stride)
+        ctx = ctx + self.starts[ep][:, None]  # (n, H)
         history = self.latents[torch.from_numpy(ctx)]  # (n, H, C, h, w)
         kappa = torch.from_numpy(ks)
         if self.history_dropout > 0:

@@ -285,7 +285,13 @@ def _sampler(
 ) -> TransitionSampler:
     g = torch.stack([goals[t] for t in tasks])
     return TransitionSampler(
-        latents, g, model_cfg.offsets, model_cfg.history, target, history_dropout
+        latents,
+        g,
+        model_cfg.offsets,
+        model_cfg.history,
+        target,
+        history_dropout,
+        model_cfg.history_stride,
     )
 
 

@@ -25,6 +25,7 @@ ARCHITECTURE = (
     "text_dim",
     "fps",
     "history",
+    "history_stride",
     "offsets",
     "noise_seed",
     "noise_scale",
