@@ -16,6 +16,17 @@ def test_client_import_leaves_torch_out():
     assert out.returncode == 0, out.stdout + out.stderr
 
 
+def test_a_server_without_history_stride_reads_as_stride_one():
+    """ModelInfo from a server older than `history_stride` (field 25 unset): stride 1, and a
+    replay keeps H + h grid frames, as before."""
+    from dream2reward_client.convert import model_info
+    from dream2reward_client.proto import pb
+
+    info = model_info(pb.ModelInfo(history=4, horizon=8))
+    assert info.history_stride == 1 and info.context_span == 4 + 8
+    assert model_info(pb.ModelInfo(history=4, horizon=8, history_stride=8)).context_span == 33
+
+
 def test_the_gymnasium_wrappers_leave_torch_out_too():
     """RewardWrapper, GridCamera and the gymnasium.vector wrapper need gymnasium only (the
     SB3 wrapper, dream2reward_client.sb3, is the one module that brings torch, via SB3)."""

@@ -170,8 +170,12 @@ def test_scale_up_from_two_to_three_under_load(tiny_ckpt, tiny_model, tmp_path):
         assert sum(len(e) for e in load.episodes.values()) > len(load.clips)
         moved = [r for r in res.values() if r["servers"][-1] == "r2"]
         assert moved and all(len(r["servers"]) == 2 for r in moved), res
-        later = Streams(cl.address, 16, offset=300, pace_s=0).start().join(tiny_model)
-        assert {r["servers"][0] for r in later.values()} == {"r0", "r1", "r2"}
+        # new sessions spread over all three. Session ids are random, so 16 streams miss one
+        # of three equal ring shares with probability ~3·(2/3)^16 = 0.5 %; 32 make it ~1e-5.
+        later = Streams(cl.address, 32, offset=300, pace_s=0).start().join(tiny_model)
+        seen = {r["servers"][0] for r in later.values()}
+        log = "".join(p.read_text() for p in tmp_path.rglob("nginx-error.log"))
+        assert seen == {"r0", "r1", "r2"}, (seen, log[-2000:])
 
 
 def test_d2r_cluster_up_serves_until_sigterm(tiny_ckpt, tmp_path):

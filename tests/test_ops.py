@@ -121,7 +121,8 @@ def test_every_dashboard_query_is_filtered_by_job_and_instance_and_rate_interval
             assert names, expr
             for name, labels in names:
                 # the +Inf bucket is a histogram's count where OpenMetrics has no _count
-                assert labels in (selector, '{le="+Inf", ' + selector[1:]), (p["title"], name)
+                bucket = name.endswith("_bucket") and labels == '{le="+Inf", ' + selector[1:]
+                assert labels == selector or bucket, (p["title"], name)
                 assert name not in ("d2r_raw_reward_count", "d2r_raw_reward_sum"), p["title"]
             for window in re.findall(r"\[([^\]]+)\]", expr):
                 assert window in ("$__rate_interval", "$__range", "1h", "1d"), (p["title"], window)

@@ -118,21 +118,26 @@ def test_a_spaced_out_history_streams_and_resumes_as_offline(tmp_path):
     model = RewardModel.load(write_tiny_checkpoint(tmp_path / "m", tiny_config(history_stride=3)))
     frames = moving_square(30)
     offline = model.score_episode(frames, "push the square")
-    with running_server(model) as a:
-        port = a.port
-        c = RewardClient(f"localhost:{port}", retry=Retry(attempts=20, initial_backoff_s=0.05))
-        info = c.info()
-        assert info.history_stride == 3 and info.context_span == 3 * 3 + 2 + 1
-        s = c.stream(Episode(task="push the square")).__enter__()
-        first = [s.score(f) for f in frames[:20]]
-    with running_server(model, port=port):  # a fresh server: the session is replayed
-        rest = [s.score(f) for f in frames[20:]]
-        s.close()
+    c = None
+    try:
+        with running_server(model) as a:
+            port = a.port
+            retry = Retry(attempts=20, initial_backoff_s=0.05)
+            c = RewardClient(f"localhost:{port}", retry=retry)
+            info = c.info()
+            assert info.history_stride == 3 and info.context_span == 3 * 3 + 2 + 1
+            s = c.stream(Episode(task="push the square")).__enter__()
+            first = [s.score(f) for f in frames[:20]]
+        with running_server(model, port=port):  # a fresh server: the session is replayed
+            rest = [s.score(f) for f in frames[20:]]
+            s.close()
+    finally:
+        if c is not None:
+            c.close()
     assert s.reconnects >= 1
     results = first + rest
     assert [r.ready for r in results] == list(offline.valid)
     assert same([r.raw for r in results], offline.raw)
-    c.close()
 
 
 def test_pipelined_and_encoded_bytes(client, offline):

@@ -10,6 +10,7 @@ from conftest import moving_square, tiny_config, write_tiny_checkpoint
 from dream2reward import RewardModel
 from dream2reward.foundations.errors import InputError
 from dream2reward.model.context import context_index_matrix, context_span, context_steps
+from dream2reward.model.episode_state import EpisodeState
 from dream2reward.model.target import FlowTarget, TargetSpace
 from dream2reward.training.sampler import TransitionSampler, simulate_camera
 
@@ -69,8 +70,20 @@ def test_history_stride_spaces_the_context_out():
     start = b.z1[:, 0, 0, 0] - b.kappa  # t - κ
     expect = (start[:, None] + 5 * torch.arange(-3, 1)[None]).clamp(min=0)
     assert torch.equal(b.history[:, :, 0, 0, 0], expect)
-    with pytest.raises(ValueError, match="history_stride"):
-        tiny_config(history_stride=0)
+    # the streaming state (offline scoring and the server) builds the same contexts
+    cfg = tiny_config(history_stride=3)
+    state = EpisodeState(cfg, torch.zeros(4))
+    for k in range(20):
+        state.push(state.place(k / cfg.fps), torch.full((1, 1, 1), float(k)))
+        if k >= cfg.horizon:
+            got = state.history(k)[:, 0, 0, 0].tolist()
+            assert got == context_steps(k, cfg.horizon, cfg.history, 3).tolist()
+    assert len(state.latents) == context_span(cfg.history, 3, cfg.horizon)  # the ring
+    for bad in (0, 2.0, True):
+        with pytest.raises(ValueError, match="history_stride"):
+            tiny_config(history_stride=bad)
+    with pytest.raises(ValueError, match="at most 256"):  # a replay would resend too much
+        tiny_config(history=4, history_stride=81)
 
 
 def test_simulated_camera_keeps_the_grid_and_interpolates_skipped_steps():

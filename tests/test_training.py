@@ -128,6 +128,24 @@ def test_resume_with_other_settings_is_refused(tmp_path):
         )
 
 
+def test_a_run_saved_before_a_new_setting_resumes_with_its_default(tmp_path):
+    """A run saved before `history_stride` existed carries no such key; resuming it reads
+    the missing setting as its default, like loading an old checkpoint does."""
+    import json
+
+    data = make_dataset(tmp_path / "d")
+    cfg = TrainConfig(**{**TINY_TRAIN.__dict__, "steps": 2})
+    train([data], tmp_path / "r", tiny_config(), cfg, progress=False)
+    state = tmp_path / "r" / "state" / "state.json"
+    doc = json.loads(state.read_text())
+    del doc["model"]["history_stride"]
+    state.write_text(json.dumps(doc))
+    model = train([data], tmp_path / "r", tiny_config(), TINY_TRAIN, progress=False)
+    assert RewardModel.load(model).meta["step"] == 4
+    with pytest.raises(Exception, match="different settings"):  # a real change still is refused
+        train([data], tmp_path / "r", tiny_config(history_stride=2), TINY_TRAIN, progress=False)
+
+
 def test_warm_start_begins_from_the_checkpoint_and_keeps_its_input_space(tmp_path):
     from dream2reward.foundations.errors import D2RError
     from dream2reward.model.checkpoint import load_weights
@@ -222,3 +240,17 @@ def test_train_cli_init_takes_the_checkpoints_settings(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "--width: with --init the model settings are the checkpoint's" in err
     assert not (tmp_path / "bad").exists()
+
+
+def test_train_cli_refuses_a_history_stride_out_of_range(tmp_path, capsys):
+    from dream2reward.cli.main import main
+
+    data = make_dataset(tmp_path / "d")
+    run = ["train", "--data", str(data), "--out", str(tmp_path / "o"), "--history-stride"]
+    with pytest.raises(SystemExit) as e:
+        main([*run, "0"])
+    assert e.value.code == 2 and "whole number >= 1" in capsys.readouterr().err
+    assert main([*run, "81"]) == 2  # (4-1)·81 + 16 + 1 grid steps of context
+    err = capsys.readouterr().err
+    assert "at most 256" in err and "Traceback" not in err
+    assert not (tmp_path / "o").exists()

@@ -3,8 +3,9 @@
 It builds requests, matches responses to frames, and remembers what a reconnect needs:
 frames sent but not answered (resent; the server answers already-processed indices from its
 per-session cache) and the recent on-grid frames that rebuild a session from scratch on a
-server that lost it (the last H + h grid steps, plus the frame before them, so interpolated
-gap steps are rebuilt too). Replayed frames are placed on the same grid steps because the new
+server that lost it (the last `ModelInfo.context_span` = (H - 1)·s + h + 1 grid steps, H + h
+at history stride s = 1, plus the frame before them, so interpolated gap steps are rebuilt
+too). Replayed frames are placed on the same grid steps because the new
 session is opened with the episode's original first timestamp.
 
 Each stream carries a random owner token: the server lets a reconnect of this stream take

@@ -7,6 +7,7 @@ from pathlib import Path
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
+    from dream2reward.cli.options import positive_int
     from dream2reward.model.config import FieldConfig, ModelConfig
     from dream2reward.training.trainer import TrainConfig
 
@@ -47,9 +48,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--history", type=int, default=m.history, help="H: context latents")
     g.add_argument(
         "--history-stride",
-        type=int,
+        type=positive_int,
         default=m.history_stride,
-        help="grid steps between context latents (1 = the paper's consecutive frames)",
+        help="s: grid steps between context latents (1 = the paper's consecutive frames; "
+        "(H-1)·s + the longest offset + 1 must be at most 256)",
     )
     g.add_argument(
         "--target",
@@ -159,10 +161,8 @@ def _init_config(args: argparse.Namespace):
 def _model_config(args: argparse.Namespace):
     from dream2reward.cli.options import parse_options
     from dream2reward.data.dataset import Dataset
-    from dream2reward.encoders import EncoderSpec
-    from dream2reward.foundations.errors import DataError
-    from dream2reward.model.config import FieldConfig, ModelConfig
-    from dream2reward.model.target import TargetSpace
+    from dream2reward.foundations.errors import D2RError, DataError
+    from dream2reward.model.config import ModelConfig
 
     fps = args.fps
     if fps is None:
@@ -177,7 +177,19 @@ def _model_config(args: argparse.Namespace):
     default = ModelConfig().vision  # its options apply unless another encoder is chosen
     vopts = {**(default.options if args.vision == default.id else {})}
     vopts.update(parse_options(args.vision_option))
-    model_cfg = ModelConfig(
+    try:
+        model_cfg = _build(args, fps, vopts)
+    except ValueError as e:  # a model setting out of range: worded, no traceback
+        raise D2RError(f"{e}; change the model options") from None
+    return model_cfg
+
+
+def _build(args: argparse.Namespace, fps: float, vopts: dict):
+    from dream2reward.encoders import EncoderSpec
+    from dream2reward.model.config import FieldConfig, ModelConfig
+    from dream2reward.model.target import TargetSpace
+
+    return ModelConfig(
         vision=EncoderSpec(args.vision, args.vision_path, vopts),
         language=EncoderSpec(args.language, args.language_path),
         fps=fps,
@@ -189,4 +201,3 @@ def _model_config(args: argparse.Namespace):
         history_stride=args.history_stride,
         field=FieldConfig(width=args.width, depth=args.depth),
     )
-    return model_cfg

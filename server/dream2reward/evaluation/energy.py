@@ -11,7 +11,7 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
-from dream2reward.model.context import context_steps
+from dream2reward.model.context import context_index_matrix
 from dream2reward.model.flow import interpolate, velocity_target
 from dream2reward.model.reward_model import EpisodeInput, RewardModel
 from dream2reward.model.scores import EpisodeScores
@@ -37,16 +37,10 @@ def denoising_energy(
         energies = []
         for b in range(0, len(steps), batch_size):
             ks = steps[b : b + batch_size]
-            hist = torch.stack(
-                [
-                    z[
-                        torch.from_numpy(
-                            context_steps(k, cfg.horizon, cfg.history, cfg.history_stride)
-                        )
-                    ]
-                    for k in ks
-                ]
+            idx = context_index_matrix(
+                np.array(ks), np.full(len(ks), cfg.horizon), cfg.history, cfg.history_stride
             )
+            hist = z[torch.from_numpy(idx)]
             kappa = torch.full((len(ks),), cfg.horizon)
             z1 = eng.target.encode(z[torch.tensor(ks)], hist[:, -1], kappa)
             eps = eng.noise.expand_as(z1)

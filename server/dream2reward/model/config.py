@@ -11,6 +11,8 @@ from dream2reward.model.reward import Readout, RewardParams
 from dream2reward.model.target import TargetSpace
 
 FORMAT_VERSION = 1
+# The most grid steps a context (and so a session replay) may reach back: (H-1)·s + max K + 1.
+MAX_CONTEXT_SPAN = 256
 
 
 @dataclass(frozen=True)
@@ -72,9 +74,14 @@ class ModelConfig:
     def __post_init__(self) -> None:
         if self.horizon not in self.offsets:
             raise ValueError(f"deployment horizon h={self.horizon} must be one of K={self.offsets}")
-        if not 1 <= self.history_stride <= 64:
+        s = self.history_stride
+        if isinstance(s, bool) or not isinstance(s, int) or s < 1:
+            raise ValueError(f"history_stride must be a whole number >= 1, got {s!r}")
+        span = (self.history - 1) * s + max(self.offsets) + 1
+        if span > MAX_CONTEXT_SPAN:
             raise ValueError(
-                f"history_stride must be in 1..64 grid steps, got {self.history_stride}"
+                f"history {self.history} at stride {s} reaches back {span} grid steps at the "
+                f"longest offset; at most {MAX_CONTEXT_SPAN} (a session replay resends them)"
             )
         if not self.fps > 0:
             raise ValueError(f"fps must be positive, got {self.fps}")

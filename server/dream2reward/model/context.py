@@ -29,6 +29,7 @@ def context_index_matrix(
 
 
 def context_span(history: int, stride: int, horizon: int) -> int:
-    """Grid steps a stream must keep to score every later transition at `horizon`: the
-    oldest context latent of the next target, z_{t-h-(H-1)s}, through the newest step."""
+    """Grid steps a stream keeps to score every later transition at `horizon`: (H-1)s + h
+    reach back from the next target to its oldest context latent z_{t-h-(H-1)s}, plus one
+    spare step, so that the paper's s = 1 keeps exactly H + h."""
     return (history - 1) * stride + horizon + 1

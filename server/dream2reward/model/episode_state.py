@@ -23,8 +23,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from dream2reward.model import context as ctx
 from dream2reward.model.config import ModelConfig
-from dream2reward.model.context import context_span, context_steps
 from dream2reward.model.grid import GridClock, Placement, gap_fill
 
 
@@ -57,7 +57,7 @@ class EpisodeState:
         self.cfg = cfg
         self.goal = goal  # (D_g,)
         self.clock = GridClock(cfg.fps, max_gap, origin)  # max_gap, origin: see GridClock
-        self.keep = context_span(cfg.history, cfg.history_stride, cfg.horizon)
+        self.keep = ctx.context_span(cfg.history, cfg.history_stride, cfg.horizon)
         self.latents: dict[int, torch.Tensor] = {}  # grid step -> (C, h, w)
         self.predictions: dict[int, torch.Tensor] = {}  # target step -> x_1 (C, h, w)
         self.last_step = -1
@@ -98,7 +98,7 @@ class EpisodeState:
     def context_steps(self, target: int) -> np.ndarray:
         """Grid steps of the context of `target` (model.context, at the model's stride)."""
         cfg = self.cfg
-        return context_steps(target, cfg.horizon, cfg.history, cfg.history_stride)
+        return ctx.context_steps(target, cfg.horizon, cfg.history, cfg.history_stride)
 
     def context(self, target: int) -> Context:
         return Context(target, self.history(target), self.goal)

@@ -130,8 +130,9 @@ class SessionStore:
         return ServingError(
             grpc.StatusCode.NOT_FOUND,
             f"session {session_id!r} is {why}; open it again with "
-            "resume=false and origin_timestamp, then replay its last H+h grid "
-            "frames (the dream2reward client does this automatically)",
+            "resume=false and origin_timestamp, then replay its last (H-1)*s+h+1 grid "
+            "frames (GetModelInfo: history H, history_stride s, horizon h; the dream2reward "
+            "client does this automatically)",
         )
 
     async def attach(self, s: Session, token: str) -> int:

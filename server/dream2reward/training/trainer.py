@@ -105,6 +105,8 @@ def train(
     resumed = load_state(out)
     if resumed is not None:
         prev = {k: resumed[0][k] for k in ("model", "train", "data")}
+        # a setting added since the run was saved takes its default (ModelConfig's own)
+        prev["model"] = ModelConfig.from_dict(prev["model"]).to_dict()
         if _strip(prev) != _strip(settings):
             raise D2RError(
                 f"{out} holds a run with different settings; pass a new --out "
@@ -284,14 +286,9 @@ def _sampler(
     latents, tasks, goals, target, model_cfg: ModelConfig, history_dropout: float = 0.0
 ) -> TransitionSampler:
     g = torch.stack([goals[t] for t in tasks])
+    m = model_cfg
     return TransitionSampler(
-        latents,
-        g,
-        model_cfg.offsets,
-        model_cfg.history,
-        target,
-        history_dropout,
-        model_cfg.history_stride,
+        latents, g, m.offsets, m.history, target, history_dropout, m.history_stride
     )
 
 
