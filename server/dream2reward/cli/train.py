@@ -161,8 +161,10 @@ def _init_config(args: argparse.Namespace):
 def _model_config(args: argparse.Namespace):
     from dream2reward.cli.options import parse_options
     from dream2reward.data.dataset import Dataset
+    from dream2reward.encoders import EncoderSpec
     from dream2reward.foundations.errors import D2RError, DataError
-    from dream2reward.model.config import ModelConfig
+    from dream2reward.model.config import FieldConfig, ModelConfig
+    from dream2reward.model.target import TargetSpace
 
     fps = args.fps
     if fps is None:
@@ -177,27 +179,18 @@ def _model_config(args: argparse.Namespace):
     default = ModelConfig().vision  # its options apply unless another encoder is chosen
     vopts = {**(default.options if args.vision == default.id else {})}
     vopts.update(parse_options(args.vision_option))
-    try:
-        model_cfg = _build(args, fps, vopts)
-    except ValueError as e:  # a model setting out of range: worded, no traceback
+    try:  # a model setting out of range: worded, no traceback
+        return ModelConfig(
+            vision=EncoderSpec(args.vision, args.vision_path, vopts),
+            language=EncoderSpec(args.language, args.language_path),
+            fps=fps,
+            use_language=not args.no_language,
+            noise_seed=args.noise_seed,
+            noise_scale=args.noise_scale,
+            target=TargetSpace(args.target),
+            history=args.history,
+            history_stride=args.history_stride,
+            field=FieldConfig(width=args.width, depth=args.depth),
+        )
+    except ValueError as e:
         raise D2RError(f"{e}; change the model options") from None
-    return model_cfg
-
-
-def _build(args: argparse.Namespace, fps: float, vopts: dict):
-    from dream2reward.encoders import EncoderSpec
-    from dream2reward.model.config import FieldConfig, ModelConfig
-    from dream2reward.model.target import TargetSpace
-
-    return ModelConfig(
-        vision=EncoderSpec(args.vision, args.vision_path, vopts),
-        language=EncoderSpec(args.language, args.language_path),
-        fps=fps,
-        use_language=not args.no_language,
-        noise_seed=args.noise_seed,
-        noise_scale=args.noise_scale,
-        target=TargetSpace(args.target),
-        history=args.history,
-        history_stride=args.history_stride,
-        field=FieldConfig(width=args.width, depth=args.depth),
-    )

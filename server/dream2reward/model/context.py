@@ -14,18 +14,18 @@ from __future__ import annotations
 import numpy as np
 
 
-def context_steps(t: int, kappa: int, history: int, stride: int = 1) -> np.ndarray:
-    """Grid indices of the H context latents for endpoint t and offset κ (padded with 0)."""
-    start = t - kappa
-    return np.maximum(start + stride * np.arange(-history + 1, 1), 0)
-
-
 def context_index_matrix(
     ts: np.ndarray, kappa: np.ndarray, history: int, stride: int = 1
 ) -> np.ndarray:
-    """Vectorised context_steps: (N,), (N,) -> (N, H) int indices."""
+    """Grid indices of the H context latents, one row per endpoint t and offset κ (padded
+    with 0): (N,), (N,) -> (N, H) int indices."""
     start = np.asarray(ts) - np.asarray(kappa)
     return np.maximum(start[:, None] + stride * np.arange(-history + 1, 1)[None], 0)
+
+
+def context_steps(t: int, kappa: int, history: int, stride: int = 1) -> np.ndarray:
+    """One row of context_index_matrix: the (H,) context indices of one transition."""
+    return context_index_matrix(np.array([t]), np.array([kappa]), history, stride)[0]
 
 
 def context_span(history: int, stride: int, horizon: int) -> int:
