@@ -14,18 +14,16 @@ from __future__ import annotations
 import numpy as np
 
 
-def context_index_matrix(
-    ts: np.ndarray, kappa: np.ndarray, history: int, stride: int = 1
-) -> np.ndarray:
-    """Grid indices of the H context latents, one row per endpoint t and offset κ (padded
-    with 0): (N,), (N,) -> (N, H) int indices."""
-    start = np.asarray(ts) - np.asarray(kappa)
-    return np.maximum(start[:, None] + stride * np.arange(-history + 1, 1)[None], 0)
+def context_index_matrix(ts, kappa, history: int, stride: int = 1) -> np.ndarray:
+    """Grid indices of the H context latents for endpoints t and offsets κ (padded with 0):
+    (N,), (N,) -> (N, H) int indices; scalars -> (H,)."""
+    start = np.asarray(ts) - kappa
+    return np.maximum(start[..., None] + np.arange((1 - history) * stride, 1, stride), 0)
 
 
 def context_steps(t: int, kappa: int, history: int, stride: int = 1) -> np.ndarray:
-    """One row of context_index_matrix: the (H,) context indices of one transition."""
-    return context_index_matrix(np.array([t]), np.array([kappa]), history, stride)[0]
+    """The (H,) context indices of one transition: context_index_matrix of scalars."""
+    return context_index_matrix(t, kappa, history, stride)
 
 
 def context_span(history: int, stride: int, horizon: int) -> int:
