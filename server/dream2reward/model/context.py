@@ -14,7 +14,9 @@ from __future__ import annotations
 import numpy as np
 
 
-def context_index_matrix(ts, kappa, history: int, stride: int = 1) -> np.ndarray:
+def context_index_matrix(
+    ts: np.ndarray | int, kappa: np.ndarray | int, history: int, stride: int = 1
+) -> np.ndarray:
     """Grid indices of the H context latents for endpoints t and offsets κ (padded with 0):
     (N,), (N,) -> (N, H) int indices; scalars -> (H,)."""
     start = np.asarray(ts) - kappa
