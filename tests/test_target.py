@@ -9,7 +9,7 @@ import torch
 from conftest import moving_square, tiny_config, write_tiny_checkpoint
 from dream2reward import RewardModel
 from dream2reward.foundations.errors import InputError
-from dream2reward.model.context import context_index_matrix, context_span, context_steps
+from dream2reward.model.context import context_index_matrix, context_span
 from dream2reward.model.episode_state import EpisodeState
 from dream2reward.model.target import FlowTarget, TargetSpace
 from dream2reward.training.sampler import TransitionSampler, simulate_camera
@@ -53,14 +53,15 @@ def test_still_history_dropout_repeats_the_start_latent():
 
 def test_history_stride_spaces_the_context_out():
     """Context latents z_{t-κ-(H-1)s} .. z_{t-κ}, padded with z_0 before the episode start."""
-    assert context_steps(30, 8, 4, 8).tolist() == [0, 6, 14, 22]
-    assert context_steps(30, 8, 4).tolist() == [19, 20, 21, 22]  # the paper's s = 1
+    assert context_index_matrix(30, 8, 4, 8).tolist() == [0, 6, 14, 22]
+    assert context_index_matrix(30, 8, 4).tolist() == [19, 20, 21, 22]  # the paper's s = 1
     ts, ks = np.array([30, 9, 40, 17]), np.array([8, 1, 16, 2])
-    for s in (1, 3, 8):
-        m = context_index_matrix(ts, ks, 4, s)
-        assert m.tolist() == [
-            context_steps(t, k, 4, s).tolist() for t, k in zip(ts, ks, strict=True)
-        ]
+    assert context_index_matrix(ts, ks, 4, 3).tolist() == [
+        [13, 16, 19, 22],
+        [0, 2, 5, 8],
+        [15, 18, 21, 24],
+        [6, 9, 12, 15],
+    ]
     assert context_span(4, 1, 8) == 4 + 8  # H + h: the ring buffer before strides
     assert context_span(4, 8, 8) == 3 * 8 + 8 + 1
     z = torch.arange(60.0).view(60, 1, 1, 1)  # grid step k holds value k
@@ -77,7 +78,8 @@ def test_history_stride_spaces_the_context_out():
         state.push(state.place(k / cfg.fps), torch.full((1, 1, 1), float(k)))
         if k >= cfg.horizon:
             got = state.history(k)[:, 0, 0, 0].tolist()
-            assert got == context_steps(k, cfg.horizon, cfg.history, 3).tolist()
+            start = k - cfg.horizon  # t - h, then back in strides of 3, padded with z_0
+            assert got == [max(start - 3 * j, 0) for j in reversed(range(cfg.history))]
     assert len(state.latents) == context_span(cfg.history, 3, cfg.horizon)  # the ring
     for bad in (0, 2.0, True):
         with pytest.raises(ValueError, match="history_stride"):

@@ -14,18 +14,22 @@ from __future__ import annotations
 import numpy as np
 
 
+def context_offsets(kappa: np.ndarray | int, history: int, stride: int = 1) -> np.ndarray:
+    """Offsets of the H context latents from their endpoint t: -κ-(H-1)s, ..., -κ-s, -κ.
+    Scalar κ -> (H,); (N,) κ -> (N, H). A stream computes its (H,) once (one κ = h)."""
+    return np.arange((1 - history) * stride, 1, stride) - np.asarray(kappa)[..., None]
+
+
+def context_indices(ts: np.ndarray | int, offsets: np.ndarray) -> np.ndarray:
+    """Grid indices t + offsets, padded with step 0 (z_0) before the episode start."""
+    return np.maximum(np.asarray(ts)[..., None] + offsets, 0)
+
+
 def context_index_matrix(
     ts: np.ndarray | int, kappa: np.ndarray | int, history: int, stride: int = 1
 ) -> np.ndarray:
-    """Grid indices of the H context latents for endpoints t and offsets κ (padded with 0):
-    (N,), (N,) -> (N, H) int indices; scalars -> (H,)."""
-    start = np.asarray(ts) - kappa
-    return np.maximum(start[..., None] + np.arange((1 - history) * stride, 1, stride), 0)
-
-
-def context_steps(t: int, kappa: int, history: int, stride: int = 1) -> np.ndarray:
-    """The (H,) context indices of one transition: context_index_matrix of scalars."""
-    return context_index_matrix(t, kappa, history, stride)
+    """Context indices for endpoints t and offsets κ: (N,), (N,) -> (N, H); scalars -> (H,)."""
+    return context_indices(ts, context_offsets(kappa, history, stride))
 
 
 def context_span(history: int, stride: int, horizon: int) -> int:

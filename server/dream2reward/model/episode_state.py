@@ -20,7 +20,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
 import torch
 
 from dream2reward.model import context as ctx
@@ -58,6 +57,7 @@ class EpisodeState:
         self.goal = goal  # (D_g,)
         self.clock = GridClock(cfg.fps, max_gap, origin)  # max_gap, origin: see GridClock
         self.keep = ctx.context_span(cfg.history, cfg.history_stride, cfg.horizon)
+        self.offsets = ctx.context_offsets(cfg.horizon, cfg.history, cfg.history_stride)  # (H,)
         self.latents: dict[int, torch.Tensor] = {}  # grid step -> (C, h, w)
         self.predictions: dict[int, torch.Tensor] = {}  # target step -> x_1 (C, h, w)
         self.last_step = -1
@@ -93,12 +93,11 @@ class EpisodeState:
 
     def history(self, target: int) -> torch.Tensor:
         """(H, C, h, w) context latents for `target` at the deployment horizon."""
-        return torch.stack([self.latents[int(i)] for i in self.context_steps(target)])
+        return torch.stack([self.latents[i] for i in self.context_steps(target)])
 
-    def context_steps(self, target: int) -> np.ndarray:
+    def context_steps(self, target: int) -> list[int]:
         """Grid steps of the context of `target` (model.context, at the model's stride)."""
-        cfg = self.cfg
-        return ctx.context_steps(target, cfg.horizon, cfg.history, cfg.history_stride)
+        return ctx.context_indices(target, self.offsets).tolist()
 
     def context(self, target: int) -> Context:
         return Context(target, self.history(target), self.goal)
@@ -123,7 +122,7 @@ class EpisodeState:
 
     def has_context(self, target: int) -> bool:
         """False only in a session rebuilt by replay, for targets reaching before the replay."""
-        return all(int(i) in self.latents for i in self.context_steps(target))
+        return all(i in self.latents for i in self.context_steps(target))
 
     def scorable(self, step: int) -> bool:
         return step >= self.cfg.horizon and step - self.cfg.horizon in self.latents
