@@ -3,14 +3,16 @@ for a full run, and for a run of a subset of methods (a check or a resumed run).
 
 from __future__ import annotations
 
+import importlib.util
 import json
-import sys
 from pathlib import Path
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parents[1] / "examples" / "offline_rl"))
-from report import write_report
+_path = Path(__file__).resolve().parents[1] / "examples" / "offline_rl" / "report.py"
+_spec = importlib.util.spec_from_file_location("offline_rl_report", _path)
+report = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(report)
 
 ALL = ("d2r", "progress", "sparse", "bc", "d2r-top", "progress-top", "sparse-top")
 
@@ -34,7 +36,7 @@ def _results(out: Path, tasks, methods, seeds=2) -> None:
 )
 def test_report_writes_the_table_and_the_curves(tmp_path, tasks, methods):
     _results(tmp_path, tasks, methods)
-    write_report(tmp_path)
+    report.write_report(tmp_path)
     table = (tmp_path / "summary.md").read_text()
     assert "| method | " + " | ".join(sorted(tasks)) + " | mean |" in table
     assert "0.25 of 80" in table and "20 evaluation episodes per seed, after 2 gradient" in table

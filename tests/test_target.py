@@ -56,12 +56,13 @@ def test_history_stride_spaces_the_context_out():
     assert context_index_matrix(30, 8, 4, 8).tolist() == [0, 6, 14, 22]
     assert context_index_matrix(30, 8, 4).tolist() == [19, 20, 21, 22]  # the paper's s = 1
     ts, ks = np.array([30, 9, 40, 17]), np.array([8, 1, 16, 2])
-    assert context_index_matrix(ts, ks, 4, 3).tolist() == [
-        [13, 16, 19, 22],
-        [0, 2, 5, 8],
-        [15, 18, 21, 24],
-        [6, 9, 12, 15],
-    ]
+    by_stride = {  # the starts t - κ are 22, 8, 24, 15
+        1: [[19, 20, 21, 22], [5, 6, 7, 8], [21, 22, 23, 24], [12, 13, 14, 15]],
+        3: [[13, 16, 19, 22], [0, 2, 5, 8], [15, 18, 21, 24], [6, 9, 12, 15]],
+        8: [[0, 6, 14, 22], [0, 0, 0, 8], [0, 8, 16, 24], [0, 0, 7, 15]],
+    }
+    for s, rows in by_stride.items():
+        assert context_index_matrix(ts, ks, 4, s).tolist() == rows
     assert context_span(4, 1, 8) == 4 + 8  # H + h: the ring buffer before strides
     assert context_span(4, 8, 8) == 3 * 8 + 8 + 1
     z = torch.arange(60.0).view(60, 1, 1, 1)  # grid step k holds value k

@@ -79,9 +79,8 @@ def _plot(path: Path, tasks, methods, curve) -> None:
 
     panels = [(name, [m for m in ms if m in methods]) for name, ms in PANELS]
     # plain BC is drawn in both panels as a reference; a panel of BC alone only when that is all
-    panels = [(n, ms) for n, ms in panels if any(m != "bc" for m in ms)] or [
-        (n, ms) for n, ms in panels if ms
-    ][:1]
+    panels = [(n, ms) for n, ms in panels if any(m != "bc" for m in ms)]
+    panels = panels or [("behaviour cloning", ["bc"])]
     fig, axes = plt.subplots(
         len(panels), len(tasks), figsize=(4.2 * len(tasks) + 2.8, 3.4 * len(panels)), squeeze=False
     )

@@ -57,7 +57,8 @@ class EpisodeState:
         self.goal = goal  # (D_g,)
         self.clock = GridClock(cfg.fps, max_gap, origin)  # max_gap, origin: see GridClock
         self.keep = ctx.context_span(cfg.history, cfg.history_stride, cfg.horizon)
-        self.offsets = ctx.context_offsets(cfg.horizon, cfg.history, cfg.history_stride)  # (H,)
+        # (H,) offsets of a target's context latents from the target (one κ = h for a stream)
+        self.context_offsets = ctx.context_offsets(cfg.horizon, cfg.history, cfg.history_stride)
         self.latents: dict[int, torch.Tensor] = {}  # grid step -> (C, h, w)
         self.predictions: dict[int, torch.Tensor] = {}  # target step -> x_1 (C, h, w)
         self.last_step = -1
@@ -97,7 +98,7 @@ class EpisodeState:
 
     def context_steps(self, target: int) -> list[int]:
         """Grid steps of the context of `target` (model.context, at the model's stride)."""
-        return ctx.context_indices(target, self.offsets).tolist()
+        return ctx.context_indices(target, self.context_offsets).tolist()
 
     def context(self, target: int) -> Context:
         return Context(target, self.history(target), self.goal)
