@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import ctypes.util
 import json
+import shutil
 
 import h5py
 import numpy as np
 import pytest
 
-from conftest import moving_square
+from conftest import moving_square, write_tiny_checkpoint
 from dream2reward.cli.main import main
 from dream2reward.data import Dataset, DatasetWriter, Episode, uniform_timestamps
 from dream2reward.data.readers import import_hdf5, import_video_folder
@@ -246,3 +247,45 @@ def test_metaworld_protocols_cameras_and_new_modes(tmp_path):
     assert recs["reach-idle-fixed-s000007"].success is False  # the flag, not the mode
     short = ds.load(recs["reach-expert-s000007"])
     assert short.timestamps[-1] < ep.timestamps[-1]  # ends after success + a 16..40 step tail
+
+
+def test_label_refuses_to_resume_with_another_labeller(tiny_ckpt, tmp_path):
+    """A rerun into an OUT labelled by another checkpoint (an upgraded default model) or with
+    other settings is refused with what differs, instead of labelling nothing or mixing two
+    rewards in one index; the same labeller resumes, and a copy of the checkpoint is the same."""
+    from dream2reward.offline.labeller import MANIFEST
+
+    w = DatasetWriter(tmp_path / "ds")
+    for i in range(2):
+        w.add(
+            Episode(f"e{i}", "push", moving_square(6, seed=i), uniform_timestamps(6, 10)), fps=10.0
+        )
+    other = tmp_path / "other"
+    write_tiny_checkpoint(other, seed=1)
+    copy = tmp_path / "copy"
+    shutil.copytree(tiny_ckpt, copy)
+    out = tmp_path / "labels"
+    base = ["label", "--data", str(tmp_path / "ds"), "--out", str(out)]
+    assert main([*base, "--model", str(tiny_ckpt)]) == 0
+    index = (out / "index.jsonl").read_text()
+    assert json.loads((out / MANIFEST).read_text())["checkpoint"] == str(tiny_ckpt)
+    assert main([*base, "--model", str(copy)]) == 0  # same bytes: resumes, nothing redone
+    for extra in (
+        ["--model", str(other)],
+        ["--model", str(tiny_ckpt), "--set", "eps_num=1e-6"],
+        ["--model", str(tiny_ckpt), "--step-reward", "raw"],
+    ):
+        with pytest.raises(DataError, match="pass a new --out"):
+            run_label([*base, *extra])
+        assert main([*base, *extra]) != 0  # the CLI prints it without a traceback
+    assert (out / "index.jsonl").read_text() == index
+    (out / MANIFEST).unlink()  # labels from before labeller.json existed
+    with pytest.raises(DataError, match=r"no labeller\.json"):
+        run_label([*base, "--model", str(tiny_ckpt)])
+
+
+def run_label(argv: list[str]) -> int:
+    from dream2reward.cli.main import build_parser
+
+    args = build_parser().parse_args(argv)
+    return args.run(args)
