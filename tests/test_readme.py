@@ -121,6 +121,9 @@ PLAN: dict[str, Step] = {
     "d2r bench --target": Step("tiny", "~30 s", "--concurrency 2 --frames-per-stream 8",
                                needs="nginx"),
     "d2r bench --replicas": Step("tiny", "~7 min", SCALE, needs="nginx"),
+    "mkdir -p runs/v2.2 && git archive": Step("run", needs="history"),
+    "d2r serve --model runs/v2.2": Step("serve", "v2.2 out of git history", "--port {port:50051} "
+                                        "--metrics-port {free}", needs="history"),
     "d2r data metaworld --out data/mw-hard-test": Step("tiny", "~70 min", MW, needs="osmesa"),
     "d2r eval --data data/mw-hard-test": Step("run", needs="osmesa"),
 }  # fmt: skip
@@ -195,7 +198,17 @@ def make_clone(root: Path) -> Path:
         tops = {p.name for p in rb.ROOT.iterdir()} - skip
     for top in sorted(tops):
         (root / top).symlink_to(rb.ROOT / top)
+    if (rb.ROOT / ".git").exists():  # a clone has its history (README: v2.2 out of git)
+        (root / ".git").symlink_to(rb.ROOT / ".git")
     return root
+
+
+def has_commit(rev: str) -> bool:
+    """A shallow clone may lack the commit a README command reads its files from."""
+    got = subprocess.run(
+        ["git", "cat-file", "-e", f"{rev}^{{commit}}"], cwd=rb.ROOT, capture_output=True
+    )
+    return got.returncode == 0
 
 
 @pytest.fixture(scope="module")
@@ -263,7 +276,11 @@ def tls_client_sees_the_settings_file(port: int, env: dict) -> None:
 
 def test_shell_walkthrough(clone, tiny_ckpt, tmp_path):
     walk = Walk(plan_for, clone, tiny_ckpt, tmp_path)
-    walk.missing = {"nginx": not HAS_NGINX, "osmesa": not HAS_OSMESA}
+    walk.missing = {
+        "nginx": not HAS_NGINX,
+        "osmesa": not HAS_OSMESA,
+        "history": not has_commit("d0f34ba"),
+    }
     walk.after_start = {
         "d2r serve --host 0.0.0.0": twelve_frames_with_a_token,
         "D2R_PORT=6000": tls_client_sees_the_settings_file,

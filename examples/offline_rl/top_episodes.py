@@ -2,7 +2,7 @@
 ranking rule of run.py's X-top methods), with their rollout modes and how many succeeded.
 
     python examples/offline_rl/top_episodes.py --minari mw-offline --data data/rl-offline \
-        --out docs/rl/offline/top_episodes.json
+        --out runs/rl-offline/top_episodes.json
 
 The Minari episodes of a task are in the order of the task's records in DATA/episodes.jsonl
 (checked here by each episode's success flag), which is where the modes come from.
