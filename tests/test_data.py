@@ -275,10 +275,15 @@ def test_label_refuses_to_resume_with_another_labeller(tiny_ckpt, tmp_path):
         ["--model", str(tiny_ckpt), "--set", "eps_num=1e-6"],
         ["--model", str(tiny_ckpt), "--step-reward", "raw"],
     ):
-        with pytest.raises(DataError, match="pass a new --out"):
+        with pytest.raises(DataError, match="pass a new --out, or delete OUT"):
             run_label([*base, *extra])
         assert main([*base, *extra]) != 0  # the CLI prints it without a traceback
     assert (out / "index.jsonl").read_text() == index
+    with pytest.raises(DataError, match="step_reward use: normalized there, raw now"):
+        run_label([*base, "--model", str(tiny_ckpt), "--step-reward", "raw"])
+    (out / MANIFEST).write_text("[1, 2")  # not what d2r label writes
+    with pytest.raises(DataError, match="unreadable"):
+        run_label([*base, "--model", str(tiny_ckpt)])
     (out / MANIFEST).unlink()  # labels from before labeller.json existed
     with pytest.raises(DataError, match=r"no labeller\.json"):
         run_label([*base, "--model", str(tiny_ckpt)])

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Interleaved d2r bench: v2.2 model / v3 model, same tree, venv and client.
-set -u
+set -eu
 cd /work/main
 out=docs/bench/v3
 mkdir -p $out

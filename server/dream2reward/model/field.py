@@ -6,9 +6,11 @@ mixed by a 1×1 conv into `width` channels plus a learned positional embedding. 
 residual blocks (GroupNorm → FiLM → SiLU → 3×3 conv, twice) are modulated by a
 conditioning vector built from the goal embedding g, sinusoidal τ and sinusoidal κ.
 A zero-initialised 1×1 conv maps back to C channels (the velocity). Sizes with C=112, 8×8,
-H=4: width 64 / depth 4 (v1) 0.87 M parameters; width 128 / depth 4 (the embedded default
-since v2) 2.1 M. Width 128 trains at ~3.7 steps/s (batch 64) on one CPU core; a prediction
-costs ~6.7 ms at the default's 5 Euler steps (~13.5 ms at the paper's 10), one thread.
+H=4: width 64 / depth 4 (v1) 0.87 M parameters; width 128 / depth 4 (v2 to v2.2) 2.1 M;
+width 192 / depth 4 (the embedded default since v3) 3.9 M. Width 128 trains at ~3.7 steps/s
+(batch 64) on one CPU core, width 192 at ~1.6; a prediction costs ~7 ms at width 128 and
+~16.5 ms at width 192 at the default's 5 Euler steps (twice that at the paper's 10), one
+thread.
 
 Numerics: at inference the field is only called at call sizes verified batch-invariant
 (foundations.batch_invariance), so a sample's output never depends on its batch-mates; `RowLinear`

@@ -7,6 +7,8 @@
                            steps (`data.steps`) also step_reward and step_ready (one entry
                            per env step, `offline.step_rewards`, by the RewardSettings' `use`,
                            `between` and `not_ready_reward`)
+    OUT/labeller.json      the checkpoint (content hash) and settings that made them: a rerun
+                           with others is refused (`offline.labeller`, checked by `d2r label`)
 
 Episodes are scored in shared batches; re-running skips episodes already labelled (each
 file is written atomically, the index line after it). `label_batch` and `append_index` are
