@@ -18,7 +18,7 @@ checkpoints during training (the learning curves) and at the end. Results go to
 OUT/results.jsonl (one line per task, method, seed and checkpoint; a rerun skips what is
 there), OUT/summary.md and OUT/curves.png.
 
-    python examples/offline_rl/run.py --minari mw-offline --out docs/rl/offline
+    python examples/offline_rl/run.py --minari mw-offline --out runs/rl-offline
 """
 
 from __future__ import annotations
