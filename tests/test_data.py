@@ -16,6 +16,7 @@ from dream2reward.data import Dataset, DatasetWriter, Episode, uniform_timestamp
 from dream2reward.data.readers import import_hdf5, import_video_folder
 from dream2reward.data.video import write_mp4, write_npz
 from dream2reward.foundations.errors import DataError
+from dream2reward.model.reward_model import RewardModel
 
 
 def test_writer_reader_round_trip(tmp_path):
@@ -252,8 +253,12 @@ def test_metaworld_protocols_cameras_and_new_modes(tmp_path):
 def test_label_refuses_to_resume_with_another_labeller(tiny_ckpt, tmp_path):
     """A rerun into an OUT labelled by another checkpoint (an upgraded default model) or with
     other settings is refused with what differs, instead of labelling nothing or mixing two
-    rewards in one index; the same labeller resumes, and a copy of the checkpoint is the same."""
+    rewards in one index; the same labeller resumes, and a copy of the checkpoint is the same.
+    The rule lives in the resume step both paths share, so the library functions refuse too."""
+    from dream2reward.model.checkpoint import digest
+    from dream2reward.offline.labeling import label_dataset
     from dream2reward.offline.labeller import MANIFEST
+    from dream2reward.offline.ray_labeling import label_dataset_on_ray
 
     w = DatasetWriter(tmp_path / "ds")
     for i in range(2):
@@ -268,16 +273,43 @@ def test_label_refuses_to_resume_with_another_labeller(tiny_ckpt, tmp_path):
     base = ["label", "--data", str(tmp_path / "ds"), "--out", str(out)]
     assert main([*base, "--model", str(tiny_ckpt)]) == 0
     index = (out / "index.jsonl").read_text()
-    assert json.loads((out / MANIFEST).read_text())["checkpoint"] == str(tiny_ckpt)
+    record = json.loads((out / MANIFEST).read_text())
+    assert record["checkpoint"] == str(tiny_ckpt)
+    assert record["digest"] == digest(tiny_ckpt)  # the one ModelInfo.model_version ends with
+    assert record["inference"]["ode_steps"] == RewardModel.load(tiny_ckpt).config.ode_steps
     assert main([*base, "--model", str(copy)]) == 0  # same bytes: resumes, nothing redone
+    # the checkpoint's own value, given again, is the same labeller (effective settings count)
+    assert main([*base, "--model", str(copy), "--set", "eps_num=1e-6"]) == 0
     for extra in (
         ["--model", str(other)],
-        ["--model", str(tiny_ckpt), "--set", "eps_num=1e-6"],
+        ["--model", str(tiny_ckpt), "--set", "eps_num=0.5"],
         ["--model", str(tiny_ckpt), "--step-reward", "raw"],
     ):
         with pytest.raises(DataError, match="pass a new --out, or delete OUT"):
             run_label([*base, *extra])
         assert main([*base, *extra]) != 0  # the CLI prints it without a traceback
+    with pytest.raises(DataError, match="labelled by another labeller"):
+        label_dataset(RewardModel.load(other), tmp_path / "ds", out, progress=False)
+    with pytest.raises(DataError, match=r"inference eps_num: 1e-06 there, 0.5 now"):
+        label_dataset_on_ray(  # refused on the driver, before any cluster is reached
+            tmp_path / "ds", out, "127.0.0.1:1", tiny_ckpt, inference={"eps_num": 0.5}
+        )
+    # the same setting given as a string (a command line) or a number is the same labeller
+    label_dataset(
+        RewardModel.load(tiny_ckpt, inference={"eps_num": "6e-2"}),
+        tmp_path / "ds",
+        tmp_path / "l2",
+        progress=False,
+    )
+    assert (
+        label_dataset(
+            RewardModel.load(tiny_ckpt, inference={"eps_num": 0.06}),
+            tmp_path / "ds",
+            tmp_path / "l2",
+            progress=False,
+        )
+        == 0
+    )
     assert (out / "index.jsonl").read_text() == index
     with pytest.raises(DataError, match="step_reward use: normalized there, raw now"):
         run_label([*base, "--model", str(tiny_ckpt), "--step-reward", "raw"])

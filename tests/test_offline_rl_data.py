@@ -176,6 +176,18 @@ def test_label_with_a_baseline_and_one_minari_dataset_per_task(tiny_ckpt, tmp_pa
     with np.load(tmp_path / "l" / "ep1.npz") as z:
         assert np.array_equal(ep.rewards, z["step_reward"])
         assert np.all((z["raw"][z["valid"]] >= 0) & (z["raw"][z["valid"]] <= 1))  # progress
+    # a baseline is identified by its own files: another one is another labeller
+    from dream2reward.baselines import scorer_digest
+    from dream2reward.offline.labeller import MANIFEST
+
+    record = json.loads((tmp_path / "l" / MANIFEST).read_text())
+    assert record["digest"] == scorer_digest(progress) and record["inference"] == {}
+    other = train_tiny_baseline(
+        "progress", tmp_path / "d", tmp_path / "p2", vision, tmp_path / "cache", steps=3
+    )
+    assert scorer_digest(other) != scorer_digest(progress)
+    again = ["label", "--model", str(other), "--data", str(tmp_path / "d"), "--out"]
+    assert main([*again, str(tmp_path / "l"), "--step-reward", "raw"]) == 2  # another labeller
 
 
 def test_robomimic_hdf5_steps_import_label_and_export(tiny_ckpt, tmp_path, monkeypatch):

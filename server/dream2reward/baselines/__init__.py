@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from dream2reward.baselines.common import BASELINE_FILE, BaselineScorer
+from dream2reward.baselines.common import BASELINE_FILE, FILES, BaselineScorer
 
 
 def load_scorer(path: str | Path | None):
@@ -18,4 +18,14 @@ def load_scorer(path: str | Path | None):
     return RewardModel.load(path)
 
 
-__all__ = ["BASELINE_FILE", "BaselineScorer", "load_scorer"]
+def scorer_digest(path: str | Path) -> str:
+    """A checkpoint directory's identity (`model.checkpoint.digest`), either kind: for a
+    Dream2Reward model the digest its ModelInfo.model_version ends with."""
+    from dream2reward.model.checkpoint import digest
+
+    if (Path(path) / BASELINE_FILE).is_file():
+        return digest(path, FILES)
+    return digest(path)
+
+
+__all__ = ["BASELINE_FILE", "BaselineScorer", "load_scorer", "scorer_digest"]

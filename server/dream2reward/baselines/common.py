@@ -23,6 +23,8 @@ from dream2reward.model.scores import EpisodeScores
 from dream2reward.training.latent_cache import grid_latents
 
 BASELINE_FILE = "baseline.json"
+WEIGHTS_FILE = "weights.safetensors"
+FILES = (BASELINE_FILE, WEIGHTS_FILE)  # what a baseline checkpoint is (`checkpoint.digest`)
 
 
 class BaselineScorer:
@@ -30,8 +32,8 @@ class BaselineScorer:
 
     kind = "baseline"
 
-    def __init__(self, meta: dict, tensors: dict[str, torch.Tensor]):
-        self.meta = meta
+    def __init__(self, meta: dict, tensors: dict[str, torch.Tensor], path: Path | None = None):
+        self.meta, self.path = meta, path
         self.vision_spec = EncoderSpec.from_dict(meta["vision"])
         self.language_spec = EncoderSpec.from_dict(meta["language"])
         self.fps = float(meta["fps"])
@@ -44,6 +46,10 @@ class BaselineScorer:
         )
         self.name = meta.get("name", self.kind)
 
+    def inference_settings(self) -> dict:
+        """None: a baseline's scores depend on its checkpoint alone (RewardModel has some)."""
+        return {}
+
     @classmethod
     def load(cls, path: str | Path) -> BaselineScorer:
         from dream2reward.baselines.goal_similarity import GoalSimilarity
@@ -52,13 +58,13 @@ class BaselineScorer:
         path = Path(path)
         try:
             meta = json.loads((path / BASELINE_FILE).read_text())
-            tensors = load_file(str(path / "weights.safetensors"))
+            tensors = load_file(str(path / WEIGHTS_FILE))
         except (OSError, ValueError) as e:
             raise CheckpointError(f"{path}: unreadable baseline checkpoint ({e})") from None
         kinds = {c.kind: c for c in (ProgressRegression, GoalSimilarity)}
         if meta.get("kind") not in kinds:
             raise CheckpointError(f"{path}: unknown baseline kind {meta.get('kind')!r}")
-        return kinds[meta["kind"]](meta, tensors)
+        return kinds[meta["kind"]](meta, tensors, path)
 
     def grid_scores(self, latents: torch.Tensor, task: str) -> np.ndarray:
         raise NotImplementedError
@@ -93,7 +99,7 @@ def save_baseline(
     path = Path(path)
     path.mkdir(parents=True, exist_ok=True)
     tensors = {**tensors, "normalizer.mean": normalizer.mean, "normalizer.std": normalizer.std}
-    save_file({k: v.contiguous() for k, v in tensors.items()}, str(path / "weights.safetensors"))
+    save_file({k: v.contiguous() for k, v in tensors.items()}, str(path / WEIGHTS_FILE))
     (path / BASELINE_FILE).write_text(json.dumps(meta, indent=1))
     return path
 

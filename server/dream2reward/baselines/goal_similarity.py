@@ -4,6 +4,8 @@ latent and the task's goal latent, the mean final-frame latent of its demonstrat
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import torch
 
@@ -14,8 +16,8 @@ from dream2reward.foundations.errors import InputError
 class GoalSimilarity(BaselineScorer):
     kind = "goal"
 
-    def __init__(self, meta: dict, tensors: dict[str, torch.Tensor]):
-        super().__init__(meta, tensors)
+    def __init__(self, meta: dict, tensors: dict[str, torch.Tensor], path: Path | None = None):
+        super().__init__(meta, tensors, path)
         self.tasks: list[str] = list(meta["tasks"])
         self.goals = tensors["goals"]  # (num_tasks, C, h, w)
 

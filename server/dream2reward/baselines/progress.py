@@ -9,6 +9,8 @@ The native reward is the predicted progress p_t ∈ [0, 1].
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -48,8 +50,8 @@ class ProgressNet(nn.Module):
 class ProgressRegression(BaselineScorer):
     kind = "progress"
 
-    def __init__(self, meta: dict, tensors: dict[str, torch.Tensor]):
-        super().__init__(meta, tensors)
+    def __init__(self, meta: dict, tensors: dict[str, torch.Tensor], path: Path | None = None):
+        super().__init__(meta, tensors, path)
         self.history = int(meta["history"])
         self.net = ProgressNet(
             tuple(meta["latent_shape"]), self.history, self.language.dim, **meta.get("net", {})

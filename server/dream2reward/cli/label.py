@@ -94,16 +94,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from dream2reward.cli.options import inference_settings
-    from dream2reward.model.reward_model import default_model_path
-    from dream2reward.offline.labeling import INDEX
-    from dream2reward.offline.labeller import claim, labeller
 
     settings = RewardSettings(
         use=args.step_reward, between=args.between, not_ready_reward=args.not_ready_reward
     )
-    checkpoint = args.model if args.model is not None else default_model_path()
-    if checkpoint.is_dir():  # else loading it says what is wrong
-        claim(args.out, labeller(checkpoint, inference_settings(args), settings), INDEX)
     if args.ray is not None:
         from dream2reward.offline.ray_labeling import label_dataset_on_ray
 

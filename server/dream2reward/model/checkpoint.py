@@ -30,6 +30,7 @@ from dream2reward.model.reward import RewardParams
 from dream2reward.model.target import FlowTarget
 
 CONFIG, WEIGHTS, CALIBRATION = "config.json", "model.safetensors", "calibration.json"
+FILES = (WEIGHTS, CONFIG, CALIBRATION)  # what a checkpoint is (its identity: `digest`)
 
 
 @dataclass
@@ -58,15 +59,48 @@ def motion_floor(meta: dict, horizon: int | None = None) -> float | None:
     return float(p[FLOOR_PERCENTILE]) if FLOOR_PERCENTILE in p else None
 
 
-def digest(path: str | Path) -> str:
-    """A checkpoint's identity, 12 hex digits: the weights, the settings (config.json: Euler
-    steps, horizon, reward constants) and the calibration, so a copy recalibrated or set to
-    other inference settings is another version than the one it was copied from."""
+def digest(path: str | Path, files: tuple[str, ...] = FILES) -> str:
+    """A checkpoint's identity, 12 hex digits of a sha256 of its `files` (default: the weights,
+    the settings, i.e. config.json's Euler steps, horizon and reward constants, and the
+    calibration), so a copy is the same checkpoint and one recalibrated or set to other
+    inference settings is another. A missing file hashes as empty. Baselines pass theirs."""
     h = hashlib.sha256()
-    for name in (WEIGHTS, CONFIG, CALIBRATION):
+    for name in files:
         f = Path(path) / name
-        h.update(name.encode() + b"\0" + (f.read_bytes() if f.is_file() else b""))
+        h.update(name.encode() + b"\0")
+        if f.is_file():
+            with f.open("rb") as fh:
+                while chunk := fh.read(1 << 20):
+                    h.update(chunk)
     return h.hexdigest()[:12]
+
+
+def read_config(path: str | Path) -> tuple[ModelConfig, dict]:
+    """A checkpoint's config.json: its ModelConfig and its meta (CheckpointError if it is
+    missing, unreadable or newer than this dream2reward), without loading the weights."""
+    path = Path(path)
+    if not path.exists():
+        raise CheckpointError(
+            f"no checkpoint at {path}; train one with `d2r train` or pass "
+            "the directory of an existing checkpoint"
+        )
+    if not (path / CONFIG).is_file() or not (path / WEIGHTS).is_file():
+        raise CheckpointError(
+            f"{path} is not a Dream2Reward checkpoint: expected {CONFIG} and {WEIGHTS} in it"
+        )
+    try:
+        doc = json.loads((path / CONFIG).read_text())
+        fmt = doc["config"].get("format_version", FORMAT_VERSION)
+        if fmt > FORMAT_VERSION:
+            raise CheckpointError(
+                f"{path}: checkpoint format {fmt} is newer than this "
+                f"dream2reward ({FORMAT_VERSION}); upgrade dream2reward"
+            )
+        return ModelConfig.from_dict(doc["config"]), doc.get("meta", {})
+    except CheckpointError:
+        raise
+    except Exception as e:
+        raise CheckpointError(f"{path}: unreadable checkpoint ({type(e).__name__}: {e})") from None
 
 
 def update_config(
@@ -138,22 +172,9 @@ def save_model(
 
 def load_weights(path: str | Path) -> ModelWeights:
     path = Path(path)
-    if not (path / CONFIG).is_file() or not (path / WEIGHTS).is_file():
-        raise CheckpointError(
-            f"{path} is not a Dream2Reward checkpoint: expected {CONFIG} and {WEIGHTS} in it"
-        )
+    config, meta = read_config(path)
     try:
-        doc = json.loads((path / CONFIG).read_text())
-        fmt = doc["config"].get("format_version", FORMAT_VERSION)
-        if fmt > FORMAT_VERSION:
-            raise CheckpointError(
-                f"{path}: checkpoint format {fmt} is newer than this "
-                f"dream2reward ({FORMAT_VERSION}); upgrade dream2reward"
-            )
-        config = ModelConfig.from_dict(doc["config"])
         tensors = load_file(str(path / WEIGHTS))
-    except CheckpointError:
-        raise
     except Exception as e:
         raise CheckpointError(f"{path}: unreadable checkpoint ({type(e).__name__}: {e})") from None
     field = build_field(config)
@@ -175,6 +196,6 @@ def load_weights(path: str | Path) -> ModelWeights:
         normalizer,
         noise,
         Calibration.load(path / CALIBRATION),
-        doc.get("meta", {}),
+        meta,
         target,
     )

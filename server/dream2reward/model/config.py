@@ -13,6 +13,9 @@ from dream2reward.model.target import TargetSpace
 FORMAT_VERSION = 1
 # The most grid steps a context (and so a session replay) may reach back: (H-1)·s + max K + 1.
 MAX_CONTEXT_SPAN = 256
+# The ModelConfig settings `with_inference` may override besides the reward constants
+# (nothing the weights depend on), with the type a value from a command line is read as.
+INFERENCE_SETTINGS = {"noise_scale": float, "readout": Readout, "horizon": int, "ode_steps": int}
 
 
 @dataclass(frozen=True)
@@ -138,16 +141,22 @@ class ModelConfig:
 
         reward_keys = {f.name for f in fields(RewardParams)}
         # __post_init__ checks horizon is a trained offset and ode_steps is in range
-        own = {"noise_scale": float, "readout": Readout, "horizon": int, "ode_steps": int}
-        unknown = set(settings) - reward_keys - set(own)
+        unknown = set(settings) - reward_keys - set(INFERENCE_SETTINGS)
         if unknown:
             raise ValueError(
                 f"cannot override {sorted(unknown)} at inference; choose from "
-                f"{sorted(reward_keys | set(own))}"
+                f"{sorted(reward_keys | set(INFERENCE_SETTINGS))}"
             )
         reward = {k: _setting(k, v, float) for k, v in settings.items() if k in reward_keys}
+        own = INFERENCE_SETTINGS
         mine = {k: _setting(k, v, own[k]) for k, v in settings.items() if k in own}
         return replace(self, reward=replace(self.reward, **reward), **mine)
+
+    def inference_settings(self) -> dict[str, Any]:
+        """The values of every setting `with_inference` may override, as JSON values: what
+        decides a reward besides the weights."""
+        d = self.to_dict()
+        return {k: d[k] for k in INFERENCE_SETTINGS} | d["reward"]
 
     def replace(self, **changes: Any) -> ModelConfig:
         from dataclasses import replace

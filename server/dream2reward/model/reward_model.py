@@ -23,7 +23,7 @@ import torch
 
 from dream2reward.data.episode import check_frames, uniform_timestamps
 from dream2reward.encoders import EncoderSpec, build_language, build_visual
-from dream2reward.foundations.errors import CheckpointError, EncoderMismatchError, InputError
+from dream2reward.foundations.errors import EncoderMismatchError, InputError
 from dream2reward.model.checkpoint import load_weights
 from dream2reward.model.config import ModelConfig
 from dream2reward.model.engine import RewardEngine
@@ -67,6 +67,10 @@ class RewardModel:
     def config(self) -> ModelConfig:
         return self.engine.config
 
+    def inference_settings(self) -> dict:
+        """The inference settings its rewards are made with (ModelConfig.inference_settings)."""
+        return self.config.inference_settings()
+
     @classmethod
     def load(
         cls,
@@ -88,11 +92,6 @@ class RewardModel:
         {"eps_num": 1e-6} for the paper's stabiliser.
         """
         path = Path(path) if path is not None else default_model_path()
-        if not path.exists():
-            raise CheckpointError(
-                f"no checkpoint at {path}; train one with `d2r train` or pass "
-                "the directory of an existing checkpoint"
-            )
         w = load_weights(path)
         try:
             cfg = w.config.with_inference(inference)

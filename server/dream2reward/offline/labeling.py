@@ -7,8 +7,8 @@
                            steps (`data.steps`) also step_reward and step_ready (one entry
                            per env step, `offline.step_rewards`, by the RewardSettings' `use`,
                            `between` and `not_ready_reward`)
-    OUT/labeller.json      the checkpoint (content hash) and settings that made them: a rerun
-                           with others is refused (`offline.labeller`, checked by `d2r label`)
+    OUT/labeller.json      the checkpoint (digest) and settings that made them: a rerun with
+                           others is refused (`offline.labeller`, checked by `pending`)
 
 Episodes are scored in shared batches; re-running skips episodes already labelled (each
 file is written atomically, the index line after it). `label_batch` and `append_index` are
@@ -29,6 +29,7 @@ from dream2reward.data.episode import Episode
 from dream2reward.foundations.errors import InputError
 from dream2reward.model.reward_model import EpisodeInput, RewardModel
 from dream2reward.model.scores import EpisodeScores
+from dream2reward.offline.labeller import claim, labeller
 from dream2reward.offline.step_rewards import step_rewards
 from dream2reward_client.step_reward import RewardSettings
 
@@ -43,11 +44,12 @@ def label_dataset(
     progress: bool = True,
     settings: RewardSettings | None = None,
 ) -> int:
-    """Label every episode of `data` not yet in OUT/index.jsonl; returns how many. `settings`:
-    the per-env-step reward of episodes with steps (default RewardSettings(): normalized,
-    held between frames)."""
-    ds, out = Dataset(data), Path(out)
-    todo = pending(ds, out)
+    """Label every episode of `data` not yet in OUT/index.jsonl; returns how many. `model`: a
+    RewardModel or a baseline scorer. `settings`: the per-env-step reward of episodes with
+    steps (default RewardSettings(): normalized, held between frames). DataError if OUT was
+    labelled by another model or settings (`offline.labeller`)."""
+    ds, out, settings = Dataset(data), Path(out), settings or RewardSettings()
+    todo = pending(ds, out, labeller(model.path, model.inference_settings(), settings))
     with progress_bar(ds, todo, progress) as bar:
         for b in range(0, len(todo), episodes_per_batch):
             recs = todo[b : b + episodes_per_batch]
@@ -56,10 +58,11 @@ def label_dataset(
     return len(todo)
 
 
-def pending(ds: Dataset, out: Path) -> list[EpisodeRecord]:
+def pending(ds: Dataset, out: Path, who: dict) -> list[EpisodeRecord]:
     """The records of `ds` with no complete line in OUT/index.jsonl yet, in dataset order (the
-    resume rule); creates OUT."""
-    out.mkdir(parents=True, exist_ok=True)
+    resume rule), for the labeller `who` (`offline.labeller.labeller`; DataError if OUT was
+    labelled by another); creates OUT."""
+    claim(out, who, INDEX)
     index = out / INDEX
     text = index.read_text() if index.exists() else ""
     if text and not text.endswith("\n"):  # a run killed mid-line: drop the partial line

@@ -3,18 +3,19 @@
 A rerun resumes (it skips the episodes OUT/index.jsonl already has), so a rerun with another
 checkpoint, other inference settings or other step-reward settings would write one index
 that mixes two rewards, or, after an upgrade of the default model, label nothing and keep the
-old model's rewards. `claim` records the labeller on the first run and refuses any other one
-after it. The checkpoint is the one this process resolves (with `--ray` and no `--model`, the
-driver's embedded default: every node should run the same release).
+old model's rewards. `claim`, called by the one resume rule (`offline.labeling.pending`, shared
+by the single-process and the Ray path), records the labeller on the first run and refuses any
+other one after it. With `--ray` the checkpoint is the one the driver resolves (no `--model`:
+the driver's embedded default; every node should run the same release).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 from pathlib import Path
 
+from dream2reward.baselines import scorer_digest
 from dream2reward.foundations.errors import DataError
 from dream2reward_client.step_reward import RewardSettings
 
@@ -22,19 +23,14 @@ MANIFEST = "labeller.json"
 FIX = "pass a new --out, or delete OUT to label again"
 
 
-def labeller(checkpoint: Path, inference: dict, settings: RewardSettings) -> dict:
-    """The checkpoint's identity (its files' bytes, hashed: a copy is the same checkpoint, a
-    recalibrated or upgraded one is not), the inference overrides (`--set`) and the per-env-step
-    reward settings: what decides the labels."""
-    h = hashlib.sha256()
-    for f in sorted(p for p in Path(checkpoint).iterdir() if p.is_file() and p.name[0] != "."):
-        h.update(f.name.encode() + b"\0")
-        with f.open("rb") as fh:
-            while chunk := fh.read(1 << 20):
-                h.update(chunk)
+def labeller(checkpoint: Path | None, inference: dict, settings: RewardSettings) -> dict:
+    """What decides the labels: the checkpoint (its digest, as in ModelInfo.model_version: a
+    copy is the same checkpoint, a recalibrated or upgraded one is not; None for a model not
+    loaded from a directory, which nothing can resume), the inference settings in effect (the
+    model's, with `--set` applied) and the per-env-step reward settings."""
     return {
-        "checkpoint": str(checkpoint),
-        "checkpoint_sha256": h.hexdigest()[:16],
+        "checkpoint": None if checkpoint is None else str(checkpoint),
+        "digest": None if checkpoint is None else scorer_digest(checkpoint),
         "inference": {k: inference[k] for k in sorted(inference)},
         "step_reward": dataclasses.asdict(settings),
     }
@@ -56,10 +52,9 @@ def claim(out: Path, who: dict, index: str) -> None:
         )
     if labelled:
         try:
-            had = json.loads(f.read_text())
-            diff = differences(had, who)
+            diff = differences(json.loads(f.read_text()), who)
         except (ValueError, AttributeError, KeyError, TypeError):
-            raise DataError(f, f"unreadable (not what d2r label writes); {FIX}") from None
+            raise DataError(f, f"unreadable (not what this d2r label writes); {FIX}") from None
         if diff:
             raise DataError(
                 out,
@@ -72,12 +67,13 @@ def claim(out: Path, who: dict, index: str) -> None:
 
 
 def differences(had: dict, now: dict) -> list[str]:
-    """What differs between two records, in words: the checkpoint, then each setting."""
+    """What differs between two records, in words: the checkpoint, then each setting. A model
+    with no digest (not loaded from a directory) differs from every record."""
     out = []
-    if had["checkpoint_sha256"] != now["checkpoint_sha256"]:
+    if had["digest"] != now["digest"] or now["digest"] is None:
         out.append(
-            f"checkpoint {had['checkpoint']} (content {had['checkpoint_sha256']}) there, "
-            f"{now['checkpoint']} (content {now['checkpoint_sha256']}) now"
+            f"checkpoint {had['checkpoint']} (digest {had['digest']}) there, "
+            f"{now['checkpoint']} (digest {now['digest']}) now"
         )
     for group in ("inference", "step_reward"):
         a, b = had[group], now[group]

@@ -27,8 +27,9 @@ from pathlib import Path
 import numpy as np
 
 from dream2reward.data.dataset import Dataset
-from dream2reward.foundations.errors import ClusterError, D2RError, MissingExtraError
+from dream2reward.foundations.errors import ClusterError, D2RError, InputError, MissingExtraError
 from dream2reward.offline.labeling import append_index, label_batch, pending, progress_bar
+from dream2reward.offline.labeller import labeller
 from dream2reward_client.step_reward import RewardSettings
 
 # variables the actors must see whatever the cluster was started with: never reach for a hub
@@ -54,8 +55,9 @@ def label_dataset_on_ray(
     `model` is a checkpoint path (None: the embedded model), loaded once per actor."""
     ray = _import_ray()
     data, out = Path(data).resolve(), Path(out).resolve()
+    settings = settings or RewardSettings()
     ds = Dataset(data)
-    todo = pending(ds, out)
+    todo = pending(ds, out, _labeller_record(model, inference or {}, settings))
     if not todo:
         return 0
     labeller_args = {
@@ -64,7 +66,7 @@ def label_dataset_on_ray(
         "model": None if model is None else str(Path(model).resolve()),
         "threads": threads,
         "inference": inference or {},
-        "settings": asdict(settings or RewardSettings()),
+        "settings": asdict(settings),
     }
     with _connected(ray, address), _data_context(ray), _original_errors(ray):
         labelled = ray.data.from_items([{"id": r.id} for r in todo]).map_batches(
@@ -81,6 +83,21 @@ def label_dataset_on_ray(
                 append_index(out, lines)
                 bar.update(len(lines))
     return len(todo)
+
+
+def _labeller_record(model: str | Path | None, inference: dict, settings: RewardSettings) -> dict:
+    """The labeller record (`offline.labeller`) of the checkpoint the actors will load, read on
+    the driver without loading its encoders; the same record `label_dataset` makes."""
+    from dream2reward.model.checkpoint import read_config
+    from dream2reward.model.reward_model import default_model_path
+
+    path = Path(model).resolve() if model is not None else default_model_path()
+    config, _ = read_config(path)
+    try:
+        effective = config.with_inference(inference).inference_settings()
+    except ValueError as e:
+        raise InputError(str(e)) from None
+    return labeller(path, effective, settings)
 
 
 class _Labeller:
