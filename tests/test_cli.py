@@ -133,7 +133,7 @@ def test_set_help_names_every_inference_setting():
 
 def test_set_values_of_the_wrong_kind_are_worded_errors():
     """`--set ode_steps=abc` or `=2.5` names the setting and what it takes; 2.5 is never
-    silently truncated to 2."""
+    silently truncated to 2, and NaN or an infinity is no setting."""
     import pytest
 
     from dream2reward.model.config import ModelConfig
@@ -143,10 +143,12 @@ def test_set_values_of_the_wrong_kind_are_worded_errors():
         ({"ode_steps": "abc"}, "ode_steps='abc' is not a whole number"),
         ({"ode_steps": 2.5}, "ode_steps=2.5 is not a whole number"),
         ({"horizon": "x"}, "horizon='x' is not a whole number"),
-        ({"eps_num": "tiny"}, "eps_num='tiny' is not a number"),
+        ({"eps_num": "tiny"}, "eps_num='tiny' is not a finite number"),
+        ({"eps_num": "nan"}, "eps_num='nan' is not a finite number"),
+        ({"noise_scale": float("inf")}, "noise_scale=inf is not a finite number"),
         ({"readout": "foo"}, "readout='foo' is not one of full, angle, magnitude"),
         ({"ode_steps": True}, "ode_steps=True is not a whole number"),  # JSON `true`
-        ({"eps_num": False}, "eps_num=False is not a number"),
+        ({"eps_num": False}, "eps_num=False is not a finite number"),
     ]:
         with pytest.raises(ValueError, match=what):
             cfg.with_inference(settings)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ctypes.util
+import importlib.util
 import json
 import shutil
 
@@ -290,10 +291,12 @@ def test_label_refuses_to_resume_with_another_labeller(tiny_ckpt, tmp_path):
         assert main([*base, *extra]) != 0  # the CLI prints it without a traceback
     with pytest.raises(DataError, match="labelled by another labeller"):
         label_dataset(RewardModel.load(other), tmp_path / "ds", out, progress=False)
-    with pytest.raises(DataError, match=r"inference eps_num: 1e-06 there, 0.5 now"):
-        label_dataset_on_ray(  # refused on the driver, before any cluster is reached
-            tmp_path / "ds", out, "127.0.0.1:1", tiny_ckpt, inference={"eps_num": 0.5}
-        )
+    if importlib.util.find_spec("ray"):  # the Ray path makes the same record, on the driver
+        assert label_dataset_on_ray(tmp_path / "ds", out, "127.0.0.1:1", copy) == 0
+        with pytest.raises(DataError, match=r"\(inference eps_num: 1e-06 there, 0.5 now\)"):
+            label_dataset_on_ray(  # refused before any cluster is reached (none listens there)
+                tmp_path / "ds", out, "127.0.0.1:1", tiny_ckpt, inference={"eps_num": 0.5}
+            )
     # the same setting given as a string (a command line) or a number is the same labeller
     label_dataset(
         RewardModel.load(tiny_ckpt, inference={"eps_num": "6e-2"}),
@@ -313,6 +316,9 @@ def test_label_refuses_to_resume_with_another_labeller(tiny_ckpt, tmp_path):
     assert (out / "index.jsonl").read_text() == index
     with pytest.raises(DataError, match="step_reward use: normalized there, raw now"):
         run_label([*base, "--model", str(tiny_ckpt), "--step-reward", "raw"])
+    (out / MANIFEST).write_text('{"checkpoint_sha256": "0123"}')  # the first record format
+    with pytest.raises(DataError, match="written by an earlier d2r"):
+        run_label([*base, "--model", str(tiny_ckpt)])
     (out / MANIFEST).write_text("[1, 2")  # not what d2r label writes
     with pytest.raises(DataError, match="unreadable"):
         run_label([*base, "--model", str(tiny_ckpt)])

@@ -4,6 +4,7 @@ reward by the Gym wrappers' own rule, and `--minari` writes a Minari dataset tha
 from __future__ import annotations
 
 import json
+import shutil
 import sys
 
 import numpy as np
@@ -147,7 +148,9 @@ def _video_record():
     return EpisodeRecord(id="video", task=TASK, path="clip.mp4", success=True)
 
 
-def test_label_with_a_baseline_and_one_minari_dataset_per_task(tiny_ckpt, tmp_path, monkeypatch):
+def test_label_with_a_baseline_and_one_minari_dataset_per_task(
+    tiny_ckpt, tmp_path, monkeypatch, capsys
+):
     """`--model` may be a baseline checkpoint (its native reward, `--step-reward raw`), and
     `{task}` in the Minari id gives one dataset per task, as offline-RL libraries expect."""
     minari = pytest.importorskip("minari")
@@ -186,8 +189,16 @@ def test_label_with_a_baseline_and_one_minari_dataset_per_task(tiny_ckpt, tmp_pa
         "progress", tmp_path / "d", tmp_path / "p2", vision, tmp_path / "cache", steps=3
     )
     assert scorer_digest(other) != scorer_digest(progress)
-    again = ["label", "--model", str(other), "--data", str(tmp_path / "d"), "--out"]
-    assert main([*again, str(tmp_path / "l"), "--step-reward", "raw"]) == 2  # another labeller
+    capsys.readouterr()
+    for ckpt, code, said in [
+        (other, 2, f"(digest {scorer_digest(progress)}) there"),  # another labeller
+        (shutil.copytree(progress, tmp_path / "p-copy"), 0, "labelled 0 episodes"),  # the same
+    ]:
+        again = ["label", "--model", str(ckpt), "--data", str(tmp_path / "d"), "--out"]
+        assert main([*again, str(tmp_path / "l"), "--step-reward", "raw"]) == code
+        assert said in capsys.readouterr()[code == 2]
+    assert main([*again, str(tmp_path / "l2"), "--set", "eps_num=0.5"]) == 2
+    assert "is a baseline: it has no inference settings" in capsys.readouterr().err
 
 
 def test_robomimic_hdf5_steps_import_label_and_export(tiny_ckpt, tmp_path, monkeypatch):

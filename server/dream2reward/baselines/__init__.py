@@ -9,13 +9,26 @@ from pathlib import Path
 from dream2reward.baselines.common import BASELINE_FILE, FILES, BaselineScorer
 
 
-def load_scorer(path: str | Path | None):
-    """A checkpoint directory -> an object with `score_episodes` and `name`."""
+def is_baseline(path: str | Path | None) -> bool:
+    """Whether a checkpoint directory holds a baseline (else a Dream2Reward model)."""
+    return path is not None and (Path(path) / BASELINE_FILE).is_file()
+
+
+def load_scorer(path: str | Path | None, threads: int = 1, inference: dict | None = None):
+    """A checkpoint directory -> an object with `score_episodes` and `name`: a baseline, or a
+    Dream2Reward model (None: the embedded default) loaded with `threads` and the `inference`
+    overrides (InputError for a baseline, which has no inference settings)."""
+    from dream2reward.foundations.errors import InputError
     from dream2reward.model.reward_model import RewardModel
 
-    if path is not None and (Path(path) / BASELINE_FILE).is_file():
-        return BaselineScorer.load(path)
-    return RewardModel.load(path)
+    if not is_baseline(path):
+        return RewardModel.load(path, threads=threads, inference=inference)
+    if inference:
+        raise InputError(
+            f"{path} is a baseline: it has no inference settings to --set "
+            f"({', '.join(sorted(inference))}); pass --set with a Dream2Reward model only"
+        )
+    return BaselineScorer.load(path)
 
 
 def scorer_digest(path: str | Path) -> str:
@@ -23,9 +36,7 @@ def scorer_digest(path: str | Path) -> str:
     Dream2Reward model the digest its ModelInfo.model_version ends with."""
     from dream2reward.model.checkpoint import digest
 
-    if (Path(path) / BASELINE_FILE).is_file():
-        return digest(path, FILES)
-    return digest(path)
+    return digest(path, FILES) if is_baseline(path) else digest(path)
 
 
-__all__ = ["BASELINE_FILE", "BaselineScorer", "load_scorer", "scorer_digest"]
+__all__ = ["BASELINE_FILE", "BaselineScorer", "is_baseline", "load_scorer", "scorer_digest"]

@@ -47,7 +47,7 @@ class BaselineScorer:
         self.name = meta.get("name", self.kind)
 
     def inference_settings(self) -> dict:
-        """None: a baseline's scores depend on its checkpoint alone (RewardModel has some)."""
+        """Empty: a baseline's scores depend on its checkpoint alone (RewardModel has some)."""
         return {}
 
     @classmethod

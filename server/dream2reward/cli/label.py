@@ -113,16 +113,10 @@ def run(args: argparse.Namespace) -> int:
             settings=settings,
         )
     else:
-        from dream2reward import RewardModel
-        from dream2reward.baselines import BASELINE_FILE, BaselineScorer
+        from dream2reward.baselines import load_scorer
         from dream2reward.offline.labeling import label_dataset
 
-        if args.model is not None and (args.model / BASELINE_FILE).is_file():
-            model = BaselineScorer.load(args.model)
-        else:
-            model = RewardModel.load(
-                args.model, threads=args.threads, inference=inference_settings(args)
-            )
+        model = load_scorer(args.model, args.threads, inference_settings(args))
         n = label_dataset(model, args.data, args.out, args.episodes_per_batch, settings=settings)
     print(f"labelled {n} episodes -> {args.out / 'index.jsonl'}")
     if args.minari:

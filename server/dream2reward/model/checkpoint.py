@@ -21,7 +21,7 @@ import torch
 from safetensors.torch import load_file, save_file
 
 from dream2reward import __version__
-from dream2reward.foundations.errors import CheckpointError
+from dream2reward.foundations.errors import CheckpointError, InputError
 from dream2reward.model.calibration import Calibration
 from dream2reward.model.config import FORMAT_VERSION, ModelConfig
 from dream2reward.model.field import VelocityField
@@ -168,6 +168,15 @@ def save_model(
     if calibration is not None and calibration.stats:
         calibration.save(path / CALIBRATION)
     return path
+
+
+def inference_config(config: ModelConfig, inference: dict | None) -> ModelConfig:
+    """`config` with the inference overrides applied (ModelConfig.with_inference); a setting
+    that cannot be overridden or a value of the wrong kind is an InputError naming it."""
+    try:
+        return config.with_inference(inference)
+    except ValueError as e:
+        raise InputError(str(e)) from None
 
 
 def load_weights(path: str | Path) -> ModelWeights:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, fields
 from dataclasses import field as dc_field
 from typing import Any
@@ -148,8 +149,11 @@ class ModelConfig:
                 f"{sorted(reward_keys | set(INFERENCE_SETTINGS))}"
             )
         reward = {k: _setting(k, v, float) for k, v in settings.items() if k in reward_keys}
-        own = INFERENCE_SETTINGS
-        mine = {k: _setting(k, v, own[k]) for k, v in settings.items() if k in own}
+        mine = {
+            k: _setting(k, v, INFERENCE_SETTINGS[k])
+            for k, v in settings.items()
+            if k in INFERENCE_SETTINGS
+        }
         return replace(self, reward=replace(self.reward, **reward), **mine)
 
     def inference_settings(self) -> dict[str, Any]:
@@ -166,10 +170,13 @@ class ModelConfig:
 
 def _setting(key: str, v: Any, kind: type) -> Any:
     """An inference setting's value (a string from a command line, or JSON) as `kind`: float,
-    int or an Enum; a ValueError naming the setting otherwise. JSON true/false are refused,
-    and a whole number is never made by truncating a fraction (2.5 is not 2; 8.0 is 8)."""
+    int or an Enum; a ValueError naming the setting otherwise. JSON true/false, NaN and
+    infinities are refused, and a whole number is never made by truncating a fraction (2.5 is
+    not 2; 8.0 is 8)."""
     try:
         if isinstance(v, bool):
+            raise ValueError
+        if kind is float and not math.isfinite(float(v)):
             raise ValueError
         if kind is not int or isinstance(v, int):
             return kind(v)
@@ -179,5 +186,5 @@ def _setting(key: str, v: Any, kind: type) -> Any:
         return int(x)
     except (TypeError, ValueError, OverflowError):
         choices = "" if kind in (int, float) else ", ".join(m.value for m in kind)
-        what = {float: "a number", int: "a whole number"}.get(kind, f"one of {choices}")
+        what = {float: "a finite number", int: "a whole number"}.get(kind, f"one of {choices}")
         raise ValueError(f"{key}={v!r} is not {what}") from None

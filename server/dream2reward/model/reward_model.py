@@ -24,7 +24,7 @@ import torch
 from dream2reward.data.episode import check_frames, uniform_timestamps
 from dream2reward.encoders import EncoderSpec, build_language, build_visual
 from dream2reward.foundations.errors import EncoderMismatchError, InputError
-from dream2reward.model.checkpoint import load_weights
+from dream2reward.model.checkpoint import inference_config, load_weights
 from dream2reward.model.config import ModelConfig
 from dream2reward.model.engine import RewardEngine
 from dream2reward.model.episode_state import Context, EpisodeState, Transition
@@ -93,10 +93,7 @@ class RewardModel:
         """
         path = Path(path) if path is not None else default_model_path()
         w = load_weights(path)
-        try:
-            cfg = w.config.with_inference(inference)
-        except ValueError as e:
-            raise InputError(str(e)) from None
+        cfg = inference_config(w.config, inference)
         vspec = _resolve(cfg.vision, vision, "visual")
         lspec = _resolve(cfg.language, language, "language")
         with contextlib.redirect_stdout(io.StringIO()):  # silence third-party load banners

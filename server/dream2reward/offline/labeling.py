@@ -45,9 +45,9 @@ def label_dataset(
     settings: RewardSettings | None = None,
 ) -> int:
     """Label every episode of `data` not yet in OUT/index.jsonl; returns how many. `model`: a
-    RewardModel or a baseline scorer. `settings`: the per-env-step reward of episodes with
-    steps (default RewardSettings(): normalized, held between frames). DataError if OUT was
-    labelled by another model or settings (`offline.labeller`)."""
+    RewardModel or a BaselineScorer (`baselines.load_scorer`). `settings`: the per-env-step
+    reward of episodes with steps (default RewardSettings(): normalized, held between frames).
+    DataError if OUT was labelled by another model or settings (`offline.labeller`)."""
     ds, out, settings = Dataset(data), Path(out), settings or RewardSettings()
     todo = pending(ds, out, labeller(model.path, model.inference_settings(), settings))
     with progress_bar(ds, todo, progress) as bar:

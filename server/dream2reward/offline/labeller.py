@@ -11,28 +11,33 @@ the driver's embedded default; every node should run the same release).
 
 from __future__ import annotations
 
-import dataclasses
 import json
 from pathlib import Path
 
+from dream2reward import __version__
 from dream2reward.baselines import scorer_digest
 from dream2reward.foundations.errors import DataError
 from dream2reward_client.step_reward import RewardSettings
 
 MANIFEST = "labeller.json"
 FIX = "pass a new --out, or delete OUT to label again"
+# the RewardSettings an offline label depends on (mode, scale and the view check are the
+# online wrappers')
+STEP_REWARD = ("use", "between", "not_ready_reward")
 
 
 def labeller(checkpoint: Path | None, inference: dict, settings: RewardSettings) -> dict:
     """What decides the labels: the checkpoint (its digest, as in ModelInfo.model_version: a
     copy is the same checkpoint, a recalibrated or upgraded one is not; None for a model not
     loaded from a directory, which nothing can resume), the inference settings in effect (the
-    model's, with `--set` applied) and the per-env-step reward settings."""
+    model's, with `--set` applied), the per-env-step reward settings and the dream2reward
+    release (the reward's code)."""
     return {
         "checkpoint": None if checkpoint is None else str(checkpoint),
         "digest": None if checkpoint is None else scorer_digest(checkpoint),
         "inference": {k: inference[k] for k in sorted(inference)},
-        "step_reward": dataclasses.asdict(settings),
+        "step_reward": {k: getattr(settings, k) for k in STEP_REWARD},
+        "dream2reward": __version__,
     }
 
 
@@ -52,7 +57,10 @@ def claim(out: Path, who: dict, index: str) -> None:
         )
     if labelled:
         try:
-            diff = differences(json.loads(f.read_text()), who)
+            had = json.loads(f.read_text())
+            if isinstance(had, dict) and "checkpoint_sha256" in had:  # d2r of 2026-12-21
+                raise DataError(f, f"written by an earlier d2r (no checkpoint digest); {FIX}")
+            diff = differences(had, who)
         except (ValueError, AttributeError, KeyError, TypeError):
             raise DataError(f, f"unreadable (not what this d2r label writes); {FIX}") from None
         if diff:
@@ -67,10 +75,12 @@ def claim(out: Path, who: dict, index: str) -> None:
 
 
 def differences(had: dict, now: dict) -> list[str]:
-    """What differs between two records, in words: the checkpoint, then each setting. A model
-    with no digest (not loaded from a directory) differs from every record."""
+    """What differs between two records, in words: the checkpoint, each setting, then the
+    release. A model with no digest (not loaded from a directory) differs from every record."""
     out = []
-    if had["digest"] != now["digest"] or now["digest"] is None:
+    if now["digest"] is None or had["digest"] is None:
+        out.append("a model not loaded from a checkpoint directory cannot be identified")
+    elif had["digest"] != now["digest"]:
         out.append(
             f"checkpoint {had['checkpoint']} (digest {had['digest']}) there, "
             f"{now['checkpoint']} (digest {now['digest']}) now"
@@ -80,4 +90,6 @@ def differences(had: dict, now: dict) -> list[str]:
         for k in sorted(set(a) | set(b)):
             if a.get(k) != b.get(k):
                 out.append(f"{group} {k}: {a.get(k, 'unset')} there, {b.get(k, 'unset')} now")
+    if had["dream2reward"] != now["dream2reward"]:
+        out.append(f"dream2reward {had['dream2reward']} there, {now['dream2reward']} now")
     return out

@@ -52,7 +52,9 @@ def label_dataset_on_ray(
     """Label every episode of `data` not yet in OUT/index.jsonl on the Ray cluster at
     `address` ("auto", "HOST:PORT", "ray://HOST:PORT", or "local" to start one in-process),
     with `actors` actors of `threads` CPUs each; returns how many episodes were labelled.
-    `model` is a checkpoint path (None: the embedded model), loaded once per actor."""
+    `model` is a Dream2Reward checkpoint path (None: the embedded model; not a baseline),
+    loaded once per actor. DataError, before any cluster is reached, if OUT was labelled by
+    another model or settings (`offline.labeller`)."""
     ray = _import_ray()
     data, out = Path(data).resolve(), Path(out).resolve()
     settings = settings or RewardSettings()
@@ -88,16 +90,17 @@ def label_dataset_on_ray(
 def _labeller_record(model: str | Path | None, inference: dict, settings: RewardSettings) -> dict:
     """The labeller record (`offline.labeller`) of the checkpoint the actors will load, read on
     the driver without loading its encoders; the same record `label_dataset` makes."""
-    from dream2reward.model.checkpoint import read_config
+    from dream2reward.baselines import is_baseline
+    from dream2reward.model.checkpoint import inference_config, read_config
     from dream2reward.model.reward_model import default_model_path
 
     path = Path(model).resolve() if model is not None else default_model_path()
-    config, _ = read_config(path)
-    try:
-        effective = config.with_inference(inference).inference_settings()
-    except ValueError as e:
-        raise InputError(str(e)) from None
-    return labeller(path, effective, settings)
+    if is_baseline(path):
+        raise InputError(
+            f"{path} is a baseline: label it without --ray (Ray actors load Dream2Reward models)"
+        )
+    config = inference_config(read_config(path)[0], inference)
+    return labeller(path, config.inference_settings(), settings)
 
 
 class _Labeller:
