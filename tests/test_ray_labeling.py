@@ -179,9 +179,9 @@ def test_ray_labelling_resumes_by_episode_after_a_kill(
     assert_same_labels(single, tmp_path)
 
 
-def test_an_actor_error_is_the_cli_one_line_error(ray_head, tiny_ckpt, dataset, tmp_path):
+def test_an_actor_error_is_the_cli_one_line_error(ray_head, tiny_ckpt, dataset, tmp_path, capsys):
     """Weights only an actor loads (the driver reads config.json alone) fail there, and the
-    CLI still prints one line; a missing checkpoint is refused on the driver the same way."""
+    CLI still prints one line; a missing checkpoint is refused on the driver, before Ray."""
     bad = tmp_path / "bad"
     shutil.copytree(tiny_ckpt, bad)
     (bad / "model.safetensors").write_bytes(b"not safetensors")
@@ -195,10 +195,10 @@ def test_an_actor_error_is_the_cli_one_line_error(ray_head, tiny_ckpt, dataset, 
     assert run.returncode == 2
     assert run.stderr.splitlines()[-1].startswith("d2r label: error: ")
     assert "unreadable checkpoint" in run.stderr.splitlines()[-1]
-    missing = ray_label_cmd(tmp_path / "no-such-checkpoint", dataset, tmp_path / "o2", ray_head)
-    run = subprocess.run(missing, env=ENV, capture_output=True, text=True, timeout=300)
-    assert run.returncode == 2
-    assert run.stderr.splitlines()[-1].startswith("d2r label: error: no checkpoint at")
+    missing = tmp_path / "no-such-checkpoint"
+    args = ["--data", str(dataset), "--out", str(tmp_path / "o2"), "--ray", "127.0.0.1:1"]
+    assert main(["label", "--model", str(missing), *args]) == 2  # nothing listens at :1
+    assert capsys.readouterr().err.startswith("d2r label: error: no checkpoint at")
 
 
 def test_unreachable_ray_address_is_one_line_error(tiny_ckpt, dataset, tmp_path, capsys):
