@@ -316,8 +316,15 @@ def test_label_refuses_to_resume_with_another_labeller(tiny_ckpt, tmp_path):
     assert (out / "index.jsonl").read_text() == index
     with pytest.raises(DataError, match="step_reward use: normalized there, raw now"):
         run_label([*base, "--model", str(tiny_ckpt), "--step-reward", "raw"])
+    # another release of the same checkpoint and settings: its reward code may differ
+    (out / MANIFEST).write_text(json.dumps({**record, "dream2reward": "0.0.1"}))
+    with pytest.raises(DataError, match=r"dream2reward 0\.0\.1 there, .* now"):
+        run_label([*base, "--model", str(tiny_ckpt)])
     (out / MANIFEST).write_text('{"checkpoint_sha256": "0123"}')  # the first record format
-    with pytest.raises(DataError, match="written by an earlier d2r"):
+    with pytest.raises(DataError, match=r"another record format \(unnumbered; this d2r writes 2\)"):
+        run_label([*base, "--model", str(tiny_ckpt)])
+    (out / MANIFEST).write_text(json.dumps({**record, "format": 3}))  # a later release's
+    with pytest.raises(DataError, match="written by another d2r release"):
         run_label([*base, "--model", str(tiny_ckpt)])
     (out / MANIFEST).write_text("[1, 2")  # not what d2r label writes
     with pytest.raises(DataError, match="unreadable"):

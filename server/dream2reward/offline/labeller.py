@@ -20,6 +20,9 @@ from dream2reward.foundations.errors import DataError
 from dream2reward_client.step_reward import RewardSettings
 
 MANIFEST = "labeller.json"
+# the record's layout, raised when a field is added or changes meaning, so a record of another
+# release is told apart by it (the records before it, which held no number, are refused too)
+FORMAT = 2
 FIX = "pass a new --out, or delete OUT to label again"
 # the RewardSettings an offline label depends on (mode, scale and the view check are the
 # online wrappers')
@@ -33,6 +36,7 @@ def labeller(checkpoint: Path | None, inference: dict, settings: RewardSettings)
     model's, with `--set` applied), the per-env-step reward settings and the dream2reward
     release (the reward's code)."""
     return {
+        "format": FORMAT,
         "checkpoint": None if checkpoint is None else str(checkpoint),
         "digest": None if checkpoint is None else scorer_digest(checkpoint),
         "inference": {k: inference[k] for k in sorted(inference)},
@@ -58,8 +62,12 @@ def claim(out: Path, who: dict, index: str) -> None:
     if labelled:
         try:
             had = json.loads(f.read_text())
-            if isinstance(had, dict) and "checkpoint_sha256" in had:  # d2r of 2026-12-21
-                raise DataError(f, f"written by an earlier d2r (no checkpoint digest); {FIX}")
+            if had.get("format") != FORMAT:
+                raise DataError(
+                    f,
+                    f"in another record format ({had.get('format', 'unnumbered')}; this d2r writes "
+                    f"{FORMAT}): written by another d2r release; {FIX}",
+                )
             diff = differences(had, who)
         except (ValueError, AttributeError, KeyError, TypeError):
             raise DataError(f, f"unreadable (not what this d2r label writes); {FIX}") from None
