@@ -5,11 +5,13 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 
 from conftest import moving_square, train_tiny_baseline
 from dream2reward.cli.main import main
 from dream2reward.data import DatasetWriter, Episode, uniform_timestamps
 from dream2reward.data.steps import Steps
+from dream2reward.foundations.errors import InputError
 
 
 def _steps(reward: float | None) -> Steps:
@@ -79,8 +81,17 @@ def test_eval_quick_with_a_baseline_writes_every_breakdown(tmp_path, tiny_ckpt):
     )
     out = tmp_path / "report"
     args = ["eval", "--model", str(tiny_ckpt), "--data", str(data), "--out", str(out)]
-    assert main([*args, "--quick", "--baseline", str(progress), "--set", "eps_num=0.5"]) == 0
+    with pytest.raises(InputError, match="exactly one progress baseline"):
+        run_eval([*args, "--quick", "--progress-weight", "0.5"])
+    args += ["--quick", "--baseline", str(progress), "--set", "eps_num=0.5"]
+    assert main([*args, "--progress-weight", "0.5"]) == 0
     m = json.loads((out / "metrics.json").read_text(), parse_constant=_no_nan)
+    streams = np.load(out / "streams.npz")  # r^raw + 0.5·p on Dream2Reward's steps, p its own
+    combined = "Dream2Reward + 0.5·progress"
+    assert combined in m["methods"] and 0.0 <= m["methods"][combined]["auc"] <= 1.0
+    for i in range(m["episodes"]):
+        r, p = streams[f"Dream2Reward/{i}"], streams[f"progress-regression/{i}"]
+        assert len(r) and np.array_equal(streams[f"{combined}/{i}"], r + 0.5 * p[len(p) - len(r) :])
     assert m["episodes"] == 16 and m["post_success_episodes"] == 2  # post-success never pooled
     assert m["inference"] == {"eps_num": 0.5}
     methods = {"Dream2Reward", "angle-only", "magnitude-only", "progress-regression"}
@@ -142,6 +153,14 @@ def test_eval_of_an_unlabelled_dataset_says_how_to_label_it(tiny_ckpt, tmp_path,
     code = main(["eval", "--model", str(tiny_ckpt), "--data", ds, "--out", out])
     err = capsys.readouterr().err
     assert code == 2 and "no success label" in err and "--success true" in err
+
+
+def run_eval(argv: list[str]) -> int:
+    """`d2r eval` with its typed errors raised (main prints them as one line)."""
+    from dream2reward.cli.main import build_parser
+
+    args = build_parser().parse_args(argv)
+    return args.run(args)
 
 
 def _no_nan(name: str):

@@ -16,6 +16,7 @@ from dream2reward.model.reward import (
     alignment_reward,
     ema_smooth,
     normalize,
+    with_progress,
 )
 
 P = RewardParams()
@@ -170,6 +171,13 @@ def test_normalize_and_display_smoothing():
     y = ema_smooth(np.array([np.nan, 1.0, 0.0, np.nan, 1.0]))
     assert np.isnan(y[0]) and np.isnan(y[3])
     assert y[1] == 1.0 and y[2] == pytest.approx(0.35) and y[4] == pytest.approx(0.35**2 + 0.65)
+
+
+def test_progress_term_by_hand():
+    """r^raw_t + w·p_t: weight 0 is the paper's reward bitwise; a finished step (p = 1) earns w."""
+    raw, p = np.array([-0.3, 0.2, 1.0]), np.array([0.0, 0.5, 1.0])
+    assert np.array_equal(with_progress(raw, p, 0.0), raw)
+    assert np.allclose(with_progress(raw, p, 0.5), [-0.3, 0.45, 1.5])
 
 
 vectors = st.lists(st.floats(-10, 10, allow_nan=False), min_size=4, max_size=4).map(np.array)

@@ -32,6 +32,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="skip the denoising-energy control and the wrong-language pass (baselines and "
         "--no-language-model still run if given)",
     )
+    p.add_argument(
+        "--progress-weight",
+        type=float,
+        default=None,
+        metavar="W",
+        help="also report r^raw + W x progress per step (needs one progress --baseline)",
+    )
     add_inference_option(p)
     p.set_defaults(run=run)
 
@@ -48,6 +55,7 @@ def run(args: argparse.Namespace) -> int:
         args.no_language_model,
         quick=args.quick,
         inference=inference_settings(args),
+        progress_weight=args.progress_weight,
     )
     print(f"{r['episodes']} episodes ({r['failures']} failed), {r['tasks']} tasks")
     print(f"{'method':20s}  AUC    macro   gap")

@@ -8,6 +8,8 @@ Methods (all from the same frozen encoders):
     no-language         r^raw of a model trained with --no-language (if given)
     denoising-energy    the same field, reward = -flow-matching loss (control)
     <baselines>         progress regression / goal similarity (if given)
+    Dream2Reward + w·progress  r^raw_t + w·p_t on the same steps (`with_progress`), with p_t
+                        the progress baseline's (if `progress_weight` is given)
     env reward (privileged)  the reward the environment recorded with each step, when every
                         episode has one (Meta-World: its hand-shaped dense reward, computed
                         from the true state; robomimic / LIBERO files: their sparse success
@@ -34,7 +36,8 @@ from dream2reward.evaluation.breakdown import (
     post_success,
 )
 from dream2reward.evaluation.energy import denoising_energy
-from dream2reward.foundations.errors import DataError
+from dream2reward.foundations.errors import DataError, InputError
+from dream2reward.model.reward import with_progress
 from dream2reward.model.reward_model import EpisodeInput, RewardModel
 
 
@@ -48,10 +51,12 @@ def evaluate(
     progress: bool = True,
     quick: bool = False,
     inference: dict | None = None,
+    progress_weight: float | None = None,
 ) -> dict:
     """Score every episode of `data` and write the report to `out`. `quick` skips the
     denoising-energy control and the wrong-language pass (baselines given still run);
-    `inference` overrides inference-only settings of the checkpoint (RewardModel.load)."""
+    `inference` overrides inference-only settings of the checkpoint (RewardModel.load);
+    `progress_weight` w adds the row r^raw + w·p of the one progress baseline given."""
     from tqdm import tqdm
 
     ds, out = Dataset(data), Path(out)
@@ -80,6 +85,16 @@ def evaluate(
     for p in baselines:
         sc = load_scorer(p)
         extra[sc.name] = sc
+    combined = None
+    if progress_weight is not None:
+        kinds = [sc for sc in extra.values() if getattr(sc, "kind", None) == "progress"]
+        if len(kinds) != 1 or not np.isfinite(progress_weight):
+            raise InputError(
+                f"--progress-weight {progress_weight} needs a finite weight and exactly one "
+                f"progress baseline (--baseline, a `d2r train-baseline --kind progress` "
+                f"checkpoint); {len(kinds)} given"
+            )
+        combined = (f"Dream2Reward + {progress_weight:g}·progress", kinds[0].name)
     env_reward = all(r.env_steps for r in recs)  # and every episode's steps carry rewards
     keys = (
         "Dream2Reward",
@@ -87,6 +102,7 @@ def evaluate(
         "magnitude-only",
         *(() if quick else ("denoising-energy",)),
         *extra,
+        *((combined[0],) if combined else ()),
         *((ENV_REWARD,) if env_reward else ()),
     )
     streams: dict[str, list[np.ndarray]] = {k: [] for k in keys}
@@ -134,8 +150,12 @@ def evaluate(
             for s in denoising_energy(model, inputs):
                 keep_valid("denoising-energy", s, s.raw)
         for name, sc in extra.items():
-            for s in sc.score_episodes(inputs):
+            native = sc.score_episodes(inputs)
+            for s in native:
                 keep_valid(name, s, s.raw)
+            if combined and name == combined[1]:  # on Dream2Reward's steps, p_t of each
+                for s, q in zip(full, native, strict=True):
+                    keep_valid(combined[0], s, with_progress(s.raw, q.raw, progress_weight))
         if env_reward:  # step t's reward is that of the transition ending at observation t + 1
             streams[ENV_REWARD] += [e.steps.rewards if e.steps else None for e in eps]
             clocks[ENV_REWARD] += [

@@ -104,6 +104,13 @@ def normalize(q: np.ndarray, mu: float, sigma: float) -> np.ndarray:
     return (np.asarray(q, dtype=np.float64) - mu) / sigma
 
 
+def with_progress(raw: np.ndarray, progress: np.ndarray, weight: float) -> np.ndarray:
+    """r_t = r^raw_t + w·p_t: the paper's reward plus w times a progress estimate p_t ∈ [0, 1]
+    of the same step (not the paper's: an episode-level term for failures that end in the wrong
+    state after locally plausible motion; evaluated by `d2r eval --progress-weight`, not served)."""
+    return np.asarray(raw, dtype=np.float64) + weight * np.asarray(progress, dtype=np.float64)
+
+
 def ema_smooth(x: np.ndarray, coef: float = 0.35) -> np.ndarray:
     """Causal EMA for display only: y_t = coef·y_{t-1} + (1-coef)·x_t; NaN steps are skipped
     (their output is NaN and they do not update the state). Never applied to returned rewards."""
