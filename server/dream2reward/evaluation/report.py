@@ -208,8 +208,13 @@ def breakdown_tables(results: dict) -> list[str]:
         md.append("")
     if results.get("hold"):
         md += ["## Holding a finished task (fixed protocol, mean raw reward)", ""]
-        md += ["| behaviour | mean raw |", "|---|---|"]
-        md += [f"| {k} | {v:+.3f} |" for k, v in results["hold"].items()]
+        more = results.get("hold_combined", {})  # {method: {behaviour: mean}}
+        md += [f"| behaviour | mean raw |{''.join(f' {m} |' for m in more)}"]
+        md += ["|---|---|" + "---|" * len(more)]
+        md += [
+            f"| {k} | {v:+.3f} |" + "".join(f" {h[k]:+.3f} |" for h in more.values())
+            for k, v in results["hold"].items()
+        ]
         md.append("")
     lr = results.get("log_ratio", {})
     if lr:

@@ -210,6 +210,8 @@ def evaluate(
     results["breakdown"] = breakdown(means, success, meta)
     results["post_success"] = post_success(means, meta)
     results["hold"] = hold(means["Dream2Reward"], success, meta)
+    if combined:
+        results["hold_combined"] = {combined[0]: hold(means[combined[0]], success, meta)}
     results["direction"] = direction(fwd, rev)
     results["log_ratio"] = _log_ratio_stats(log_ratio)
     comp_kept = {k: np.array(v)[keep].tolist() for k, v in comp.items()}
