@@ -90,6 +90,7 @@ def test_eval_quick_with_a_baseline_writes_every_breakdown(tmp_path, tiny_ckpt):
     combined = "Dream2Reward + 0.5·progress"
     assert combined in m["methods"] and 0.0 <= m["methods"][combined]["auc"] <= 1.0
     assert set(m["hold_combined"][combined]) == set(m["hold"])  # the hold criterion, both
+    assert f"| progress-regression | {combined} |" in (out / "report.md").read_text()  # tables
     for i in range(m["episodes"]):
         r, p = streams[f"Dream2Reward/{i}"], streams[f"progress-regression/{i}"]
         assert len(r) and np.array_equal(streams[f"{combined}/{i}"], r + 0.5 * p[len(p) - len(r) :])

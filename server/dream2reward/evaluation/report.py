@@ -157,7 +157,13 @@ def breakdown_tables(results: dict) -> list[str]:
     """Markdown for the per-protocol / family / task / camera AUCs and the paired probes."""
     methods = [
         m
-        for m in ("Dream2Reward", "angle-only", "progress-regression", ENV_REWARD)
+        for m in (
+            "Dream2Reward",
+            "angle-only",
+            "progress-regression",
+            *(k for k in results["methods"] if k.endswith("·progress")),  # --progress-weight
+            ENV_REWARD,
+        )
         if m in results["methods"]
     ]
     md: list[str] = []
