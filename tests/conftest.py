@@ -59,6 +59,45 @@ def write_tiny_checkpoint(path, cfg: ModelConfig | None = None, seed: int = 0, m
     return save_model(path, cfg, field, norm, frozen_noise(cfg), target=target, meta=meta)
 
 
+def add_progress_head(ckpt, weight: float = 0.5, seed: int = 0, **meta_changes):
+    """Give checkpoint `ckpt` a random progress head (model.progress_head) on its encoders and
+    grid, and set its progress_weight; returns ckpt."""
+    import json
+    from pathlib import Path
+
+    from safetensors.torch import save_file
+
+    from dream2reward.model.checkpoint import read_config
+    from dream2reward.model.progress_head import DIR, META, WEIGHTS, ProgressNet
+
+    cfg, _ = read_config(ckpt)
+    torch.manual_seed(seed)
+    net = ProgressNet(cfg.latent_shape, 4, cfg.text_dim, width=8, depth=1, cond_dim=16)
+    for q in net.parameters():
+        torch.nn.init.normal_(q, std=0.1)
+    c = cfg.latent_shape[0]
+    tensors = {f"net.{k}": v.contiguous() for k, v in net.state_dict().items()}
+    tensors |= {"normalizer.mean": torch.randn(c) * 0.1, "normalizer.std": torch.rand(c) + 0.5}
+    meta = {
+        "kind": "progress",
+        "vision": cfg.vision.to_dict(),
+        "language": cfg.language.to_dict(),
+        "fps": cfg.fps,
+        "channels": c,
+        "latent_shape": list(cfg.latent_shape),
+        "history": 4,
+        "net": {"width": 8, "depth": 1, "cond_dim": 16},
+        **meta_changes,
+    }
+    (Path(ckpt) / DIR).mkdir(exist_ok=True)
+    (Path(ckpt) / DIR / META).write_text(json.dumps(meta))
+    save_file(tensors, str(Path(ckpt) / DIR / WEIGHTS))
+    doc = json.loads((Path(ckpt) / "config.json").read_text())
+    doc["config"]["progress_weight"] = weight
+    (Path(ckpt) / "config.json").write_text(json.dumps(doc))
+    return ckpt
+
+
 def train_tiny_baseline(kind: str, data, out, vision: EncoderSpec, cache_dir, steps: int = 3):
     """A baseline (progress or goal) trained for a few steps on 10 fps demonstrations."""
     from dream2reward.baselines.training import train_baseline

@@ -20,6 +20,7 @@ def frame_result(s: pb.FrameScore) -> FrameResult:
         log_ratio=s.log_ratio if s.ready else nan,
         normalized=s.normalized if s.ready else nan,
         grid_step=s.grid_step,
+        progress=s.progress if s.ready else nan,
         error=err.message if err else None,
         error_code=pb.FrameError.Code.Name(err.code) if err else None,
         server_ms=s.timing.total_ms if s.HasField("timing") else nan,
@@ -55,4 +56,6 @@ def model_info(m: pb.ModelInfo) -> ModelInfo:
         flow_target=m.flow_target,
         server_id=m.server_id,
         history_stride=m.history_stride or 1,
+        progress_weight=m.progress_weight,
+        has_progress_head=m.has_progress_head,
     )

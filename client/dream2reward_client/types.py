@@ -35,6 +35,9 @@ class FrameResult:
     log_ratio: float = math.nan
     normalized: float = math.nan
     grid_step: int = -1
+    # p_t ∈ [0, 1] of the model's progress head (NaN without one); raw adds w·p_t
+    # (ModelInfo.progress_weight)
+    progress: float = math.nan
     error: str | None = None
     error_code: str | None = None
     server_ms: float = math.nan
@@ -83,6 +86,9 @@ class ModelInfo:
     server_id: str = ""  # the replica that answered (behind a load balancer: one of several)
     # s: grid steps between the H context latents (1 = consecutive, the paper's)
     history_stride: int = 1
+    # w: raw is the alignment reward plus w·progress (0: the paper's reward)
+    progress_weight: float = 0.0
+    has_progress_head: bool = False  # FrameResult.progress is set
 
     @property
     def context_span(self) -> int:

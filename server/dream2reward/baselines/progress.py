@@ -13,38 +13,9 @@ from pathlib import Path
 
 import numpy as np
 import torch
-import torch.nn.functional as F
-from torch import nn
 
 from dream2reward.baselines.common import BaselineScorer
-from dream2reward.model.field import FiLMBlock, RowLinear
-
-
-class ProgressNet(nn.Module):
-    def __init__(
-        self,
-        latent_shape: tuple[int, int, int],
-        history: int,
-        text_dim: int,
-        width: int = 64,
-        depth: int = 2,
-        cond_dim: int = 128,
-    ):
-        super().__init__()
-        c, h, w = latent_shape
-        self.inp = nn.Conv2d(history * c, width, 1)
-        self.pos = nn.Parameter(torch.zeros(1, width, h, w))
-        self.goal = RowLinear(text_dim, cond_dim)
-        self.blocks = nn.ModuleList(FiLMBlock(width, cond_dim) for _ in range(depth))
-        self.head = RowLinear(width, 1)
-
-    def forward(self, history: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
-        """history (N, H, C, h, w), goal (N, D) -> progress logits (N,)."""
-        y = self.inp(history.flatten(1, 2)) + self.pos
-        cond = F.silu(self.goal(goal))
-        for b in self.blocks:
-            y = b(y, b.film(cond))
-        return self.head(y.mean(dim=(2, 3)))[:, 0]
+from dream2reward.model.progress_head import ProgressNet
 
 
 class ProgressRegression(BaselineScorer):

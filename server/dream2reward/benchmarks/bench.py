@@ -127,7 +127,9 @@ def in_process(
             f"task {i}",
             fps_grid,
             False,
-            EpisodeState(model.config, eng.goal(f"task {i}")),
+            EpisodeState(
+                model.config, eng.goal(f"task {i}"), progress_history=eng.progress_history
+            ),
         )
         for i in range(streams)
     ]

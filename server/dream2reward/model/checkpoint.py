@@ -6,6 +6,8 @@
                          frozen initial noise (`noise.x0`), the flow target's displacement
                          scales (`target.scale`; absent in endpoint-space checkpoints)
     calibration.json     per-task (μ, σ) of the raw reward (optional)
+    progress/            a progress head (optional; model.progress_head): the served reward
+                         adds progress_weight · p_t
 
 No pickle anywhere: tensors in safetensors, everything else JSON.
 """
@@ -22,10 +24,12 @@ from safetensors.torch import load_file, save_file
 
 from dream2reward import __version__
 from dream2reward.foundations.errors import CheckpointError, InputError
+from dream2reward.model import progress_head
 from dream2reward.model.calibration import Calibration
 from dream2reward.model.config import FORMAT_VERSION, ModelConfig
 from dream2reward.model.field import VelocityField
 from dream2reward.model.normalizer import LatentNormalizer
+from dream2reward.model.progress_head import ProgressHead, load_progress_head
 from dream2reward.model.reward import RewardParams
 from dream2reward.model.target import FlowTarget
 
@@ -42,6 +46,7 @@ class ModelWeights:
     calibration: Calibration
     meta: dict
     target: FlowTarget
+    progress: ProgressHead | None = None
 
 
 # the motion noise floor: this percentile of the training displacement norms ‖z_t - z_{t-h}‖
@@ -59,11 +64,15 @@ def motion_floor(meta: dict, horizon: int | None = None) -> float | None:
     return float(p[FLOOR_PERCENTILE]) if FLOOR_PERCENTILE in p else None
 
 
-def digest(path: str | Path, files: tuple[str, ...] = FILES) -> str:
+def digest(path: str | Path, files: tuple[str, ...] | None = None) -> str:
     """A checkpoint's identity, 12 hex digits of a sha256 of its `files` (default: the weights,
     the settings, i.e. config.json's Euler steps, horizon and reward constants, and the
-    calibration), so a copy is the same checkpoint and one recalibrated or set to other
-    inference settings is another. A missing file hashes as empty. Baselines pass theirs."""
+    calibration, and the progress head's files where it has one), so a copy is the same
+    checkpoint and one recalibrated or set to other inference settings is another. A missing
+    file hashes as empty. Baselines pass theirs."""
+    if files is None:
+        head = (Path(path) / progress_head.DIR).is_dir()
+        files = FILES + (progress_head.FILES if head else ())
     h = hashlib.sha256()
     for name in files:
         f = Path(path) / name
@@ -199,6 +208,12 @@ def load_weights(path: str | Path) -> ModelWeights:
             target.load_state_dict({"scale": tensors["target.scale"]})
     except (RuntimeError, KeyError) as e:
         raise CheckpointError(f"{path}: weights do not match config.json ({e})") from None
+    head = load_progress_head(path, config, normalizer)
+    if config.progress_weight and head is None:
+        raise CheckpointError(
+            f"{path}: config.json sets progress_weight {config.progress_weight} but the "
+            f"checkpoint has no {progress_head.DIR}/ head"
+        )
     return ModelWeights(
         config,
         field,
@@ -207,4 +222,5 @@ def load_weights(path: str | Path) -> ModelWeights:
         Calibration.load(path / CALIBRATION),
         meta,
         target,
+        head,
     )

@@ -16,7 +16,15 @@ FORMAT_VERSION = 1
 MAX_CONTEXT_SPAN = 256
 # The ModelConfig settings `with_inference` may override besides the reward constants
 # (nothing the weights depend on), with the type a value from a command line is read as.
-INFERENCE_SETTINGS = {"noise_scale": float, "readout": Readout, "horizon": int, "ode_steps": int}
+INFERENCE_SETTINGS = {
+    "noise_scale": float,
+    "readout": Readout,
+    "horizon": int,
+    "ode_steps": int,
+    "progress_weight": float,
+}
+# the largest progress weight w (p_t ∈ [0, 1] is added as w·p_t to a reward in [-1, 1])
+MAX_PROGRESS_WEIGHT = 10.0
 
 
 @dataclass(frozen=True)
@@ -74,6 +82,9 @@ class ModelConfig:
     reward: RewardParams = dc_field(default_factory=RewardParams)
     # Which score is returned as `raw` (full; angle / magnitude for ablations).
     readout: Readout = Readout.FULL
+    # w: the served raw reward is r_t + w·p_t with p_t the checkpoint's progress head
+    # (model.progress_head, model.reward.with_progress); 0 is the paper's reward.
+    progress_weight: float = 0.0
 
     def __post_init__(self) -> None:
         if self.horizon not in self.offsets:
@@ -89,6 +100,10 @@ class ModelConfig:
             )
         if not self.fps > 0:
             raise ValueError(f"fps must be positive, got {self.fps}")
+        if not 0.0 <= self.progress_weight <= MAX_PROGRESS_WEIGHT:
+            raise ValueError(
+                f"progress_weight must be in 0..{MAX_PROGRESS_WEIGHT:g}, got {self.progress_weight}"
+            )
         if not 1 <= self.ode_steps <= 100:
             raise ValueError(f"ode_steps must be in 1..100 Euler steps, got {self.ode_steps}")
 
@@ -134,8 +149,9 @@ class ModelConfig:
     def with_inference(self, settings: dict[str, Any] | None) -> ModelConfig:
         """This config with inference-only settings overridden (nothing the weights depend
         on): `noise_scale`, `readout`, the deployment horizon `horizon` (one of the trained
-        offsets K), the Euler steps `ode_steps`, and the reward constants `eps_num`, `tau_m`,
-        `lambda_pen`, `eps_rest`. Values may be strings (from a command line)."""
+        offsets K), the Euler steps `ode_steps`, the progress weight `progress_weight`, and the
+        reward constants `eps_num`, `tau_m`, `lambda_pen`, `eps_rest`. Values may be strings
+        (from a command line)."""
         if not settings:
             return self
         from dataclasses import replace

@@ -32,7 +32,8 @@ from dream2reward.model.config import ModelConfig
 from dream2reward.model.field import VelocityField
 from dream2reward.model.flow import euler_integrate, euler_times
 from dream2reward.model.normalizer import LatentNormalizer
-from dream2reward.model.reward import RewardTerms, alignment_reward
+from dream2reward.model.progress_head import ProgressHead
+from dream2reward.model.reward import RewardTerms, alignment_reward, with_progress
 from dream2reward.model.target import FlowTarget
 
 log = logging.getLogger(__name__)
@@ -62,8 +63,21 @@ class Engine(Protocol):
         """Contexts (N, H, C, h, w) and goals (N, D_g) -> predicted endpoints x_1 (N, C, h, w)."""
         ...
 
-    def readout(self, z_t: torch.Tensor, z_start: torch.Tensor, x1: torch.Tensor) -> RewardTerms:
-        """Reward terms of the transitions z_start -> z_t against the predictions x_1."""
+    def readout(
+        self,
+        z_t: torch.Tensor,
+        z_start: torch.Tensor,
+        x1: torch.Tensor,
+        recent: torch.Tensor | None = None,
+        goal: torch.Tensor | None = None,
+    ) -> RewardTerms:
+        """Reward terms of the transitions z_start -> z_t against the predictions x_1; with a
+        progress head, p_t of the H_p newest latents `recent` and `goal`, and raw r_t + w·p_t."""
+        ...
+
+    @property
+    def progress_history(self) -> int:
+        """H_p, the newest grid latents the progress head reads (0: no head)."""
         ...
 
     def field_sizes(self) -> RowSizes:
@@ -119,6 +133,7 @@ class RewardEngine:
         threads: int = 1,
         graphs: bool = True,
         target: FlowTarget | None = None,
+        progress: ProgressHead | None = None,
     ):
         self.config = config
         self.field = field.eval()
@@ -130,6 +145,7 @@ class RewardEngine:
         self._x0 = (config.noise_scale * noise).contiguous()  # the sampler's start
         self.vision = vision
         self.language = language
+        self.progress = progress  # p_t (model.progress_head); None: the paper's reward alone
         self.calibration = calibration or Calibration()
         # the thread count every call runs at: offline scoring and the server share a default
         self.numerics = Numerics(threads)
@@ -191,10 +207,22 @@ class RewardEngine:
 
             return self.trunk.map(run, torch.arange(n))
 
+    @property
+    def progress_history(self) -> int:
+        return 0 if self.progress is None else self.progress.history
+
     @torch.no_grad()
-    def readout(self, z_t: torch.Tensor, z_start: torch.Tensor, x1: torch.Tensor) -> RewardTerms:
+    def readout(
+        self,
+        z_t: torch.Tensor,
+        z_start: torch.Tensor,
+        x1: torch.Tensor,
+        recent: torch.Tensor | None = None,
+        goal: torch.Tensor | None = None,
+    ) -> RewardTerms:
         """Reward terms for candidates u = z_t - z_{t-h} against v = x_1 - z_{t-h}, on
-        fixed pairs (the row reductions are shape-sensitive too)."""
+        fixed pairs (the row reductions are shape-sensitive too); with a progress head, p_t of
+        `recent` (N, H_p, C, h, w) and `goal` (N, D_g), and raw r_t + w·p_t."""
         cfg = self.config
         rows = torch.stack([z_t, z_start, x1], dim=1)  # (N, 3, C, h, w)
 
@@ -204,8 +232,17 @@ class RewardEngine:
 
         with self.numerics.pinned():
             out = fixed_chunks(run, rows)
+            raw, p = out[:, 0], None
+            if self.progress is not None:
+                if recent is None or goal is None:
+                    raise ValueError("a model with a progress head reads out with recent, goal")
+                head = self.progress
+                p = fixed_chunks(lambda i: head(recent[i], goal[i]), torch.arange(len(rows)))
+                p = p.double()
+                if cfg.progress_weight:
+                    raw = with_progress(raw, p, cfg.progress_weight)
         return RewardTerms(
-            raw=out[:, 0], angular=out[:, 1], magnitude=out[:, 2], log_ratio=out[:, 3]
+            raw=raw, angular=out[:, 1], magnitude=out[:, 2], log_ratio=out[:, 3], progress=p
         )
 
     @torch.no_grad()
@@ -254,4 +291,5 @@ class RewardEngine:
         for n in range(field.lo, field.hi + 1):
             self.predict(hist.expand(n, *hist.shape[1:]), goal.expand(n, -1))
         z = torch.zeros(1, *cfg.latent_shape)
-        self.readout(z, z, z)
+        recent = torch.zeros(1, self.progress_history, *cfg.latent_shape)
+        self.readout(z, z, z, recent, goal)

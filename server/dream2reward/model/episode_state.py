@@ -38,11 +38,14 @@ class Context:
 
 @dataclass(frozen=True, eq=False)
 class Transition:
-    """The observed transition ending at grid step `step`: z_t and z_{t-h}."""
+    """The observed transition ending at grid step `step`: z_t and z_{t-h}, and what a
+    progress head reads at that step: the H_p newest latents (oldest first) and the goal."""
 
     step: int
     z_t: torch.Tensor  # (C, h, w)
     z_start: torch.Tensor  # (C, h, w)
+    recent: torch.Tensor  # (H_p, C, h, w); H_p = 0 without a progress head
+    goal: torch.Tensor  # (D_g,)
 
 
 class EpisodeState:
@@ -52,11 +55,15 @@ class EpisodeState:
         goal: torch.Tensor,
         max_gap: int | None = None,
         origin: float | None = None,
+        progress_history: int = 0,
     ):
         self.cfg = cfg
         self.goal = goal  # (D_g,)
         self.clock = GridClock(cfg.fps, max_gap, origin)  # max_gap, origin: see GridClock
-        self.keep = ctx.context_span(cfg.history, cfg.history_stride, cfg.horizon)
+        # offsets of the latents a progress head reads at step t: t-H_p+1 .. t (padded with z_0)
+        self.recent_offsets = ctx.context_offsets(0, progress_history)
+        span = ctx.context_span(cfg.history, cfg.history_stride, cfg.horizon)
+        self.keep = max(span, progress_history)
         # (H,) offsets of a target's context latents from the target (one κ = h for a stream)
         self.context_offsets = ctx.context_offsets(cfg.horizon, cfg.history, cfg.history_stride)
         self.latents: dict[int, torch.Tensor] = {}  # grid step -> (C, h, w)
@@ -104,7 +111,15 @@ class EpisodeState:
         return Context(target, self.history(target), self.goal)
 
     def transition(self, step: int) -> Transition:
-        return Transition(step, self.latents[step], self.latents[step - self.cfg.horizon])
+        recent = [self.latents[i] for i in ctx.context_indices(step, self.recent_offsets).tolist()]
+        z_t = self.latents[step]
+        return Transition(
+            step,
+            z_t,
+            self.latents[step - self.cfg.horizon],
+            torch.stack(recent) if recent else z_t.new_empty(0, *z_t.shape),
+            self.goal,
+        )
 
     def ahead_targets(self, new_steps: list[int]) -> list[int]:
         """Predictive precompute: targets s + h of newly filled steps that lie ahead of the
@@ -126,4 +141,8 @@ class EpisodeState:
         return all(i in self.latents for i in self.context_steps(target))
 
     def scorable(self, step: int) -> bool:
-        return step >= self.cfg.horizon and step - self.cfg.horizon in self.latents
+        return (
+            step >= self.cfg.horizon
+            and step - self.cfg.horizon in self.latents
+            and all(i in self.latents for i in ctx.context_indices(step, self.recent_offsets))
+        )

@@ -70,6 +70,7 @@ class RewardTerms:
     angular: torch.Tensor
     magnitude: torch.Tensor
     log_ratio: torch.Tensor  # log ρ_t (signed: > 0 means the candidate moved too little)
+    progress: torch.Tensor | None = None  # p_t of the progress head (the engine's readout)
 
 
 def alignment_reward(
@@ -104,11 +105,11 @@ def normalize(q: np.ndarray, mu: float, sigma: float) -> np.ndarray:
     return (np.asarray(q, dtype=np.float64) - mu) / sigma
 
 
-def with_progress(raw: np.ndarray, progress: np.ndarray, weight: float) -> np.ndarray:
+def with_progress(raw, progress, weight: float):
     """r_t = r^raw_t + w·p_t: the paper's reward plus w times a progress estimate p_t ∈ [0, 1]
     of the same step (not the paper's: an episode-level term for failures that end in the wrong
-    state after locally plausible motion; evaluated by `d2r eval --progress-weight`, not served)."""
-    return np.asarray(raw, dtype=np.float64) + weight * np.asarray(progress, dtype=np.float64)
+    state after locally plausible motion; model.progress_head). float64 arrays or tensors."""
+    return raw + weight * progress
 
 
 def ema_smooth(x: np.ndarray, coef: float = 0.35) -> np.ndarray:

@@ -94,6 +94,12 @@ class RewardModel:
         path = Path(path) if path is not None else default_model_path()
         w = load_weights(path)
         cfg = inference_config(w.config, inference)
+        if cfg.progress_weight and w.progress is None:
+            raise InputError(
+                f"progress_weight {cfg.progress_weight} needs a progress head, and {path} has "
+                f"none: copy a `d2r train-baseline --kind progress` checkpoint (on this model's "
+                f"encoders) to {path}/progress, or leave progress_weight at 0"
+            )
         vspec = _resolve(cfg.vision, vision, "visual")
         lspec = _resolve(cfg.language, language, "language")
         with contextlib.redirect_stdout(io.StringIO()):  # silence third-party load banners
@@ -119,6 +125,7 @@ class RewardModel:
             threads=threads,
             graphs=graphs,
             target=w.target,
+            progress=w.progress,
         )
         return cls(engine, path, w.meta)
 
@@ -150,7 +157,7 @@ class RewardModel:
         requests: list[tuple[int, Context]] = []  # (episode, a context to integrate)
         readouts: list[tuple[int, int, Transition]] = []  # (episode, frame, its transition)
         for i, p in enumerate(preps):
-            state = EpisodeState(cfg, eng.goal(p.task))
+            state = EpisodeState(cfg, eng.goal(p.task), progress_history=eng.progress_history)
             for j, placement in zip(p.on_grid, p.placements_on_grid, strict=True):
                 state.push(placement, latents[(i, j)])
                 step = placement.step
@@ -173,6 +180,8 @@ class RewardModel:
                 torch.stack([t.z_t for _, _, t in readouts]),
                 torch.stack([t.z_start for _, _, t in readouts]),
                 torch.stack([x1[(i, t.step)] for i, _, t in readouts]),
+                torch.stack([t.recent for _, _, t in readouts]),
+                torch.stack([t.goal for _, _, t in readouts]),
             )
             for k, (i, j, _) in enumerate(readouts):
                 s = out[i]
@@ -182,6 +191,8 @@ class RewardModel:
                     float(terms.magnitude[k]),
                     float(terms.log_ratio[k]),
                 )
+                if terms.progress is not None:
+                    s.progress[j] = float(terms.progress[k])
         for p, s in zip(preps, out, strict=True):
             s.normalized[:] = np.where(s.valid, eng.calibration.apply(p.task, s.raw), np.nan)
         return out
@@ -222,7 +233,11 @@ class _Prepared:
         n = len(self.frames)
         nan = lambda: np.full(n, np.nan)  # noqa: E731
         return EpisodeScores(
-            self.task, self.ts, self.grid_step, np.zeros(n, bool), nan(), nan(), nan(), nan(), nan()
+            self.task,
+            self.ts,
+            self.grid_step,
+            np.zeros(n, bool),
+            *(nan() for _ in range(6)),  # raw, angular, magnitude, log ratio, normalised, progress
         )
 
 

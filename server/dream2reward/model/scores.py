@@ -10,7 +10,7 @@ import numpy as np
 
 from dream2reward.foundations import strict_json
 
-FIELDS = ("raw", "angular", "magnitude", "log_ratio", "normalized")
+FIELDS = ("raw", "angular", "magnitude", "log_ratio", "normalized", "progress")
 
 
 @dataclass
@@ -27,6 +27,8 @@ class EpisodeScores:
     magnitude: np.ndarray
     log_ratio: np.ndarray
     normalized: np.ndarray
+    # p_t of the model's progress head (NaN without one); raw includes progress_weight · p_t
+    progress: np.ndarray
 
     def __len__(self) -> int:
         return len(self.valid)
@@ -43,7 +45,7 @@ class EpisodeScores:
         """Scores of a method with only a native reward (baselines, controls): the alignment
         components do not exist and stay NaN."""
         nan = np.full(len(raw), np.nan)
-        return cls(task, timestamps, grid_step, valid, raw, nan, nan.copy(), nan.copy(), nan.copy())
+        return cls(task, timestamps, grid_step, valid, raw, *(nan.copy() for _ in range(5)))
 
     @property
     def mean_raw(self) -> float:

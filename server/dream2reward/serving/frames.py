@@ -165,6 +165,7 @@ class FrameScorer:
             log_ratio=out.log_ratio,
             normalized=normalized,
             grid_step=out.grid_step,
+            progress=out.progress,
             timing=pb.Timing(
                 queue_ms=out.queue_ms,
                 decode_ms=(decoded - received) * 1e3,
@@ -194,6 +195,7 @@ class FrameScorer:
             log_ratio=NAN,
             normalized=NAN,
             grid_step=-1,
+            progress=NAN,
             error=pb.FrameError(code=code, message=message),
             timing=pb.Timing(total_ms=(time.perf_counter() - received) * 1e3),
         )

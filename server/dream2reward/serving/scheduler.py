@@ -86,6 +86,7 @@ class FrameOutcome:
     angular: float = float("nan")
     magnitude: float = float("nan")
     log_ratio: float = float("nan")
+    progress: float = float("nan")  # p_t of the progress head (NaN without one)
     # why the frame was not scored: an InputError from the grid clock (its timestamp), or
     # whatever failed while handling it; the session is unchanged by a frame with an error
     error: Exception | None = None
@@ -245,6 +246,8 @@ class ModelCalls:
                 torch.stack([i.transition.z_t for i in items]),
                 torch.stack([i.transition.z_start for i in items]),
                 torch.stack([i.x1 for i in items]),
+                torch.stack([i.transition.recent for i in items]),
+                torch.stack([i.transition.goal for i in items]),
             )
         except Exception as e:
             if len(items) == 1:
@@ -259,6 +262,7 @@ class ModelCalls:
                 float(terms.angular[k]),
                 float(terms.magnitude[k]),
                 float(terms.log_ratio[k]),
+                float("nan") if terms.progress is None else float(terms.progress[k]),
             )
             for k, item in enumerate(items)
         ]

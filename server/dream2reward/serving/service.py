@@ -179,7 +179,13 @@ class RewardServicer(pb_grpc.RewardServiceServicer):
     ) -> Session:
         """A new session (not yet in the store): the task embedded off the event loop."""
         goal = await self.goals.embed(task)
-        state = EpisodeState(self.engine.config, goal, self.limits.max_gap_steps, origin)
+        state = EpisodeState(
+            self.engine.config,
+            goal,
+            self.limits.max_gap_steps,
+            origin,
+            self.engine.progress_history,
+        )
         return Session(sid, task, fps, normalized, state, self.metrics.task_label(task))
 
     def _started(self, session: Session, resumed: bool) -> pb.SessionStarted:

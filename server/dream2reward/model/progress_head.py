@@ -1,0 +1,123 @@
+"""The progress head p_t: a progress regression over the H_p newest grid latents and the goal
+(ROBOMETER / ReWiND style; `d2r train-baseline --kind progress` trains one on the same
+successful demonstrations, rewind-augmented), carried in a checkpoint beside the field so the
+served reward can add w·p_t (`model.reward.with_progress`).
+
+A checkpoint holds it as the subdirectory `progress/`: a progress baseline checkpoint as
+`d2r train-baseline` writes it (baseline.json, weights.safetensors), on the model's encoders
+and grid. It reads the engine's normalised latents n_f(z) and maps them to its own
+normalisation n_p(n_f^{-1}(·)), so it needs no second encoder pass; rows are independent.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import torch
+import torch.nn.functional as F
+from safetensors.torch import load_file
+from torch import nn
+
+from dream2reward.foundations.errors import CheckpointError
+from dream2reward.model.field import FiLMBlock, RowLinear
+from dream2reward.model.normalizer import LatentNormalizer
+
+DIR, META, WEIGHTS = "progress", "baseline.json", "weights.safetensors"
+FILES = (f"{DIR}/{META}", f"{DIR}/{WEIGHTS}")  # part of a checkpoint's identity when present
+
+
+class ProgressNet(nn.Module):
+    def __init__(
+        self,
+        latent_shape: tuple[int, int, int],
+        history: int,
+        text_dim: int,
+        width: int = 64,
+        depth: int = 2,
+        cond_dim: int = 128,
+    ):
+        super().__init__()
+        c, h, w = latent_shape
+        self.inp = nn.Conv2d(history * c, width, 1)
+        self.pos = nn.Parameter(torch.zeros(1, width, h, w))
+        self.goal = RowLinear(text_dim, cond_dim)
+        self.blocks = nn.ModuleList(FiLMBlock(width, cond_dim) for _ in range(depth))
+        self.head = RowLinear(width, 1)
+
+    def forward(self, history: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+        """history (N, H, C, h, w), goal (N, D) -> progress logits (N,)."""
+        y = self.inp(history.flatten(1, 2)) + self.pos
+        cond = F.silu(self.goal(goal))
+        for b in self.blocks:
+            y = b(y, b.film(cond))
+        return self.head(y.mean(dim=(2, 3)))[:, 0]
+
+
+class ProgressHead(nn.Module):
+    """p_t = σ(net(n_p(n_f^{-1}(y)), g)) for the H_p newest normalised latents y of step t."""
+
+    def __init__(self, meta: dict, tensors: dict[str, torch.Tensor], field_norm: LatentNormalizer):
+        super().__init__()
+        self.meta = meta
+        self.history = int(meta["history"])
+        self.field_norm = field_norm
+        self.own_norm = LatentNormalizer(int(meta["channels"]))
+        self.own_norm.load_state_dict(
+            {"mean": tensors["normalizer.mean"], "std": tensors["normalizer.std"]}
+        )
+        self.net = ProgressNet(
+            tuple(meta["latent_shape"]), self.history, int(meta["text_dim"]), **meta.get("net", {})
+        )
+        self.net.load_state_dict({k[4:]: v for k, v in tensors.items() if k.startswith("net.")})
+        self.eval()
+        for p in self.parameters():
+            p.requires_grad_(False)
+
+    @torch.no_grad()
+    def forward(self, recent: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+        """recent (N, H_p, C, h, w) engine latents, oldest first; goal (N, D_g) -> p (N,)."""
+        n, k = recent.shape[:2]
+        z = self.own_norm(self.field_norm.inverse(recent.flatten(0, 1)))
+        return torch.sigmoid(self.net(z.unflatten(0, (n, k)), goal))
+
+
+def load_progress_head(path: Path, config, field_norm: LatentNormalizer) -> ProgressHead | None:
+    """The head in checkpoint `path`/progress, or None if it has none; CheckpointError if it
+    is unreadable or was made on other encoders, another grid or other latents."""
+    d = Path(path) / DIR
+    if not d.is_dir():
+        return None
+    try:
+        meta = json.loads((d / META).read_text())
+        tensors = load_file(str(d / WEIGHTS))
+    except Exception as e:  # safetensors raises its own error type
+        raise CheckpointError(f"{d}: unreadable progress head ({type(e).__name__}: {e})") from None
+    if not isinstance(meta, dict):
+        raise CheckpointError(f"{d}: unreadable progress head ({META} is not an object)")
+    mine = {
+        "kind": "progress",
+        "vision": config.vision.id,
+        "language": config.language.id,
+        "latent_shape": list(config.latent_shape),
+        "fps": config.fps,
+    }
+    theirs = {
+        "kind": meta.get("kind"),
+        "vision": meta.get("vision", {}).get("id"),
+        "language": meta.get("language", {}).get("id"),
+        "latent_shape": meta.get("latent_shape"),
+        "fps": meta.get("fps"),
+    }
+    if theirs != mine or meta.get("vision", {}).get("options") != config.vision.options:
+        raise CheckpointError(
+            f"{d}: a progress head must be a `d2r train-baseline --kind progress` checkpoint on "
+            f"the model's encoders and grid ({mine}, vision options {config.vision.options}); "
+            f"it has {theirs}, vision options {meta.get('vision', {}).get('options')}"
+        )
+    try:
+        return ProgressHead({**meta, "text_dim": config.text_dim}, tensors, field_norm)
+    except (RuntimeError, KeyError, TypeError) as e:
+        raise CheckpointError(
+            f"{d}: progress head weights do not match its baseline.json ({e})"
+        ) from None

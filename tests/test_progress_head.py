@@ -1,0 +1,98 @@
+"""A checkpoint's progress head: raw = r_t + w·p_t (model.reward.with_progress), the same
+offline and streamed, bitwise; p_t as a component; w an inference setting; typed refusals."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from conftest import add_progress_head, moving_square, running_server, write_tiny_checkpoint
+from dream2reward import RewardModel
+from dream2reward.foundations.errors import CheckpointError, InputError
+from dream2reward.model.checkpoint import digest
+from dream2reward.model.reward import with_progress
+from dream2reward_client import Episode, RewardClient
+
+FRAMES = moving_square(16)
+TASK = "push the square"
+
+
+def same(a, b) -> bool:
+    return np.array_equal(np.asarray(a, float), np.asarray(b, float), equal_nan=True)
+
+
+@pytest.fixture(scope="module")
+def headed(tmp_path_factory):
+    return add_progress_head(write_tiny_checkpoint(tmp_path_factory.mktemp("h") / "m"), 0.5)
+
+
+def test_raw_adds_w_times_progress_and_w_0_is_the_paper_reward(headed, tmp_path):
+    s = RewardModel.load(headed).score_episode(FRAMES, TASK)
+    paper = RewardModel.load(headed, inference={"progress_weight": 0}).score_episode(FRAMES, TASK)
+    plain = RewardModel.load(write_tiny_checkpoint(tmp_path / "plain")).score_episode(FRAMES, TASK)
+    v = s.valid
+    assert v.sum() == len(FRAMES) - 2 and np.array_equal(v, paper.valid)
+    p = s.progress[v]
+    assert np.all((p >= 0) & (p <= 1)) and np.ptp(p) > 0  # a sigmoid, moving with the frames
+    assert same(s.progress, paper.progress)  # the component is reported at any weight
+    assert same(s.raw[v], with_progress(paper.raw[v], p, 0.5))  # the equation, bitwise
+    assert same(paper.raw, plain.raw) and same(paper.angular, s.angular)  # w = 0: the paper's
+    assert np.isnan(plain.progress).all()  # no head: no component
+
+
+def test_streamed_equals_offline_with_a_progress_head(headed):
+    model = RewardModel.load(headed)
+    offline = model.score_episode(FRAMES, TASK)
+    with running_server(model) as srv, RewardClient(f"localhost:{srv.port}") as c:
+        info = c.info()
+        assert info.progress_weight == 0.5 and info.has_progress_head
+        with c.stream(Episode(task=TASK)) as s:
+            streamed = list(s.score_many(FRAMES))
+        episode = c.score_episode(FRAMES, TASK)
+    for results in (streamed, episode.results):
+        assert [r.ready for r in results] == list(offline.valid)
+        assert same([r.raw for r in results], offline.raw)
+        assert same([r.progress for r in results], offline.progress)
+        assert same([r.angular for r in results], offline.angular)
+
+
+def test_batching_does_not_change_progress(headed):
+    """Episodes scored together or one by one (other readout batches): the same bits."""
+    model = RewardModel.load(headed)
+    from dream2reward.model.reward_model import EpisodeInput
+
+    eps = [EpisodeInput(moving_square(12, seed=i), TASK) for i in range(3)]
+    together = model.score_episodes(eps)
+    for e, t in zip(eps, together, strict=True):
+        alone = model.score_episodes([e], batch_size=1)[0]
+        assert same(alone.progress, t.progress) and same(alone.raw, t.raw)
+
+
+def test_progress_weight_is_an_inference_setting_with_limits(headed, tiny_ckpt):
+    m = RewardModel.load(headed, inference={"progress_weight": "2"})
+    assert m.config.progress_weight == 2.0 and m.inference_settings()["progress_weight"] == 2.0
+    with pytest.raises(InputError, match="needs a progress head"):
+        RewardModel.load(tiny_ckpt, inference={"progress_weight": 0.5})
+    for bad in ("-1", "11", "nan"):
+        with pytest.raises(InputError, match="progress_weight"):
+            RewardModel.load(headed, inference={"progress_weight": bad})
+
+
+def test_a_head_is_part_of_the_checkpoints_identity_and_is_checked(headed, tiny_ckpt, tmp_path):
+    assert digest(headed) != digest(write_tiny_checkpoint(tmp_path / "plain"))
+    assert digest(tmp_path / "plain") == digest(tiny_ckpt)  # no head: the digest as before
+    other = shutil.copytree(headed, tmp_path / "other")
+    meta = json.loads((other / "progress" / "baseline.json").read_text())
+    (other / "progress" / "baseline.json").write_text(json.dumps({**meta, "fps": 26.0}))
+    assert digest(other) != digest(headed)
+    with pytest.raises(CheckpointError, match="on the model's encoders and grid"):
+        RewardModel.load(other)
+    (other / "progress" / "weights.safetensors").write_bytes(b"not safetensors")
+    with pytest.raises(CheckpointError, match="unreadable progress head"):
+        RewardModel.load(other)
+    shutil.rmtree(other / "progress")  # config.json still asks for w = 0.5
+    with pytest.raises(CheckpointError, match="has no progress/ head"):
+        RewardModel.load(other)
