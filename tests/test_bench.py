@@ -53,3 +53,4 @@ def test_model_cost_reports_both_networks(tiny_ckpt, capsys):
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     cost = out[str(tiny_ckpt)]
     assert cost["encoder_ms_per_frame"] > 0 and cost["field_ms_per_prediction"] > 0
+    assert cost["readout_ms_per_frame"] > 0

@@ -122,6 +122,27 @@ def test_eval_quick_with_a_baseline_writes_every_breakdown(tmp_path, tiny_ckpt):
     assert "env reward (privileged)" not in m["methods"]  # no env steps recorded
 
 
+def test_eval_of_a_model_with_a_progress_head_reports_the_head_alone(tmp_path, tiny_ckpt):
+    """Its Dream2Reward row is the served reward r_t + w·p_t; p_t alone is a row beside it."""
+    import shutil
+
+    from conftest import add_progress_head
+
+    ckpt = add_progress_head(shutil.copytree(tiny_ckpt, tmp_path / "m"), 0.5)
+    data, out = _labelled(tmp_path / "d"), tmp_path / "report"
+    assert (
+        main(["eval", "--model", str(ckpt), "--data", str(data), "--out", str(out), "--quick"]) == 0
+    )
+    m = json.loads((out / "metrics.json").read_text(), parse_constant=_no_nan)
+    streams = np.load(out / "streams.npz")
+    assert (
+        "progress head" in m["methods"] and "| progress head |" in (out / "report.md").read_text()
+    )
+    for i in range(m["episodes"]):
+        p = streams[f"progress head/{i}"]
+        assert len(p) and np.all((p >= 0) & (p <= 1))
+
+
 def test_eval_reports_the_env_reward_as_a_privileged_reference(tmp_path, tiny_ckpt):
     """Where every episode recorded the env's own reward, `d2r eval` reports it beside the
     model, pooled and per protocol (here it separates perfectly: expert 1, stall 0)."""

@@ -4,7 +4,9 @@
     python -m dream2reward.benchmarks.model_cost runs/new/model runs/old/model
 
 Encoder: ms per frame of `engine.encode` on a batch of 224 px frames. Field: ms per prediction
-of `engine.predict` (the Euler integration of the flow) on a batch of contexts. One thread.
+of `engine.predict` (the Euler integration of the flow) on a batch of contexts. Readout: ms per
+scored frame of `engine.readout` (the alignment reward, and the progress head where the
+checkpoint has one). One thread.
 """
 
 from __future__ import annotations
@@ -19,20 +21,31 @@ from dream2reward.foundations import strict_json
 from dream2reward.model.reward_model import RewardModel
 
 
-def cost(model: RewardModel, frames: list[np.ndarray], reps: int) -> tuple[float, float]:
-    """(encoder ms per frame, field ms per prediction), each the mean of `reps` calls."""
+def cost(model: RewardModel, frames: list[np.ndarray], reps: int) -> tuple[float, float, float]:
+    """(encoder ms per frame, field ms per prediction, readout ms per frame), each the mean
+    of `reps` calls."""
     e, h = model.engine, model.config.history
     z = e.encode(frames)
     history = torch.stack([z[i : i + h] for i in range(len(frames) - h)])
     goal = e.goal("press the button").expand(len(history), -1)
+    k = e.progress_history
+    recent = torch.stack([z[i + h - k : i + h] for i in range(len(history))])
     t0 = time.perf_counter()
     for _ in range(reps):
         e.encode(frames)
     t1 = time.perf_counter()
     for _ in range(reps):
-        e.predict(history, goal)
+        x1 = e.predict(history, goal)
     t2 = time.perf_counter()
-    return (t1 - t0) / reps / len(frames) * 1e3, (t2 - t1) / reps / len(history) * 1e3
+    for _ in range(reps):
+        e.readout(z[h:], history[:, -1], x1, recent, goal)
+    t3 = time.perf_counter()
+    n = len(history)
+    return (
+        (t1 - t0) / reps / len(frames) * 1e3,
+        (t2 - t1) / reps / n * 1e3,
+        (t3 - t2) / reps / n * 1e3,
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -47,15 +60,22 @@ def main(argv: list[str] | None = None) -> int:
     models = {m: RewardModel.load(m) for m in args.models}
     for m in models.values():
         m.engine.warm_up()
-    samples: dict[str, list[tuple[float, float]]] = {k: [] for k in models}
+    samples: dict[str, list[tuple[float, float, float]]] = {k: [] for k in models}
     for _ in range(args.rounds):
         for k, m in models.items():
             samples[k].append(cost(m, frames, 3))
     out = {}
     for k, v in samples.items():
-        enc, field = np.median(np.array(v), axis=0)
-        out[k] = {"encoder_ms_per_frame": float(enc), "field_ms_per_prediction": float(field)}
-        print(f"{k}: encoder {enc:.2f} ms/frame, field {field:.2f} ms/prediction")
+        enc, field, read = np.median(np.array(v), axis=0)
+        out[k] = {
+            "encoder_ms_per_frame": float(enc),
+            "field_ms_per_prediction": float(field),
+            "readout_ms_per_frame": float(read),
+        }
+        print(
+            f"{k}: encoder {enc:.2f} ms/frame, field {field:.2f} ms/prediction, "
+            f"readout {read:.2f} ms/frame"
+        )
     print(strict_json.dumps(out))
     return 0
 

@@ -161,6 +161,7 @@ def breakdown_tables(results: dict) -> list[str]:
             "Dream2Reward",
             "angle-only",
             "progress-regression",
+            "progress head",
             *(k for k in results["methods"] if k.endswith("·progress")),  # --progress-weight
             ENV_REWARD,
         )

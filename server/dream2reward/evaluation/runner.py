@@ -5,6 +5,8 @@ Methods (all from the same frozen encoders):
     Dream2Reward        r^raw of the model
     angle-only          a_t of the same run (magnitude term removed)
     magnitude-only      r^mag_t of the same run (angular term removed)
+    progress head       p_t of the same run, alone (a model with a progress head, whose
+                        Dream2Reward row is r_t + w·p_t)
     no-language         r^raw of a model trained with --no-language (if given)
     denoising-energy    the same field, reward = -flow-matching loss (control)
     <baselines>         progress regression / goal similarity (if given)
@@ -100,6 +102,7 @@ def evaluate(
         "Dream2Reward",
         "angle-only",
         "magnitude-only",
+        *(("progress head",) if model.engine.progress_history else ()),
         *(() if quick else ("denoising-energy",)),
         *extra,
         *((combined[0],) if combined else ()),
@@ -129,6 +132,8 @@ def evaluate(
             keep_valid("Dream2Reward", s, s.raw)
             keep_valid("angle-only", s, s.angular)
             keep_valid("magnitude-only", s, s.magnitude)
+            if "progress head" in streams:
+                keep_valid("progress head", s, s.progress)
             comp["raw"].append(s.raw[v].mean())
             comp["angular"].append(s.angular[v].mean())
             comp["abs_log_ratio"].append(np.abs(s.log_ratio[v]).mean())
