@@ -82,6 +82,11 @@ def run(args: argparse.Namespace) -> int:
     print(
         f"  mean raw {scores.mean_raw:+.4f}   angular {np.nanmean(scores.angular):+.4f}   "
         f"magnitude {np.nanmean(scores.magnitude):.4f}"
+        + (
+            f"   progress {np.nanmean(scores.progress):.4f}"
+            if v.any() and not np.isnan(scores.progress[v]).all()
+            else ""
+        )
     )
     print(f"  rewards -> {out}" + (f"\n  plot    -> {plot}" if plot else ""))
     return 0
