@@ -166,6 +166,7 @@ class EngineWrapper:
     config = property(lambda self: self.inner.config)
     calibration = property(lambda self: self.inner.calibration)
     input_size = property(lambda self: self.inner.input_size)
+    progress_history = property(lambda self: self.inner.progress_history)
     threads = property(
         lambda self: self.inner.threads, lambda self, n: setattr(self.inner, "threads", n)
     )
@@ -179,8 +180,8 @@ class EngineWrapper:
     def predict(self, history, goal):
         return self.inner.predict(history, goal)
 
-    def readout(self, z_t, z_start, x1):
-        return self.inner.readout(z_t, z_start, x1)
+    def readout(self, z_t, z_start, x1, recent=None, goal=None):
+        return self.inner.readout(z_t, z_start, x1, recent, goal)
 
     def field_sizes(self):
         return self.inner.field_sizes()
@@ -204,7 +205,12 @@ def new_session(model, task: str, sid: str = "s", max_gap: int | None = None):
     from dream2reward.model.episode_state import EpisodeState
     from dream2reward.serving.session_store import Session
 
-    state = EpisodeState(model.config, model.engine.goal(task), max_gap)
+    state = EpisodeState(
+        model.config,
+        model.engine.goal(task),
+        max_gap,
+        progress_history=model.engine.progress_history,
+    )
     return Session(sid, task, model.config.fps, False, state)
 
 

@@ -150,9 +150,9 @@ def test_every_thread_has_one_job(tiny_model):
             note("predict")
             return super().predict(history, goal)
 
-        def readout(self, z_t, z_start, x1):
+        def readout(self, *args):
             note("readout")
-            return super().readout(z_t, z_start, x1)
+            return super().readout(*args)
 
     class RecordingState(EpisodeState):
         def push(self, placement, latent):
