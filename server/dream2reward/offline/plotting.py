@@ -24,12 +24,15 @@ def plot_trace(scores: EpisodeScores, path: str | Path, title: str | None = None
     ax1.plot(t, raw, color="tab:blue", alpha=0.3, lw=1, marker=".", label="raw")
     ax1.plot(t, ema_smooth(raw), color="tab:blue", lw=2, label="raw (EMA 0.35, display)")
     ax1.axhline(0, color="grey", lw=0.5)
-    ax1.set_ylim(-1.05, 1.05)
+    top = np.nanmax(raw) if np.isfinite(raw).any() else 1.0  # raw + w·p_t may pass 1
+    ax1.set_ylim(-1.05, max(1.05, top + 0.05))
     ax1.set_ylabel("reward")
     ax1.legend(loc="lower left", fontsize=8)
     ax1.set_title(title or f"{scores.task!r}: mean raw {scores.mean_raw:+.3f}")
     ax2.plot(t, np.where(scores.valid, scores.angular, np.nan), label="angular a_t")
     ax2.plot(t, np.where(scores.valid, scores.magnitude, np.nan), label="magnitude r_mag")
+    if np.isfinite(scores.progress[scores.valid]).any():  # a model with a progress head
+        ax2.plot(t, np.where(scores.valid, scores.progress, np.nan), label="progress p_t")
     ax2.set_ylim(-1.05, 1.05)
     ax2.set_xlabel("time (s)")
     ax2.legend(loc="lower left", fontsize=8)
