@@ -78,7 +78,8 @@ LATENCY_BUCKETS = (
     2.5,
     5.0,
 )
-REWARD_BUCKETS = tuple(round(-1 + 0.1 * i, 1) for i in range(21))
+# raw in -1..1 (the alignment reward) plus w·p_t of a progress head: up to 2 at w = 1
+REWARD_BUCKETS = tuple(round(-1 + 0.1 * i, 1) for i in range(31))
 BATCH_BUCKETS = (1, 2, 4, 8, 16, 32, 64, 128)
 RPC_CODES = (  # statuses the server ends calls with (grpc.StatusCode names)
     "INVALID_ARGUMENT",
