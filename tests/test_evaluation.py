@@ -138,6 +138,7 @@ def test_eval_of_a_model_with_a_progress_head_reports_the_head_alone(tmp_path, t
     assert (
         "progress head" in m["methods"] and "| progress head |" in (out / "report.md").read_text()
     )
+    assert "angle-only + w·progress" in m["methods"]  # the angle-only ablation of such a model
     for i in range(m["episodes"]):
         p = streams[f"progress head/{i}"]
         assert len(p) and np.all((p >= 0) & (p <= 1))

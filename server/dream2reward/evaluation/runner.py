@@ -7,6 +7,8 @@ Methods (all from the same frozen encoders):
     magnitude-only      r^mag_t of the same run (angular term removed)
     progress head       p_t of the same run, alone (a model with a progress head, whose
                         Dream2Reward row is r_t + w·p_t)
+    angle-only + w·progress  a_t + w·p_t of the same run: the angle-only ablation of such a
+                        model (its angle-only row is a_t alone)
     no-language         r^raw of a model trained with --no-language (if given)
     denoising-energy    the same field, reward = -flow-matching loss (control)
     <baselines>         progress regression / goal similarity (if given)
@@ -41,6 +43,8 @@ from dream2reward.evaluation.energy import denoising_energy
 from dream2reward.foundations.errors import DataError, InputError
 from dream2reward.model.reward import with_progress
 from dream2reward.model.reward_model import EpisodeInput, RewardModel
+
+ANGLE_PROGRESS = "angle-only + w·progress"
 
 
 def evaluate(
@@ -102,7 +106,7 @@ def evaluate(
         "Dream2Reward",
         "angle-only",
         "magnitude-only",
-        *(("progress head",) if model.engine.progress_history else ()),
+        *(("progress head", ANGLE_PROGRESS) if model.engine.progress_history else ()),
         *(() if quick else ("denoising-energy",)),
         *extra,
         *((combined[0],) if combined else ()),
@@ -134,6 +138,8 @@ def evaluate(
             keep_valid("magnitude-only", s, s.magnitude)
             if "progress head" in streams:
                 keep_valid("progress head", s, s.progress)
+                w = model.config.progress_weight
+                keep_valid(ANGLE_PROGRESS, s, with_progress(s.angular, s.progress, w))
             comp["raw"].append(s.raw[v].mean())
             comp["angular"].append(s.angular[v].mean())
             comp["abs_log_ratio"].append(np.abs(s.log_ratio[v]).mean())
