@@ -9,7 +9,13 @@ import shutil
 import numpy as np
 import pytest
 
-from conftest import add_progress_head, moving_square, running_server, write_tiny_checkpoint
+from conftest import (
+    add_progress_head,
+    moving_square,
+    running_server,
+    tiny_config,
+    write_tiny_checkpoint,
+)
 from dream2reward import RewardModel
 from dream2reward.foundations.errors import CheckpointError, InputError
 from dream2reward.model.checkpoint import digest
@@ -93,6 +99,11 @@ def test_a_head_is_part_of_the_checkpoints_identity_and_is_checked(headed, tiny_
     (other / "progress" / "weights.safetensors").write_bytes(b"not safetensors")
     with pytest.raises(CheckpointError, match="unreadable progress head"):
         RewardModel.load(other)
+    nolang = add_progress_head(
+        write_tiny_checkpoint(tmp_path / "nolang", tiny_config(use_language=False)), 0.5
+    )
+    with pytest.raises(CheckpointError, match="without language cannot carry a progress head"):
+        RewardModel.load(nolang)
     shutil.rmtree(other / "progress")  # config.json still asks for w = 0.5
     with pytest.raises(CheckpointError, match="has no progress/ head"):
         RewardModel.load(other)

@@ -95,6 +95,8 @@ def load_progress_head(path: Path, config, field_norm: LatentNormalizer) -> Prog
         raise CheckpointError(f"{d}: unreadable progress head ({type(e).__name__}: {e})") from None
     if not isinstance(meta, dict):
         raise CheckpointError(f"{d}: unreadable progress head ({META} is not an object)")
+    if not config.use_language:  # the engine's goal is zeros: the head would read no task
+        raise CheckpointError(f"{d}: a model trained without language cannot carry a progress head")
     mine = {
         "kind": "progress",
         "vision": config.vision.id,
