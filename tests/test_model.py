@@ -66,7 +66,7 @@ def test_causality_rewards_ignore_the_future(tiny_model, clip):
 def _predictions(model, frames, task):
     """Δẑ⁺_t for every target t, replaying frames through the streaming state machine."""
     eng = model.engine
-    state = EpisodeState(model.config, eng.goal(task))
+    state = EpisodeState(model.config, eng.goal(task), progress_history=eng.progress_history)
     out = {}
     for i, f in enumerate(frames):
         new = state.push(state.place(i / model.config.fps), eng.encode(f[None])[0])

@@ -104,6 +104,28 @@ def test_a_head_is_part_of_the_checkpoints_identity_and_is_checked(headed, tiny_
     )
     with pytest.raises(CheckpointError, match="without language cannot carry a progress head"):
         RewardModel.load(nolang)
+    for bad, why in (
+        ({"history": 7}, "history must be 1..6"),  # beyond what a resumed session replays
+        ({"history": "four"}, "history must be"),
+        ({"vision": "x"}, "lacks its encoders"),
+    ):
+        broken = add_progress_head(write_tiny_checkpoint(tmp_path / "b"), 0.5, **bad)
+        with pytest.raises(CheckpointError, match=why):
+            RewardModel.load(broken)
     shutil.rmtree(other / "progress")  # config.json still asks for w = 0.5
-    with pytest.raises(CheckpointError, match="has no progress/ head"):
+    with pytest.raises(CheckpointError, match=r'has no progress/ head.*"progress_weight": 0'):
         RewardModel.load(other)
+
+
+def test_eval_refuses_a_second_progress_term(headed, tmp_path):
+    """`d2r eval --progress-weight` on a model that has its own head would count progress
+    twice; it says how to combine the baseline with the alignment reward alone."""
+    from dream2reward.data import DatasetWriter, Episode, uniform_timestamps
+    from dream2reward.evaluation.runner import evaluate
+
+    w = DatasetWriter(tmp_path / "d")
+    for i, ok in enumerate((True, False)):
+        clip = moving_square(6, seed=i)
+        w.add(Episode(f"e{i}", TASK, clip, uniform_timestamps(6, 10.0), success=ok), fps=10.0)
+    with pytest.raises(InputError, match="--set progress_weight=0"):
+        evaluate(headed, tmp_path / "d", tmp_path / "r", progress_weight=0.5)

@@ -74,7 +74,7 @@ def test_history_stride_spaces_the_context_out():
     assert torch.equal(b.history[:, :, 0, 0, 0], expect)
     # the streaming state (offline scoring and the server) builds the same contexts
     cfg = tiny_config(history_stride=3)
-    state = EpisodeState(cfg, torch.zeros(4))
+    state = EpisodeState(cfg, torch.zeros(4), progress_history=0)
     for k in range(20):
         state.push(state.place(k / cfg.fps), torch.full((1, 1, 1), float(k)))
         if k >= cfg.horizon:

@@ -235,6 +235,13 @@ def test_train_cli_init_takes_the_checkpoints_settings(tmp_path, capsys):
     ft = load_weights(tmp_path / "ft" / "model")
     assert ft.config == load_weights(base).config  # 10 fps, width 16: not the CLI's defaults
     assert ft.meta["step"] == 2 and ft.meta["init"] == str(base.resolve())
+    from conftest import add_progress_head
+    from dream2reward import RewardModel
+
+    add_progress_head(base, 0.5)  # fine-tuning a model with a progress head (the default)
+    assert main([*run, "--out", str(tmp_path / "ft-head"), "--val-every", "2"]) == 0
+    head = RewardModel.load(tmp_path / "ft-head" / "model")  # the head came along
+    assert head.config.progress_weight == 0.5 and head.engine.progress_history == 4
     capsys.readouterr()
     assert main([*run, "--out", str(tmp_path / "bad"), "--width", "64"]) == 2
     err = capsys.readouterr().err

@@ -30,7 +30,7 @@ def add_inference_option(p: argparse.ArgumentParser) -> None:
         metavar="KEY=VALUE",
         help="override an inference-only setting of the checkpoint: noise_scale, readout, "
         "horizon (a trained offset), ode_steps (Euler steps, 1..100), eps_num, eps_rest, tau_m, "
-        "lambda_pen, progress_weight (0..10, needs a progress head) (repeatable; e.g. --set "
+        "lambda_pen, progress_weight (needs a progress head) (repeatable; e.g. --set "
         "eps_num=1e-6 --set eps_rest=0 --set progress_weight=0 for the paper's reward)",
     )
 

@@ -94,6 +94,12 @@ def evaluate(
     combined = None
     if progress_weight is not None:
         kinds = [sc for sc in extra.values() if getattr(sc, "kind", None) == "progress"]
+        if model.config.progress_weight:
+            raise InputError(
+                f"--progress-weight adds a baseline's progress to a reward that has its own "
+                f"(this model's progress_weight is {model.config.progress_weight:g}); add "
+                f"--set progress_weight=0 to combine the baseline with the alignment reward alone"
+            )
         if len(kinds) != 1 or not np.isfinite(progress_weight):
             raise InputError(
                 f"--progress-weight {progress_weight} needs a finite weight and exactly one "

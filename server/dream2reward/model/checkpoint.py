@@ -212,7 +212,8 @@ def load_weights(path: str | Path) -> ModelWeights:
     if config.progress_weight and head is None:
         raise CheckpointError(
             f"{path}: config.json sets progress_weight {config.progress_weight} but the "
-            f"checkpoint has no {progress_head.DIR}/ head"
+            f"checkpoint has no {progress_head.DIR}/ head; copy the head back, or set "
+            '"progress_weight": 0 in its config.json'
         )
     return ModelWeights(
         config,

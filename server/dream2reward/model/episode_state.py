@@ -55,7 +55,9 @@ class EpisodeState:
         goal: torch.Tensor,
         max_gap: int | None = None,
         origin: float | None = None,
-        progress_history: int = 0,
+        *,
+        progress_history: int,  # H_p of the engine's progress head (0: none); required, so no
+        # caller forgets it (a head would then read no latents)
     ):
         self.cfg = cfg
         self.goal = goal  # (D_g,)

@@ -20,6 +20,7 @@ from safetensors.torch import load_file
 from torch import nn
 
 from dream2reward.foundations.errors import CheckpointError
+from dream2reward.model.context import context_span
 from dream2reward.model.field import FiLMBlock, RowLinear
 from dream2reward.model.normalizer import LatentNormalizer
 
@@ -97,6 +98,9 @@ def load_progress_head(path: Path, config, field_norm: LatentNormalizer) -> Prog
         raise CheckpointError(f"{d}: unreadable progress head ({META} is not an object)")
     if not config.use_language:  # the engine's goal is zeros: the head would read no task
         raise CheckpointError(f"{d}: a model trained without language cannot carry a progress head")
+    vision, language = meta.get("vision"), meta.get("language")
+    if not isinstance(vision, dict) or not isinstance(language, dict):
+        raise CheckpointError(f"{d}: unreadable progress head ({META} lacks its encoders)")
     mine = {
         "kind": "progress",
         "vision": config.vision.id,
@@ -106,20 +110,28 @@ def load_progress_head(path: Path, config, field_norm: LatentNormalizer) -> Prog
     }
     theirs = {
         "kind": meta.get("kind"),
-        "vision": meta.get("vision", {}).get("id"),
-        "language": meta.get("language", {}).get("id"),
+        "vision": vision.get("id"),
+        "language": language.get("id"),
         "latent_shape": meta.get("latent_shape"),
         "fps": meta.get("fps"),
     }
-    if theirs != mine or meta.get("vision", {}).get("options") != config.vision.options:
+    options = (vision.get("options"), language.get("options"))
+    if theirs != mine or options != (config.vision.options, config.language.options):
         raise CheckpointError(
             f"{d}: a progress head must be a `d2r train-baseline --kind progress` checkpoint on "
-            f"the model's encoders and grid ({mine}, vision options {config.vision.options}); "
-            f"it has {theirs}, vision options {meta.get('vision', {}).get('options')}"
+            f"the model's encoders and grid ({mine}, encoder options "
+            f"{(config.vision.options, config.language.options)}); it has {theirs}, {options}"
+        )
+    span = context_span(config.history, config.history_stride, config.horizon)
+    history = meta.get("history")
+    if isinstance(history, bool) or not isinstance(history, int) or not 1 <= history <= span:
+        raise CheckpointError(
+            f"{d}: a progress head's history must be 1..{span} grid latents (the model's "
+            f"context span, what a resumed session replays); it has {history!r}"
         )
     try:
         return ProgressHead({**meta, "text_dim": config.text_dim}, tensors, field_norm)
-    except (RuntimeError, KeyError, TypeError) as e:
+    except (RuntimeError, KeyError, TypeError, ValueError, AttributeError) as e:
         raise CheckpointError(
             f"{d}: progress head weights do not match its baseline.json ({e})"
         ) from None

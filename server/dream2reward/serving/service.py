@@ -184,7 +184,7 @@ class RewardServicer(pb_grpc.RewardServiceServicer):
             goal,
             self.limits.max_gap_steps,
             origin,
-            self.engine.progress_history,
+            progress_history=self.engine.progress_history,
         )
         return Session(sid, task, fps, normalized, state, self.metrics.task_label(task))
 

@@ -20,6 +20,7 @@ import io
 import json
 import math
 import os
+import shutil
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -29,6 +30,7 @@ import torch
 from dream2reward.data.dataset import Dataset, EpisodeRecord
 from dream2reward.encoders import build_language, build_visual
 from dream2reward.foundations.errors import D2RError, DataError
+from dream2reward.model import progress_head
 from dream2reward.model.checkpoint import build_field, build_target, frozen_noise, save_model
 from dream2reward.model.config import ModelConfig
 from dream2reward.model.normalizer import LatentNormalizer
@@ -245,6 +247,13 @@ def train(
                     },
                     target=target,
                 )
+                if init is not None and init.progress is not None:  # --init keeps the
+                    # normaliser, so the init's progress head reads this field's latents too
+                    shutil.copytree(
+                        Path(cfg.init) / progress_head.DIR,
+                        out / "model" / progress_head.DIR,
+                        dirs_exist_ok=True,
+                    )
             _barrier(world)
     bar.close()
     return out / "model"
