@@ -166,7 +166,7 @@ def test_every_thread_has_one_job(tiny_model):
     eng = tiny_model.engine
 
     def session(i):
-        state = RecordingState(tiny_model.config, eng.goal("push"))
+        state = RecordingState(tiny_model.config, eng.goal("push"), progress_history=0)
         return Session(f"s{i}", "push", tiny_model.config.fps, False, state)
 
     scheduler = Scheduler(Recording(eng), ServerMetrics(), max_batch_size=4)
