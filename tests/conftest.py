@@ -61,44 +61,43 @@ def write_tiny_checkpoint(path, cfg: ModelConfig | None = None, seed: int = 0, m
 
 def add_progress_head(ckpt, weight: float = 0.5, seed: int = 0, **meta_changes):
     """Give checkpoint `ckpt` a random progress head (model.progress_head) on its encoders and
-    grid, and set its progress_weight; returns ckpt."""
+    grid, written as `d2r train-baseline` writes one, and set its progress_weight; returns
+    ckpt. `meta_changes` overwrite its baseline.json entries (to make a mismatched head)."""
     import json
     from pathlib import Path
 
-    from safetensors.torch import save_file
-
+    from dream2reward.baselines.common import encoders_meta, save_baseline
     from dream2reward.model.checkpoint import read_config
-    from dream2reward.model.progress_head import DIR, META, WEIGHTS, ProgressNet
+    from dream2reward.model.normalizer import LatentNormalizer
+    from dream2reward.model.progress_head import DIR, ProgressNet
 
     cfg, _ = read_config(ckpt)
     torch.manual_seed(seed)
-    net = ProgressNet(cfg.latent_shape, 4, cfg.text_dim, width=8, depth=1, cond_dim=16)
+    net_options = {"width": 8, "depth": 1, "cond_dim": 16}
+    net = ProgressNet(cfg.latent_shape, 4, cfg.text_dim, **net_options)
     for q in net.parameters():
         torch.nn.init.normal_(q, std=0.1)
     c = cfg.latent_shape[0]
-    tensors = {f"net.{k}": v.contiguous() for k, v in net.state_dict().items()}
-    tensors |= {"normalizer.mean": torch.randn(c) * 0.1, "normalizer.std": torch.rand(c) + 0.5}
+    norm = LatentNormalizer(c)
+    norm.load_state_dict({"mean": torch.randn(c) * 0.1, "std": torch.rand(c) + 0.5})
     meta = {
+        **encoders_meta(cfg.vision, cfg.language, cfg.fps, cfg.latent_shape),
         "kind": "progress",
-        "vision": cfg.vision.to_dict(),
-        "language": cfg.language.to_dict(),
-        "fps": cfg.fps,
-        "channels": c,
-        "latent_shape": list(cfg.latent_shape),
         "history": 4,
-        "net": {"width": 8, "depth": 1, "cond_dim": 16},
+        "net": net_options,
         **meta_changes,
     }
-    (Path(ckpt) / DIR).mkdir(exist_ok=True)
-    (Path(ckpt) / DIR / META).write_text(json.dumps(meta))
-    save_file(tensors, str(Path(ckpt) / DIR / WEIGHTS))
+    tensors = {f"net.{k}": v for k, v in net.state_dict().items()}
+    save_baseline(Path(ckpt) / DIR, meta, norm, tensors)
     doc = json.loads((Path(ckpt) / "config.json").read_text())
     doc["config"]["progress_weight"] = weight
     (Path(ckpt) / "config.json").write_text(json.dumps(doc))
     return ckpt
 
 
-def train_tiny_baseline(kind: str, data, out, vision: EncoderSpec, cache_dir, steps: int = 3):
+def train_tiny_baseline(
+    kind: str, data, out, vision: EncoderSpec, cache_dir, steps: int = 3, **options
+):
     """A baseline (progress or goal) trained for a few steps on 10 fps demonstrations."""
     from dream2reward.baselines.training import train_baseline
 
@@ -112,6 +111,7 @@ def train_tiny_baseline(kind: str, data, out, vision: EncoderSpec, cache_dir, st
         batch_size=8,
         cache_dir=cache_dir,
         progress=False,
+        **options,
     )
 
 

@@ -129,3 +129,42 @@ def test_eval_refuses_a_second_progress_term(headed, tmp_path):
         w.add(Episode(f"e{i}", TASK, clip, uniform_timestamps(6, 10.0), success=ok), fps=10.0)
     with pytest.raises(InputError, match="--set progress_weight=0"):
         evaluate(headed, tmp_path / "d", tmp_path / "r", progress_weight=0.5)
+
+
+def test_the_head_runs_at_the_engines_thread_count(headed):
+    """The engine pins torch's intra-op threads for every network, the head's too, so the
+    caller's thread count does not reach the rewards."""
+    import torch
+
+    model = RewardModel.load(headed, threads=1)
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        one = model.score_episode(FRAMES, TASK)
+        torch.set_num_threads(2)
+        two = model.score_episode(FRAMES, TASK)
+    finally:
+        torch.set_num_threads(before)
+    assert same(one.progress, two.progress) and same(one.raw, two.raw)
+
+
+def test_a_calibration_holds_only_under_the_settings_it_was_made_under(headed, tmp_path):
+    """`d2r calibrate` estimates (μ, σ) under the checkpoint's own settings; loaded with other
+    weights w (or any inference override that changes raw), the model is uncalibrated."""
+    from dream2reward.cli.main import main
+    from dream2reward.data import DatasetWriter, Episode, uniform_timestamps
+
+    ckpt = shutil.copytree(headed, tmp_path / "m")
+    w = DatasetWriter(tmp_path / "d")
+    for i in range(2):
+        w.add(
+            Episode(f"e{i}", TASK, moving_square(10, seed=i), uniform_timestamps(10, 10)), fps=10.0
+        )
+    assert main(["calibrate", "--model", str(ckpt), "--data", str(tmp_path / "d")]) == 0
+    same_w = RewardModel.load(ckpt, inference={"progress_weight": "0.5"})  # the saved value
+    assert np.isfinite(same_w.score_episode(FRAMES, TASK).normalized[2:]).all()
+    for change in ({"progress_weight": 0}, {"ode_steps": 3}):
+        other = RewardModel.load(ckpt, inference=change)
+        s = other.score_episode(FRAMES, TASK)
+        assert np.isnan(s.normalized).all() and np.isfinite(s.raw[s.valid]).all()
+        assert not other.engine.calibration.stats  # GetModelInfo: calibrated false

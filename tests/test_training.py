@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import replace
 
 import numpy as np
@@ -212,6 +213,26 @@ def test_baselines_train_and_score(tmp_path):
             assert (np.abs(s.raw) <= 1).all()
             with pytest.raises(InputError, match="no goal latent"):
                 scorer.score_episodes([EpisodeInput(moving_square(4), "unseen task")])
+
+
+def test_a_progress_baselines_network_size_and_history_are_recorded(tmp_path):
+    """`d2r train-baseline --width/--depth/--history`: what is trained is what loads."""
+    from dream2reward.baselines import load_scorer
+
+    data = make_dataset(tmp_path / "d")
+    path = train_tiny_baseline(
+        "progress",
+        data,
+        tmp_path / "p",
+        tiny_config().vision,
+        tmp_path / "cache",
+        history=2,
+        net={"width": 8, "depth": 1},
+    )
+    meta = json.loads((path / "baseline.json").read_text())
+    assert meta["net"] == {"width": 8, "depth": 1} and meta["history"] == 2
+    scorer = load_scorer(path)
+    assert scorer.history == 2 and scorer.net.inp.out_channels == 8 and len(scorer.net.blocks) == 1
 
 
 def test_rewind_labels_decrease_on_the_rewound_part():

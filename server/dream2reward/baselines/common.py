@@ -16,14 +16,15 @@ from safetensors.torch import load_file, save_file
 
 from dream2reward.encoders import EncoderSpec, build_language, build_visual
 from dream2reward.foundations.errors import CheckpointError
+from dream2reward.model import progress_head
 from dream2reward.model.grid import GridClock
 from dream2reward.model.normalizer import LatentNormalizer
 from dream2reward.model.reward_model import EpisodeInput
 from dream2reward.model.scores import EpisodeScores
 from dream2reward.training.latent_cache import grid_latents
 
-BASELINE_FILE = "baseline.json"
-WEIGHTS_FILE = "weights.safetensors"
+# one format: a checkpoint's progress head (model.progress_head) is a progress baseline
+BASELINE_FILE, WEIGHTS_FILE = progress_head.META, progress_head.WEIGHTS
 FILES = (BASELINE_FILE, WEIGHTS_FILE)  # what a baseline checkpoint is (`checkpoint.digest`)
 
 
@@ -104,11 +105,14 @@ def save_baseline(
     return path
 
 
-def encoders_meta(vision, language, fps: float) -> dict:
+def encoders_meta(
+    vision: EncoderSpec, language: EncoderSpec, fps: float, latent_shape: Sequence[int]
+) -> dict:
+    """What a baseline records of the encoders and grid it was trained on."""
     return {
-        "vision": vision.spec.to_dict(),
-        "language": language.spec.to_dict(),
+        "vision": vision.to_dict(),
+        "language": language.to_dict(),
         "fps": fps,
-        "channels": vision.latent_shape[0],
-        "latent_shape": list(vision.latent_shape),
+        "channels": int(latent_shape[0]),
+        "latent_shape": [int(n) for n in latent_shape],
     }

@@ -33,7 +33,10 @@ def train_baseline(
     rewind_p: float = 0.5,
     cache_dir: str | Path | None = None,
     progress: bool = True,
+    net: dict | None = None,
 ) -> Path:
+    """Train a baseline; `net` overrides ProgressNet's width, depth, cond_dim (recorded in the
+    checkpoint, which model.progress_head and ProgressRegression build from)."""
     from tqdm import tqdm
 
     if kind not in ("progress", "goal"):
@@ -53,7 +56,7 @@ def train_baseline(
         lat = [norm(z) for z in lat]
     tasks = sorted({r.task for _, r in records})
     meta = {
-        **encoders_meta(venc, lenc, fps),
+        **encoders_meta(venc.spec, lenc.spec, fps, venc.latent_shape),
         "kind": kind,
         "tasks": tasks,
         "train_episodes": len(records),
@@ -71,7 +74,8 @@ def train_baseline(
 
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
-    net = ProgressNet(venc.latent_shape, history, lenc.dim)
+    net_options = dict(net or {})
+    net = ProgressNet(venc.latent_shape, history, lenc.dim, **net_options)
     opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=0.01)
     flat = torch.cat(lat)
     lengths = np.array([len(z) for z in lat])
@@ -97,5 +101,7 @@ def train_baseline(
         "history": history,
         "rewind_p": rewind_p,
         "steps": steps,
+        "batch_size": batch_size,
+        "net": net_options,
     }
     return save_baseline(out, meta, norm, {f"net.{k}": v for k, v in net.state_dict().items()})

@@ -28,6 +28,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--fps", type=float, default=None, help="grid rate (default: the datasets' own)")
     p.add_argument("--steps", type=int, default=2000, help="optimiser steps")
     p.add_argument("--seed", type=int, default=0, help="sampling and initialisation seed")
+    p.add_argument("--batch-size", type=int, default=64, help="sequences per optimiser step")
+    p.add_argument(
+        "--history", type=int, default=4, help="progress: grid latents the regressor reads"
+    )
+    p.add_argument("--width", type=int, default=None, help="progress: network width (64)")
+    p.add_argument("--depth", type=int, default=None, help="progress: FiLM blocks (2)")
     p.add_argument("--cache-dir", default=None, help="latent cache (default: next to --out)")
     p.set_defaults(run=run)
 
@@ -58,8 +64,11 @@ def run(args: argparse.Namespace) -> int:
         vision,
         language,
         args.steps,
+        batch_size=args.batch_size,
+        history=args.history,
         seed=args.seed,
         cache_dir=args.cache_dir,
+        net={k: v for k, v in (("width", args.width), ("depth", args.depth)) if v is not None},
     )
     print(f"{args.kind} baseline -> {path}")
     return 0

@@ -64,8 +64,11 @@ class EpisodeState:
         self.clock = GridClock(cfg.fps, max_gap, origin)  # max_gap, origin: see GridClock
         # offsets of the latents a progress head reads at step t: t-H_p+1 .. t (padded with z_0)
         self.recent_offsets = ctx.context_offsets(0, progress_history)
-        span = ctx.context_span(cfg.history, cfg.history_stride, cfg.horizon)
-        self.keep = max(span, progress_history)
+        # the ring keeps the field's span; a loaded head reads no further back (checkpoint
+        # loading refuses H_p > span), so its latents are always still in the ring
+        self.keep = ctx.context_span(cfg.history, cfg.history_stride, cfg.horizon)
+        if progress_history > self.keep:
+            raise ValueError(f"progress history {progress_history} > ring span {self.keep}")
         # (H,) offsets of a target's context latents from the target (one κ = h for a stream)
         self.context_offsets = ctx.context_offsets(cfg.horizon, cfg.history, cfg.history_stride)
         self.latents: dict[int, torch.Tensor] = {}  # grid step -> (C, h, w)
@@ -112,8 +115,12 @@ class EpisodeState:
     def context(self, target: int) -> Context:
         return Context(target, self.history(target), self.goal)
 
+    def recent_steps(self, step: int) -> list[int]:
+        """Grid steps a progress head reads at `step`: the H_p newest, padded with step 0."""
+        return ctx.context_indices(step, self.recent_offsets).tolist()
+
     def transition(self, step: int) -> Transition:
-        recent = [self.latents[i] for i in ctx.context_indices(step, self.recent_offsets).tolist()]
+        recent = [self.latents[i] for i in self.recent_steps(step)]
         z_t = self.latents[step]
         return Transition(
             step,
@@ -146,5 +153,5 @@ class EpisodeState:
         return (
             step >= self.cfg.horizon
             and step - self.cfg.horizon in self.latents
-            and all(i in self.latents for i in ctx.context_indices(step, self.recent_offsets))
+            and all(i in self.latents for i in self.recent_steps(step))
         )

@@ -24,7 +24,7 @@ from dream2reward.model.context import context_span
 from dream2reward.model.field import FiLMBlock, RowLinear
 from dream2reward.model.normalizer import LatentNormalizer
 
-DIR, META, WEIGHTS = "progress", "baseline.json", "weights.safetensors"
+DIR, META, WEIGHTS = "progress", "baseline.json", "weights.safetensors"  # baselines.common too
 FILES = (f"{DIR}/{META}", f"{DIR}/{WEIGHTS}")  # part of a checkpoint's identity when present
 
 

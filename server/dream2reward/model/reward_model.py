@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import logging
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -24,6 +25,7 @@ import torch
 from dream2reward.data.episode import check_frames, uniform_timestamps
 from dream2reward.encoders import EncoderSpec, build_language, build_visual
 from dream2reward.foundations.errors import EncoderMismatchError, InputError
+from dream2reward.model.calibration import Calibration
 from dream2reward.model.checkpoint import inference_config, load_weights
 from dream2reward.model.config import ModelConfig
 from dream2reward.model.engine import RewardEngine
@@ -33,6 +35,9 @@ from dream2reward.model.scores import EpisodeScores
 
 def default_model_path() -> Path:
     return Path(str(resources.files("dream2reward") / "assets" / "default_model"))
+
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -94,6 +99,7 @@ class RewardModel:
         path = Path(path) if path is not None else default_model_path()
         w = load_weights(path)
         cfg = inference_config(w.config, inference)
+        calibration = _calibration_for(w.calibration, w.config, cfg)
         if cfg.progress_weight and w.progress is None:
             raise InputError(
                 f"progress_weight {cfg.progress_weight} needs a progress head, and {path} has "
@@ -121,7 +127,7 @@ class RewardModel:
             w.noise,
             venc,
             lenc,
-            w.calibration,
+            calibration,
             threads=threads,
             graphs=graphs,
             target=w.target,
@@ -252,3 +258,20 @@ def _resolve(stored: EncoderSpec, given: EncoderSpec | None, kind: str) -> Encod
             f"not {given.id!r} {given.options}; pass a matching encoder or retrain"
         )
     return EncoderSpec(stored.id, given.path or stored.path, stored.options)
+
+
+def _calibration_for(cal: Calibration, saved: ModelConfig, cfg: ModelConfig) -> Calibration:
+    """A checkpoint's calibration was estimated under its own inference settings (`d2r
+    calibrate` writes them to config.json first): under any other it does not hold, so the
+    model is uncalibrated there (`normalized` NaN, GetModelInfo calibrated false)."""
+    old, new = saved.inference_settings(), cfg.inference_settings()
+    changed = sorted(k for k in new if new[k] != old[k])
+    if cal.stats and changed:
+        log.warning(
+            "inference overrides %s change the raw reward, so the checkpoint's calibration "
+            "does not hold: normalized rewards are NaN (calibrate a copy with these settings: "
+            "d2r calibrate)",
+            changed,
+        )
+        return Calibration()
+    return cal

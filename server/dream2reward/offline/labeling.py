@@ -121,9 +121,10 @@ def episode_step_arrays(ep: Episode, s: EpisodeScores, settings: RewardSettings)
     values = getattr(s, settings.use)
     if settings.use == "normalized" and s.valid.any() and np.isnan(values[s.valid]).all():
         raise InputError(
-            f"episode {ep.id!r}: the model has no calibration for task {ep.task!r}, so the "
+            f"episode {ep.id!r}: the model has no calibration for task {ep.task!r} (or was "
+            "loaded with inference overrides its calibration was not made under), so the "
             "normalized reward is undefined; label with --step-reward raw, or calibrate the "
-            "model first (d2r calibrate)"
+            "model with those settings first (d2r calibrate)"
         )
     reward, ready = step_rewards(
         s.timestamps,
