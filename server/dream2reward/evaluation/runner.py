@@ -25,7 +25,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from scipy.stats import mannwhitneyu, wilcoxon
 
 from dream2reward.baselines import load_scorer
 from dream2reward.data.dataset import Dataset
@@ -39,6 +38,7 @@ from dream2reward.evaluation.breakdown import (
     hold,
     post_success,
 )
+from dream2reward.evaluation.diagnostics import log_ratio_stats, mechanism, pick_examples
 from dream2reward.evaluation.energy import denoising_energy
 from dream2reward.foundations.errors import DataError, InputError
 from dream2reward.model.reward import with_progress
@@ -193,7 +193,7 @@ def evaluate(
                 wrong["abs_log_ratio"].append((b + i, np.abs(s.log_ratio[v]).mean()))
         bar.update(len(eps))
     bar.close()
-    _pick_examples(examples, recs, meta, success, pooled)
+    pick_examples(examples, recs, meta, success, pooled)
 
     if env_reward and any(r is None for r in streams[ENV_REWARD]):
         del streams[ENV_REWARD]  # steps without the env's reward: no reference row
@@ -230,11 +230,11 @@ def evaluate(
     if combined:
         results["hold_combined"] = {combined[0]: hold(means[combined[0]], success, meta)}
     results["direction"] = direction(fwd, rev)
-    results["log_ratio"] = _log_ratio_stats(log_ratio)
+    results["log_ratio"] = log_ratio_stats(log_ratio)
     comp_kept = {k: np.array(v)[keep].tolist() for k, v in comp.items()}
     wrong_kept = _reindex(wrong, keep)
     if not quick:
-        results["mechanism"] = _mechanism(comp_kept, wrong_kept, ps)
+        results["mechanism"] = mechanism(comp_kept, wrong_kept, ps)
     results["examples"] = examples
     out.mkdir(parents=True, exist_ok=True)
     from dream2reward.evaluation.report import write_report
@@ -254,59 +254,3 @@ def _reversed(e: EpisodeInput) -> EpisodeInput:
 def _reindex(wrong: dict, keep: np.ndarray) -> dict:
     pos = {int(i): n for n, i in enumerate(keep)}
     return {k: [(pos[i], w) for i, w in v if i in pos] for k, v in wrong.items()}
-
-
-def _log_ratio_stats(log_ratio: dict[str, list[np.ndarray]]) -> dict:
-    """|log ρ| of successful expert transitions, per protocol and pooled (aim: median < 0.5)."""
-    out = {}
-    groups = {**log_ratio, "all": [x for v in log_ratio.values() for x in v]}
-    for name, arrs in groups.items():
-        if arrs:
-            x = np.abs(np.concatenate(arrs))
-            signed = np.concatenate(arrs)
-            out[name] = {
-                "transitions": len(x),
-                "median_abs": float(np.median(x)),
-                "p90_abs": float(np.percentile(x, 90)),
-                "median_signed": float(np.median(signed)),
-            }
-    return out
-
-
-def _pick_examples(examples, recs, meta, success, pooled) -> None:
-    """A success and a failure of the same task and protocol for the trace plot (a stall when
-    there is one: the clearest picture of a reward that drops)."""
-    for prefer in ("late_stall", "stall", None):
-        for i, m in enumerate(meta):
-            if not pooled[i] or success[i] or (prefer and m["mode"] != prefer):
-                continue
-            twin = [
-                j
-                for j, n in enumerate(meta)
-                if success[j]
-                and n["mode"] == "expert"
-                and (n["task"], n["seed"], n["protocol"]) == (m["task"], m["seed"], m["protocol"])
-            ]
-            if twin:
-                pos = {int(k): n for n, k in enumerate(np.flatnonzero(pooled))}
-                for key, k in (("success", twin[0]), ("failure", i)):
-                    examples[key] = {"index": pos[k], "id": recs[k].id, "task": recs[k].task}
-                return
-
-
-def _mechanism(comp, wrong, success) -> dict:
-    out = {}
-    for k in ("raw", "angular", "abs_log_ratio"):
-        x = np.array(comp[k])
-        idx = [i for i, _ in wrong[k]]
-        paired_c, paired_w = x[idx], np.array([w for _, w in wrong[k]])
-        entry = {
-            "success": float(x[success].mean()),
-            "failure": float(x[~success].mean()),
-            "wrong_language": float(paired_w.mean()) if len(paired_w) else float("nan"),
-        }
-        if len(paired_c) > 1 and np.any(paired_c != paired_w):
-            entry["wilcoxon_p"] = float(wilcoxon(paired_c, paired_w).pvalue)
-        entry["mannwhitney_p"] = float(mannwhitneyu(x[success], x[~success]).pvalue)
-        out[k] = entry
-    return out
