@@ -251,7 +251,7 @@ def test_metaworld_protocols_cameras_and_new_modes(tmp_path):
     assert short.timestamps[-1] < ep.timestamps[-1]  # ends after success + a 16..40 step tail
 
 
-def test_label_refuses_to_resume_with_another_labeller(tiny_ckpt, tmp_path):
+def test_label_refuses_to_resume_with_another_labeller(tiny_ckpt, tmp_path, monkeypatch):
     """A rerun into an OUT labelled by another checkpoint (an upgraded default model) or with
     other settings is refused with what differs, instead of labelling nothing or mixing two
     rewards in one index; the same labeller resumes, and a copy of the checkpoint is the same.
@@ -285,12 +285,17 @@ def test_label_refuses_to_resume_with_another_labeller(tiny_ckpt, tmp_path):
         ["--model", str(other)],
         ["--model", str(tiny_ckpt), "--set", "eps_num=0.5"],
         ["--model", str(tiny_ckpt), "--step-reward", "raw"],
+        ["--model", str(tiny_ckpt), "--threads", "2"],  # part of the numerics
     ):
         with pytest.raises(DataError, match="pass a new --out, or delete OUT"):
             run_label([*base, *extra])
         assert main([*base, *extra]) != 0  # the CLI prints it without a traceback
     with pytest.raises(DataError, match="labelled by another labeller"):
         label_dataset(RewardModel.load(other), tmp_path / "ds", out, progress=False)
+    with monkeypatch.context() as m:  # the CLI refuses before it loads the model
+        m.setattr(RewardModel, "load", classmethod(lambda *a, **k: pytest.fail("loaded")))
+        with pytest.raises(DataError, match=r"threads: 1 there, 3 now"):
+            run_label([*base, "--model", str(tiny_ckpt), "--threads", "3"])
     if importlib.util.find_spec("ray"):  # the Ray path makes the same record, on the driver
         assert label_dataset_on_ray(tmp_path / "ds", out, "127.0.0.1:1", copy) == 0
         with pytest.raises(DataError, match=r"\(inference eps_num: 1e-06 there, 0.5 now\)"):
@@ -321,9 +326,9 @@ def test_label_refuses_to_resume_with_another_labeller(tiny_ckpt, tmp_path):
     with pytest.raises(DataError, match=r"dream2reward 0\.0\.1 there, .* now"):
         run_label([*base, "--model", str(tiny_ckpt)])
     (out / MANIFEST).write_text('{"checkpoint_sha256": "0123"}')  # the first record format
-    with pytest.raises(DataError, match=r"another record format \(unnumbered; this d2r writes 2\)"):
+    with pytest.raises(DataError, match=r"another record format \(unnumbered; this d2r writes 3\)"):
         run_label([*base, "--model", str(tiny_ckpt)])
-    (out / MANIFEST).write_text(json.dumps({**record, "format": 3}))  # a later release's
+    (out / MANIFEST).write_text(json.dumps({**record, "format": 4}))  # a later release's
     with pytest.raises(DataError, match="written by another d2r release"):
         run_label([*base, "--model", str(tiny_ckpt)])
     (out / MANIFEST).write_text("[1, 2")  # not what d2r label writes

@@ -32,6 +32,7 @@ class BaselineScorer:
     """Base class: subclasses implement `grid_scores(latents (K, C, h, w), task) -> (K,)`."""
 
     kind = "baseline"
+    threads = None  # runs at torch's thread count (pins none, unlike RewardModel)
 
     def __init__(self, meta: dict, tensors: dict[str, torch.Tensor], path: Path | None = None):
         self.meta, self.path = meta, path

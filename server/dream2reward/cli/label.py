@@ -114,9 +114,17 @@ def run(args: argparse.Namespace) -> int:
         )
     else:
         from dream2reward.baselines import load_scorer
-        from dream2reward.offline.labeling import label_dataset
+        from dream2reward.data.dataset import Dataset
+        from dream2reward.offline.labeling import label_dataset, pending
+        from dream2reward.offline.labeller import planned
 
-        model = load_scorer(args.model, args.threads, inference_settings(args))
+        inference = inference_settings(args)
+        # a resume another labeller made is refused before the model loads (label_dataset
+        # checks the loaded model's record again: the same one)
+        pending(
+            Dataset(args.data), args.out, planned(args.model, inference, settings, args.threads)
+        )
+        model = load_scorer(args.model, args.threads, inference)
         n = label_dataset(model, args.data, args.out, args.episodes_per_batch, settings=settings)
     print(f"labelled {n} episodes -> {args.out / 'index.jsonl'}")
     if args.minari:

@@ -76,6 +76,11 @@ class RewardModel:
         """The inference settings its rewards are made with (ModelConfig.inference_settings)."""
         return self.config.inference_settings()
 
+    @property
+    def threads(self) -> int:
+        """The intra-op thread count every model call runs at (part of the numerics)."""
+        return self.engine.threads
+
     @classmethod
     def load(
         cls,

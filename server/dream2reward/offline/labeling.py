@@ -49,7 +49,9 @@ def label_dataset(
     reward of episodes with steps (default RewardSettings(): normalized, held between frames).
     DataError if OUT was labelled by another model or settings (`offline.labeller`)."""
     ds, out, settings = Dataset(data), Path(out), settings or RewardSettings()
-    todo = pending(ds, out, labeller(model.path, model.inference_settings(), settings))
+    todo = pending(
+        ds, out, labeller(model.path, model.inference_settings(), settings, model.threads)
+    )
     with progress_bar(ds, todo, progress) as bar:
         for b in range(0, len(todo), episodes_per_batch):
             recs = todo[b : b + episodes_per_batch]

@@ -22,27 +22,54 @@ from dream2reward_client.step_reward import RewardSettings
 MANIFEST = "labeller.json"
 # the record's layout, raised when a field is added or changes meaning, so a record of another
 # release is told apart by it (the records before it, which held no number, are refused too)
-FORMAT = 2
+FORMAT = 3  # 3: the intra-op thread count (part of the numerics) is recorded
 FIX = "pass a new --out, or delete OUT to label again"
 # the RewardSettings an offline label depends on (mode, scale and the view check are the
 # online wrappers')
 STEP_REWARD = ("use", "between", "not_ready_reward")
 
 
-def labeller(checkpoint: Path | None, inference: dict, settings: RewardSettings) -> dict:
+def labeller(
+    checkpoint: Path | None, inference: dict, settings: RewardSettings, threads: int | None
+) -> dict:
     """What decides the labels: the checkpoint (its digest, as in ModelInfo.model_version: a
     copy is the same checkpoint, a recalibrated or upgraded one is not; None for a model not
     loaded from a directory, which nothing can resume), the inference settings in effect (the
-    model's, with `--set` applied), the per-env-step reward settings and the dream2reward
-    release (the reward's code)."""
+    model's, with `--set` applied), the intra-op thread count (rewards are bitwise reproducible
+    for a given count; None for a baseline, which does not pin one), the per-env-step reward
+    settings and the dream2reward release (the reward's code)."""
     return {
         "format": FORMAT,
         "checkpoint": None if checkpoint is None else str(checkpoint),
         "digest": None if checkpoint is None else scorer_digest(checkpoint),
         "inference": {k: inference[k] for k in sorted(inference)},
+        "threads": threads,
         "step_reward": {k: getattr(settings, k) for k in STEP_REWARD},
         "dream2reward": __version__,
     }
+
+
+def planned(
+    model: str | Path | None, inference: dict, settings: RewardSettings, threads: int
+) -> dict:
+    """The record of the checkpoint a labelling run is about to load (None: the embedded
+    default), read from its files without loading its encoders, so a resume that would be
+    refused is refused before the model loads; the same record `labeller` makes of it loaded."""
+    from dream2reward.baselines import is_baseline
+    from dream2reward.foundations.errors import InputError
+    from dream2reward.model.checkpoint import inference_config, read_config
+    from dream2reward.model.reward_model import default_model_path
+
+    path = Path(model).resolve() if model is not None else default_model_path()
+    if is_baseline(path):
+        if inference:
+            raise InputError(
+                f"{path} is a baseline: it has no inference settings to --set "
+                f"({', '.join(sorted(inference))}); pass --set with a Dream2Reward model only"
+            )
+        return labeller(path, {}, settings, None)
+    config = inference_config(read_config(path)[0], inference)
+    return labeller(path, config.inference_settings(), settings, threads)
 
 
 def claim(out: Path, who: dict, index: str) -> None:
@@ -93,6 +120,8 @@ def differences(had: dict, now: dict) -> list[str]:
             f"checkpoint {had['checkpoint']} (digest {had['digest']}) there, "
             f"{now['checkpoint']} (digest {now['digest']}) now"
         )
+    if had["threads"] != now["threads"]:
+        out.append(f"threads: {had['threads']} there, {now['threads']} now")
     for group in ("inference", "step_reward"):
         a, b = had[group], now[group]
         for k in sorted(set(a) | set(b)):

@@ -29,7 +29,7 @@ import numpy as np
 from dream2reward.data.dataset import Dataset
 from dream2reward.foundations.errors import ClusterError, D2RError, InputError, MissingExtraError
 from dream2reward.offline.labeling import append_index, label_batch, pending, progress_bar
-from dream2reward.offline.labeller import labeller
+from dream2reward.offline.labeller import planned
 from dream2reward_client.step_reward import RewardSettings
 
 # variables the actors must see whatever the cluster was started with: never reach for a hub
@@ -59,7 +59,7 @@ def label_dataset_on_ray(
     data, out = Path(data).resolve(), Path(out).resolve()
     settings = settings or RewardSettings()
     ds = Dataset(data)
-    todo = pending(ds, out, _labeller_record(model, inference or {}, settings))
+    todo = pending(ds, out, _labeller_record(model, inference or {}, settings, threads))
     if not todo:
         return 0
     labeller_args = {
@@ -87,20 +87,19 @@ def label_dataset_on_ray(
     return len(todo)
 
 
-def _labeller_record(model: str | Path | None, inference: dict, settings: RewardSettings) -> dict:
+def _labeller_record(
+    model: str | Path | None, inference: dict, settings: RewardSettings, threads: int
+) -> dict:
     """The labeller record (`offline.labeller`) of the checkpoint the actors will load, read on
     the driver without loading its encoders; the same record `label_dataset` makes."""
     from dream2reward.baselines import is_baseline
-    from dream2reward.model.checkpoint import inference_config, read_config
-    from dream2reward.model.reward_model import default_model_path
 
-    path = Path(model).resolve() if model is not None else default_model_path()
-    if is_baseline(path):
+    if model is not None and is_baseline(Path(model).resolve()):
         raise InputError(
-            f"{path} is a baseline: label it without --ray (Ray actors load Dream2Reward models)"
+            f"{Path(model).resolve()} is a baseline: label it without --ray (Ray actors load "
+            "Dream2Reward models)"
         )
-    config = inference_config(read_config(path)[0], inference)
-    return labeller(path, config.inference_settings(), settings)
+    return planned(model, inference, settings, threads)
 
 
 class _Labeller:
