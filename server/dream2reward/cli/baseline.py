@@ -28,6 +28,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--fps", type=float, default=None, help="grid rate (default: the datasets' own)")
     p.add_argument("--steps", type=int, default=2000, help="optimiser steps")
     p.add_argument("--seed", type=int, default=0, help="sampling and initialisation seed")
+    p.add_argument(
+        "--threads", type=int, default=1, help="torch intra-op threads of the training (1)"
+    )
     p.add_argument("--batch-size", type=int, default=64, help="sequences per optimiser step")
     p.add_argument(
         "--history", type=int, default=4, help="progress: grid latents the regressor reads"
@@ -68,6 +71,7 @@ def run(args: argparse.Namespace) -> int:
         history=args.history,
         seed=args.seed,
         cache_dir=args.cache_dir,
+        threads=args.threads,
         net={k: v for k, v in (("width", args.width), ("depth", args.depth)) if v is not None},
     )
     print(f"{args.kind} baseline -> {path}")
