@@ -59,10 +59,11 @@ def write_tiny_checkpoint(path, cfg: ModelConfig | None = None, seed: int = 0, m
     return save_model(path, cfg, field, norm, frozen_noise(cfg), target=target, meta=meta)
 
 
-def add_progress_head(ckpt, weight: float = 0.5, seed: int = 0, **meta_changes):
+def add_progress_head(ckpt, weight: float = 0.5, seed: int = 0, reads: int = 4, **meta_changes):
     """Give checkpoint `ckpt` a random progress head (model.progress_head) on its encoders and
-    grid, written as `d2r train-baseline` writes one, and set its progress_weight; returns
-    ckpt. `meta_changes` overwrite its baseline.json entries (to make a mismatched head)."""
+    grid, written as `d2r train-baseline` writes one, reading the `reads` newest latents, and
+    set its progress_weight; returns ckpt. `meta_changes` overwrite its baseline.json entries
+    (to make a mismatched head)."""
     import json
     from pathlib import Path
 
@@ -74,7 +75,7 @@ def add_progress_head(ckpt, weight: float = 0.5, seed: int = 0, **meta_changes):
     cfg, _ = read_config(ckpt)
     torch.manual_seed(seed)
     net_options = {"width": 8, "depth": 1, "cond_dim": 16}
-    net = ProgressNet(cfg.latent_shape, 4, cfg.text_dim, **net_options)
+    net = ProgressNet(cfg.latent_shape, reads, cfg.text_dim, **net_options)
     for q in net.parameters():
         torch.nn.init.normal_(q, std=0.1)
     c = cfg.latent_shape[0]
@@ -83,7 +84,7 @@ def add_progress_head(ckpt, weight: float = 0.5, seed: int = 0, **meta_changes):
     meta = {
         **encoders_meta(cfg.vision, cfg.language, cfg.fps, cfg.latent_shape),
         "kind": "progress",
-        "history": 4,
+        "history": reads,
         "net": net_options,
         **meta_changes,
     }

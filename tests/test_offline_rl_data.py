@@ -120,6 +120,10 @@ def test_label_writes_step_rewards_and_a_minari_dataset(tiny_ckpt, tmp_path, mon
     assert main([*base, "--out", str(tmp_path / "norm")]) != 0  # normalized needs calibration
     assert "no calibration for task 'push the square'" in capsys.readouterr().err
     assert not list((tmp_path / "norm").glob("*.npz"))
+    # a --set that changes the reward drops any calibration: refused before the model loads
+    assert main([*base, "--out", str(tmp_path / "set"), "--set", "eps_num=0.5"]) != 0
+    assert "--set eps_num changes the reward" in capsys.readouterr().err
+    assert not (tmp_path / "set").exists()
     args = [*base, "--out", str(tmp_path / "l"), "--step-reward", "raw", "--between", "spread"]
     assert main([*args, "--minari", "tests/square/d2r-v0"]) == 0
     index = [json.loads(x) for x in (tmp_path / "l" / "index.jsonl").read_text().splitlines()]

@@ -112,6 +112,10 @@ def test_a_head_is_part_of_the_checkpoints_identity_and_is_checked(headed, tiny_
         broken = add_progress_head(write_tiny_checkpoint(tmp_path / "b"), 0.5, **bad)
         with pytest.raises(CheckpointError, match=why):
             RewardModel.load(broken)
+    long_head = add_progress_head(write_tiny_checkpoint(tmp_path / "long"), 0.5, reads=6)
+    assert RewardModel.load(long_head).engine.progress_history == 6  # span 6 at horizon 2
+    with pytest.raises(InputError, match="choose a horizon of at least 2"):
+        RewardModel.load(long_head, inference={"horizon": 1})  # span 5: the head reads 6
     shutil.rmtree(other / "progress")  # config.json still asks for w = 0.5
     with pytest.raises(CheckpointError, match=r'has no progress/ head.*"progress_weight": 0'):
         RewardModel.load(other)

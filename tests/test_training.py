@@ -218,6 +218,7 @@ def test_baselines_train_and_score(tmp_path):
 def test_a_progress_baselines_network_size_and_history_are_recorded(tmp_path):
     """`d2r train-baseline --width/--depth/--history`: what is trained is what loads."""
     from dream2reward.baselines import load_scorer
+    from dream2reward.cli.main import main
 
     data = make_dataset(tmp_path / "d")
     path = train_tiny_baseline(
@@ -231,6 +232,20 @@ def test_a_progress_baselines_network_size_and_history_are_recorded(tmp_path):
     )
     meta = json.loads((path / "baseline.json").read_text())
     assert meta["net"] == {"width": 8, "depth": 1} and meta["history"] == 2
+    with pytest.raises(SystemExit):  # argparse: "must be a whole number >= 1"
+        main(
+            [
+                "train-baseline",
+                "--kind",
+                "progress",
+                "--data",
+                str(data),
+                "--out",
+                "x",
+                "--threads",
+                "0",
+            ]
+        )
     scorer = load_scorer(path)
     assert scorer.history == 2 and scorer.net.inp.out_channels == 8 and len(scorer.net.blocks) == 1
 

@@ -6,6 +6,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from dream2reward.cli.options import positive_int
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("train-baseline", help="train a progress or goal-similarity baseline")
@@ -26,17 +28,19 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="copy encoders and grid fps from this Dream2Reward checkpoint",
     )
     p.add_argument("--fps", type=float, default=None, help="grid rate (default: the datasets' own)")
-    p.add_argument("--steps", type=int, default=2000, help="optimiser steps")
+    p.add_argument("--steps", type=positive_int, default=2000, help="optimiser steps")
     p.add_argument("--seed", type=int, default=0, help="sampling and initialisation seed")
     p.add_argument(
-        "--threads", type=int, default=1, help="torch intra-op threads of the training (1)"
+        "--threads", type=positive_int, default=1, help="torch intra-op threads of the training (1)"
     )
-    p.add_argument("--batch-size", type=int, default=64, help="sequences per optimiser step")
     p.add_argument(
-        "--history", type=int, default=4, help="progress: grid latents the regressor reads"
+        "--batch-size", type=positive_int, default=64, help="sequences per optimiser step"
     )
-    p.add_argument("--width", type=int, default=None, help="progress: network width (64)")
-    p.add_argument("--depth", type=int, default=None, help="progress: FiLM blocks (2)")
+    p.add_argument(
+        "--history", type=positive_int, default=4, help="progress: grid latents the regressor reads"
+    )
+    p.add_argument("--width", type=positive_int, default=None, help="progress: network width (64)")
+    p.add_argument("--depth", type=positive_int, default=None, help="progress: FiLM blocks (2)")
     p.add_argument("--cache-dir", default=None, help="latent cache (default: next to --out)")
     p.set_defaults(run=run)
 

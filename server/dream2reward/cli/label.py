@@ -98,6 +98,8 @@ def run(args: argparse.Namespace) -> int:
     settings = RewardSettings(
         use=args.step_reward, between=args.between, not_ready_reward=args.not_ready_reward
     )
+    inference = inference_settings(args)
+    _refuse_uncalibrated_overrides(args.model, inference, settings, args.data)
     if args.ray is not None:
         from dream2reward.offline.ray_labeling import label_dataset_on_ray
 
@@ -107,7 +109,7 @@ def run(args: argparse.Namespace) -> int:
             args.ray,
             model=args.model,
             threads=args.threads,
-            inference=inference_settings(args),
+            inference=inference,
             actors=args.ray_actors,
             episodes_per_batch=args.episodes_per_batch,
             settings=settings,
@@ -118,7 +120,6 @@ def run(args: argparse.Namespace) -> int:
         from dream2reward.offline.labeling import label_dataset, pending
         from dream2reward.offline.labeller import planned
 
-        inference = inference_settings(args)
         # a resume another labeller made is refused before the model loads (label_dataset
         # checks the loaded model's record again: the same one)
         pending(
@@ -142,3 +143,27 @@ def run(args: argparse.Namespace) -> int:
                 "metaworld names one ('{task}' in the id splits by task; older data: regenerate)"
             )
     return 0
+
+
+def _refuse_uncalibrated_overrides(model, inference: dict, settings, data: Path) -> None:
+    """Before the model loads: `--set` that changes the reward drops the checkpoint's
+    calibration (RewardModel.load), so a normalized per-env-step reward cannot be made."""
+    from dream2reward.baselines import is_baseline
+    from dream2reward.data.dataset import Dataset
+    from dream2reward.foundations.errors import InputError
+    from dream2reward.model.checkpoint import inference_config, read_config
+    from dream2reward.model.reward_model import default_model_path
+
+    path = Path(model) if model is not None else default_model_path()
+    if settings.use != "normalized" or not inference or is_baseline(path):
+        return
+    if not any(r.env_steps for r in Dataset(data)):
+        return  # no per-env-step reward is written
+    saved = read_config(path)[0]
+    changed = saved.changed_settings(inference_config(saved, inference))
+    if changed:
+        raise InputError(
+            f"--set {', '.join(changed)} changes the reward, so {path}'s calibration does not "
+            "hold and the normalized per-env-step reward is undefined: pass --step-reward raw, "
+            "or write the settings into a copy's config.json and run d2r calibrate on it"
+        )

@@ -178,6 +178,11 @@ class ModelConfig:
         d = self.to_dict()
         return {k: d[k] for k in INFERENCE_SETTINGS} | d["reward"]
 
+    def changed_settings(self, other: ModelConfig) -> list[str]:
+        """The inference settings whose values differ between this config and `other`."""
+        a, b = self.inference_settings(), other.inference_settings()
+        return sorted(k for k in a if a[k] != b[k])
+
     def replace(self, **changes: Any) -> ModelConfig:
         from dataclasses import replace
 

@@ -64,8 +64,9 @@ class EpisodeState:
         self.clock = GridClock(cfg.fps, max_gap, origin)  # max_gap, origin: see GridClock
         # offsets of the latents a progress head reads at step t: t-H_p+1 .. t (padded with z_0)
         self.recent_offsets = ctx.context_offsets(0, progress_history)
-        # the ring keeps the field's span; a loaded head reads no further back (checkpoint
-        # loading refuses H_p > span), so its latents are always still in the ring
+        # the ring keeps the field's span; a loaded head reads no further back (loading refuses
+        # H_p > span, at the checkpoint's horizon and at an overridden one), so its latents
+        # are always still in the ring
         self.keep = ctx.context_span(cfg.history, cfg.history_stride, cfg.horizon)
         if progress_history > self.keep:
             raise ValueError(f"progress history {progress_history} > ring span {self.keep}")

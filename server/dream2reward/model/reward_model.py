@@ -28,6 +28,7 @@ from dream2reward.foundations.errors import EncoderMismatchError, InputError
 from dream2reward.model.calibration import Calibration
 from dream2reward.model.checkpoint import inference_config, load_weights
 from dream2reward.model.config import ModelConfig
+from dream2reward.model.context import context_span
 from dream2reward.model.engine import RewardEngine
 from dream2reward.model.episode_state import Context, EpisodeState, Transition
 from dream2reward.model.scores import EpisodeScores
@@ -105,6 +106,13 @@ class RewardModel:
         w = load_weights(path)
         cfg = inference_config(w.config, inference)
         calibration = _calibration_for(w.calibration, w.config, cfg)
+        span = context_span(cfg.history, cfg.history_stride, cfg.horizon)
+        if w.progress is not None and w.progress.history > span:  # `--set horizon=` shrank it
+            raise InputError(
+                f"horizon {cfg.horizon} keeps {span} grid latents a stream, and {path}'s "
+                f"progress head reads {w.progress.history}: choose a horizon of at least "
+                f"{w.progress.history - span + cfg.horizon} (trained offsets {list(cfg.offsets)})"
+            )
         if cfg.progress_weight and w.progress is None:
             raise InputError(
                 f"progress_weight {cfg.progress_weight} needs a progress head, and {path} has "
@@ -269,13 +277,12 @@ def _calibration_for(cal: Calibration, saved: ModelConfig, cfg: ModelConfig) -> 
     """A checkpoint's calibration was estimated under its own inference settings (`d2r
     calibrate` writes them to config.json first): under any other it does not hold, so the
     model is uncalibrated there (`normalized` NaN, GetModelInfo calibrated false)."""
-    old, new = saved.inference_settings(), cfg.inference_settings()
-    changed = sorted(k for k in new if new[k] != old[k])
+    changed = saved.changed_settings(cfg)
     if cal.stats and changed:
         log.warning(
             "inference overrides %s change the raw reward, so the checkpoint's calibration "
-            "does not hold: normalized rewards are NaN (calibrate a copy with these settings: "
-            "d2r calibrate)",
+            "does not hold: normalized rewards are NaN (for normalized rewards, write the "
+            "settings into a copy's config.json and run d2r calibrate on it)",
             changed,
         )
         return Calibration()

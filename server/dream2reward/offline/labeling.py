@@ -125,8 +125,8 @@ def episode_step_arrays(ep: Episode, s: EpisodeScores, settings: RewardSettings)
         raise InputError(
             f"episode {ep.id!r}: the model has no calibration for task {ep.task!r} (or was "
             "loaded with inference overrides its calibration was not made under), so the "
-            "normalized reward is undefined; label with --step-reward raw, or calibrate the "
-            "model with those settings first (d2r calibrate)"
+            "normalized reward is undefined; label with --step-reward raw, or write the "
+            "settings into a copy's config.json and calibrate it first (d2r calibrate)"
         )
     reward, ready = step_rewards(
         s.timestamps,
