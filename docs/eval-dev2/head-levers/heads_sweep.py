@@ -1,8 +1,10 @@
-"""Dev-set sweep of progress heads against one real eval of a headed model.
+"""Session 16's dev-set sweep (docs/eval-dev2/head-levers): progress heads against one real
+eval of a headed model.
 Usage: heads_sweep.py EVALDIR DATASET W0 name=headdir,name=headdir,... w1,w2,...
 r = raw - W0 * p (from EVALDIR's streams); each head's p is computed per frame from grid
 latents (as BaselineScorer does) and cut to the model's valid frames (the tail of the on-grid
 frames); the first head must be the one EVALDIR served (checked)."""
+
 import sys
 
 import numpy as np
@@ -28,7 +30,7 @@ z = np.load(f"{evaldir}/streams.npz")
 success = z["success"].astype(bool)
 raw = [z[f"Dream2Reward/{k}"] for k in range(len(keep))]
 p0 = [z[f"progress head/{k}"] for k in range(len(keep))]
-r = [a - w0 * b for a, b in zip(raw, p0)]
+r = [a - w0 * b for a, b in zip(raw, p0, strict=True)]
 P = {n: [] for n in scorers}
 worst = 0.0
 for k, i in enumerate(keep):
@@ -40,7 +42,7 @@ for k, i in enumerate(keep):
     on = steps >= 0
     for n, sc in scorers.items():
         q = sc.grid_scores(sc.normalizer(lat), ep.task)
-        P[n].append(q[steps[on]][-len(r[k]):])
+        P[n].append(q[steps[on]][-len(r[k]) :])
     worst = max(worst, float(np.abs(P[first_name][k] - p0[k]).max()))
 print(f"check: max |p_{first_name} here - p served| = {worst:.2e}")
 kmeta = [meta[i] for i in keep]
@@ -48,11 +50,14 @@ means = {"r": np.array([x.mean() for x in r])}
 for n in scorers:
     means[f"{n} p"] = np.array([x.mean() for x in P[n]])
     for w in ws:
-        means[f"{n} r+{w:g}p"] = np.array([(x + w * q).mean() for x, q in zip(r, P[n])])
+        means[f"{n} r+{w:g}p"] = np.array(
+            [(x + w * q).mean() for x, q in zip(r, P[n], strict=True)]
+        )
 b = breakdown(means, success, kmeta)
 print(f"{'method':16s} pooled  short  fixed")
 for k, x in means.items():
-    print(f"{k:16s} {auc(x, success):.3f}  {b['protocol'].get('short', {}).get(k, float('nan')):.3f}  {b['protocol'].get('fixed', {}).get(k, float('nan')):.3f}")
+    short, fixed = (b["protocol"].get(p, {}).get(k, float("nan")) for p in ("short", "fixed"))
+    print(f"{k:16s} {auc(x, success):.3f}  {short:.3f}  {fixed:.3f}")
 fams = sorted(b["family"])
 print(f"{'family':16s}" + " ".join(f"{f[:8]:>8s}" for f in fams))
 for k in means:
