@@ -3,6 +3,7 @@ reward by the Gym wrappers' own rule, and `--minari` writes a Minari dataset tha
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import shutil
 import sys
@@ -18,7 +19,7 @@ from dream2reward.data.dataset import Dataset, DatasetWriter
 from dream2reward.data.episode import Episode
 from dream2reward.data.steps import Steps
 from dream2reward.data.video import write_mp4
-from dream2reward.foundations.errors import DataError
+from dream2reward.foundations.errors import DataError, InputError
 from dream2reward.offline.step_rewards import step_rewards
 from dream2reward_client.grid import StepGrid
 from dream2reward_client.step_reward import RewardSettings, StepRewards
@@ -124,6 +125,12 @@ def test_label_writes_step_rewards_and_a_minari_dataset(tiny_ckpt, tmp_path, mon
     assert main([*base, "--out", str(tmp_path / "set"), "--set", "eps_num=0.5"]) != 0
     assert "--set eps_num changes the reward" in capsys.readouterr().err
     assert not (tmp_path / "set").exists()
+    if importlib.util.find_spec("ray"):  # the Ray path refuses it too, before any cluster
+        from dream2reward.offline.ray_labeling import label_dataset_on_ray
+
+        with pytest.raises(InputError, match="--set eps_num changes the reward"):
+            ray_set = {"model": tiny_ckpt, "inference": {"eps_num": 0.5}}
+            label_dataset_on_ray(tmp_path / "d", tmp_path / "set", "127.0.0.1:1", **ray_set)
     args = [*base, "--out", str(tmp_path / "l"), "--step-reward", "raw", "--between", "spread"]
     assert main([*args, "--minari", "tests/square/d2r-v0"]) == 0
     index = [json.loads(x) for x in (tmp_path / "l" / "index.jsonl").read_text().splitlines()]

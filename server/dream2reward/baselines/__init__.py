@@ -18,17 +18,23 @@ def load_scorer(path: str | Path | None, threads: int = 1, inference: dict | Non
     """A checkpoint directory -> an object with `score_episodes` and `name`: a baseline, or a
     Dream2Reward model (None: the embedded default) loaded with `threads` and the `inference`
     overrides (InputError for a baseline, which has no inference settings)."""
-    from dream2reward.foundations.errors import InputError
     from dream2reward.model.reward_model import RewardModel
 
     if not is_baseline(path):
         return RewardModel.load(path, threads=threads, inference=inference)
+    refuse_inference(path, inference)
+    return BaselineScorer.load(path)
+
+
+def refuse_inference(path: str | Path, inference: dict | None) -> None:
+    """InputError if inference overrides are given for the baseline at `path` (it has none)."""
+    from dream2reward.foundations.errors import InputError
+
     if inference:
         raise InputError(
             f"{path} is a baseline: it has no inference settings to --set "
             f"({', '.join(sorted(inference))}); pass --set with a Dream2Reward model only"
         )
-    return BaselineScorer.load(path)
 
 
 def scorer_digest(path: str | Path) -> str:
@@ -39,4 +45,11 @@ def scorer_digest(path: str | Path) -> str:
     return digest(path, FILES) if is_baseline(path) else digest(path)
 
 
-__all__ = ["BASELINE_FILE", "BaselineScorer", "is_baseline", "load_scorer", "scorer_digest"]
+__all__ = [
+    "BASELINE_FILE",
+    "BaselineScorer",
+    "is_baseline",
+    "load_scorer",
+    "refuse_inference",
+    "scorer_digest",
+]

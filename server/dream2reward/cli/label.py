@@ -99,7 +99,6 @@ def run(args: argparse.Namespace) -> int:
         use=args.step_reward, between=args.between, not_ready_reward=args.not_ready_reward
     )
     inference = inference_settings(args)
-    _refuse_uncalibrated_overrides(args.model, inference, settings, args.data)
     if args.ray is not None:
         from dream2reward.offline.ray_labeling import label_dataset_on_ray
 
@@ -117,13 +116,12 @@ def run(args: argparse.Namespace) -> int:
     else:
         from dream2reward.baselines import load_scorer
         from dream2reward.data.dataset import Dataset
-        from dream2reward.offline.labeling import label_dataset, pending
-        from dream2reward.offline.labeller import planned
+        from dream2reward.offline.labeling import label_dataset, pending_before_load
 
-        # a resume another labeller made is refused before the model loads (label_dataset
-        # checks the loaded model's record again: the same one)
-        pending(
-            Dataset(args.data), args.out, planned(args.model, inference, settings, args.threads)
+        # refusals before the model loads (label_dataset checks the loaded model's record
+        # again: the same one)
+        pending_before_load(
+            Dataset(args.data), args.out, args.model, inference, settings, args.threads
         )
         model = load_scorer(args.model, args.threads, inference)
         n = label_dataset(model, args.data, args.out, args.episodes_per_batch, settings=settings)
@@ -143,27 +141,3 @@ def run(args: argparse.Namespace) -> int:
                 "metaworld names one ('{task}' in the id splits by task; older data: regenerate)"
             )
     return 0
-
-
-def _refuse_uncalibrated_overrides(model, inference: dict, settings, data: Path) -> None:
-    """Before the model loads: `--set` that changes the reward drops the checkpoint's
-    calibration (RewardModel.load), so a normalized per-env-step reward cannot be made."""
-    from dream2reward.baselines import is_baseline
-    from dream2reward.data.dataset import Dataset
-    from dream2reward.foundations.errors import InputError
-    from dream2reward.model.checkpoint import inference_config, read_config
-    from dream2reward.model.reward_model import default_model_path
-
-    path = Path(model) if model is not None else default_model_path()
-    if settings.use != "normalized" or not inference or is_baseline(path):
-        return
-    if not any(r.env_steps for r in Dataset(data)):
-        return  # no per-env-step reward is written
-    saved = read_config(path)[0]
-    changed = saved.changed_settings(inference_config(saved, inference))
-    if changed:
-        raise InputError(
-            f"--set {', '.join(changed)} changes the reward, so {path}'s calibration does not "
-            "hold and the normalized per-env-step reward is undefined: pass --step-reward raw, "
-            "or write the settings into a copy's config.json and run d2r calibrate on it"
-        )

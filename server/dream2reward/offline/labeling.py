@@ -29,7 +29,7 @@ from dream2reward.data.episode import Episode
 from dream2reward.foundations.errors import InputError
 from dream2reward.model.reward_model import EpisodeInput, RewardModel
 from dream2reward.model.scores import EpisodeScores
-from dream2reward.offline.labeller import claim, labeller
+from dream2reward.offline.labeller import claim, labeller, overridden, planned
 from dream2reward.offline.step_rewards import step_rewards
 from dream2reward_client.step_reward import RewardSettings
 
@@ -58,6 +58,31 @@ def label_dataset(
             append_index(out, label_batch(model, ds, recs, out, settings))
             bar.update(len(recs))
     return len(todo)
+
+
+def pending_before_load(
+    ds: Dataset,
+    out: Path,
+    model: str | Path | None,
+    inference: dict,
+    settings: RewardSettings,
+    threads: int,
+) -> list[EpisodeRecord]:
+    """`pending` for the checkpoint at `model` (None: the embedded default) before it loads,
+    so a refusal costs no model load and no cluster: the resume rule on its record
+    (`offline.labeller.planned`), and InputError for a normalized per-env-step reward when
+    `inference` changes settings its calibration was not made under (RewardModel.load drops
+    the calibration then). Both label paths, single-process and Ray, call it."""
+    if settings.use == "normalized" and any(r.env_steps for r in ds):
+        changed = overridden(model, inference)
+        if changed:
+            raise InputError(
+                f"--set {', '.join(changed)} changes the reward, so the checkpoint's "
+                "calibration does not hold and the normalized per-env-step reward is "
+                "undefined: pass --step-reward raw, or write the settings into a copy's "
+                "config.json and run d2r calibrate on it"
+            )
+    return pending(ds, out, planned(model, inference, settings, threads))
 
 
 def pending(ds: Dataset, out: Path, who: dict) -> list[EpisodeRecord]:

@@ -55,21 +55,34 @@ def planned(
     """The record of the checkpoint a labelling run is about to load (None: the embedded
     default), read from its files without loading its encoders, so a resume that would be
     refused is refused before the model loads; the same record `labeller` makes of it loaded."""
-    from dream2reward.baselines import is_baseline
-    from dream2reward.foundations.errors import InputError
+    from dream2reward.baselines import is_baseline, refuse_inference
     from dream2reward.model.checkpoint import inference_config, read_config
-    from dream2reward.model.reward_model import default_model_path
 
-    path = Path(model).resolve() if model is not None else default_model_path()
+    path = _checkpoint(model)
     if is_baseline(path):
-        if inference:
-            raise InputError(
-                f"{path} is a baseline: it has no inference settings to --set "
-                f"({', '.join(sorted(inference))}); pass --set with a Dream2Reward model only"
-            )
+        refuse_inference(path, inference)
         return labeller(path, {}, settings, None)
     config = inference_config(read_config(path)[0], inference)
     return labeller(path, config.inference_settings(), settings, threads)
+
+
+def overridden(model: str | Path | None, inference: dict) -> list[str]:
+    """The inference settings `inference` changes in the checkpoint at `model` (read from its
+    files; a baseline has none): those its calibration was not made under."""
+    from dream2reward.baselines import is_baseline
+    from dream2reward.model.checkpoint import inference_config, read_config
+
+    path = _checkpoint(model)
+    if is_baseline(path):
+        return []
+    saved = read_config(path)[0]
+    return saved.changed_settings(inference_config(saved, inference))
+
+
+def _checkpoint(model: str | Path | None) -> Path:
+    from dream2reward.model.reward_model import default_model_path
+
+    return Path(model).resolve() if model is not None else default_model_path()
 
 
 def claim(out: Path, who: dict, index: str) -> None:

@@ -28,8 +28,12 @@ import numpy as np
 
 from dream2reward.data.dataset import Dataset
 from dream2reward.foundations.errors import ClusterError, D2RError, InputError, MissingExtraError
-from dream2reward.offline.labeling import append_index, label_batch, pending, progress_bar
-from dream2reward.offline.labeller import planned
+from dream2reward.offline.labeling import (
+    append_index,
+    label_batch,
+    pending_before_load,
+    progress_bar,
+)
 from dream2reward_client.step_reward import RewardSettings
 
 # variables the actors must see whatever the cluster was started with: never reach for a hub
@@ -59,7 +63,8 @@ def label_dataset_on_ray(
     data, out = Path(data).resolve(), Path(out).resolve()
     settings = settings or RewardSettings()
     ds = Dataset(data)
-    todo = pending(ds, out, _labeller_record(model, inference or {}, settings, threads))
+    _refuse_baseline(model)
+    todo = pending_before_load(ds, out, model, inference or {}, settings, threads)
     if not todo:
         return 0
     labeller_args = {
@@ -87,11 +92,8 @@ def label_dataset_on_ray(
     return len(todo)
 
 
-def _labeller_record(
-    model: str | Path | None, inference: dict, settings: RewardSettings, threads: int
-) -> dict:
-    """The labeller record (`offline.labeller`) of the checkpoint the actors will load, read on
-    the driver without loading its encoders; the same record `label_dataset` makes."""
+def _refuse_baseline(model: str | Path | None) -> None:
+    """Ray actors load Dream2Reward models only (`label_dataset` also scores baselines)."""
     from dream2reward.baselines import is_baseline
 
     if model is not None and is_baseline(Path(model).resolve()):
@@ -99,7 +101,6 @@ def _labeller_record(
             f"{Path(model).resolve()} is a baseline: label it without --ray (Ray actors load "
             "Dream2Reward models)"
         )
-    return planned(model, inference, settings, threads)
 
 
 class _Labeller:
