@@ -215,7 +215,7 @@ def test_baselines_train_and_score(tmp_path):
                 scorer.score_episodes([EpisodeInput(moving_square(4), "unseen task")])
 
 
-def test_a_progress_baselines_network_size_and_history_are_recorded(tmp_path):
+def test_a_progress_baselines_network_size_and_history_are_recorded(tmp_path, capsys):
     """`d2r train-baseline --width/--depth/--history`: what is trained is what loads."""
     from dream2reward.baselines import load_scorer
     from dream2reward.cli.main import main
@@ -246,6 +246,12 @@ def test_a_progress_baselines_network_size_and_history_are_recorded(tmp_path):
                 "0",
             ]
         )
+    from conftest import write_tiny_checkpoint
+
+    like = write_tiny_checkpoint(tmp_path / "like")  # context span 6
+    argv = ["train-baseline", "--kind", "progress", "--data", str(data), "--out", "x"]
+    assert main([*argv, "--like", str(like), "--history", "7"]) == 2  # before any training
+    assert "may read at most 6 grid latents" in capsys.readouterr().err
     scorer = load_scorer(path)
     assert scorer.history == 2 and scorer.net.inp.out_channels == 8 and len(scorer.net.blocks) == 1
 

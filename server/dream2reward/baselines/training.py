@@ -40,73 +40,97 @@ def train_baseline(
     """Train a baseline; `net` overrides ProgressNet's width, depth, cond_dim (recorded in the
     checkpoint, which model.progress_head and ProgressRegression build from). Runs at
     `threads` intra-op threads: the network is small, and torch's default (one per core) ran
-    ~25x slower per step beside other busy processes on a 2-core machine."""
+    at 1.3 s a step beside two rendering processes on a 2-core machine, against 20 steps/s
+    with one (docs/eval-dev2/head-levers/rule.md)."""
+    if kind not in ("progress", "goal"):
+        raise D2RError(f"unknown baseline {kind!r}; choose progress or goal")
+    out = Path(out)
     with Numerics(threads).pinned():
-        from tqdm import tqdm
-
-        if kind not in ("progress", "goal"):
-            raise D2RError(f"unknown baseline {kind!r}; choose progress or goal")
-        out = Path(out)
-        with contextlib.redirect_stdout(io.StringIO()):
-            venc = build_visual(vision)
-        lenc = build_language(language)
-        records = positive_episodes(data)
-        cache = LatentCache(cache_dir or out.parent / "latent-cache", venc, fps)
-        lat = [
-            torch.from_numpy(cache.get(ds, r).astype(np.float32))
-            for ds, r in tqdm(records, desc="encode", unit="ep", disable=not progress)
-        ]
-        norm = LatentNormalizer(venc.latent_shape[0]).fit(torch.cat(lat))
-        with torch.no_grad():
-            lat = [norm(z) for z in lat]
-        tasks = sorted({r.task for _, r in records})
-        meta = {
-            **encoders_meta(venc.spec, lenc.spec, fps, venc.latent_shape),
-            "kind": kind,
-            "tasks": tasks,
-            "train_episodes": len(records),
-        }
+        records, lat, norm, lenc, meta = _positives(
+            kind, data, out, fps, vision, language, cache_dir, progress
+        )
         if kind == "goal":
-            goals = torch.stack(
-                [
-                    torch.stack(
-                        [z[-1] for z, (_, r) in zip(lat, records, strict=True) if r.task == t]
-                    ).mean(0)
-                    for t in tasks
-                ]
-            )
+            goals = _goal_latents(lat, records, meta["tasks"])
             return save_baseline(out, {**meta, "name": "goal-similarity"}, norm, {"goals": goals})
-
-        torch.manual_seed(seed)
-        rng = np.random.default_rng(seed)
         net_options = dict(net or {})
-        net = ProgressNet(venc.latent_shape, history, lenc.dim, **net_options)
-        opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=0.01)
-        flat = torch.cat(lat)
-        lengths = np.array([len(z) for z in lat])
-        starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
-        goal_of = {t: lenc.embed_one(t) for t in tasks}
-        goals = torch.stack([goal_of[r.task] for _, r in records])
-        net.train()
-        for step in tqdm(range(steps), desc="train progress", unit="step", disable=not progress):
-            for g in opt.param_groups:
-                g["lr"] = lr * min(1.0, (step + 1) / 100) * 0.5 * (1 + np.cos(np.pi * step / steps))
-            idx, eps, labels = rewind_batch(lengths, starts, history, batch_size, rewind_p, rng)
-            logits = net(flat[torch.from_numpy(idx)], goals[torch.from_numpy(eps)])
-            loss = torch.nn.functional.binary_cross_entropy_with_logits(
-                logits, torch.from_numpy(labels).float()
-            )
-            opt.zero_grad()
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
-            opt.step()
-        meta = {
-            **meta,
-            "name": "progress-regression",
-            "history": history,
-            "rewind_p": rewind_p,
-            "steps": steps,
-            "batch_size": batch_size,
-            "net": net_options,
-        }
-        return save_baseline(out, meta, norm, {f"net.{k}": v for k, v in net.state_dict().items()})
+        torch.manual_seed(seed)  # before the network's initialisation
+        fit = ProgressNet(meta["latent_shape"], history, lenc.dim, **net_options)
+        _fit_progress(
+            fit, lat, records, lenc, steps, batch_size, lr, history, seed, rewind_p, progress
+        )
+    meta = {
+        **meta,
+        "name": "progress-regression",
+        "history": history,
+        "rewind_p": rewind_p,
+        "steps": steps,
+        "batch_size": batch_size,
+        "net": net_options,
+    }
+    return save_baseline(out, meta, norm, {f"net.{k}": v for k, v in fit.state_dict().items()})
+
+
+def _positives(kind: str, data, out: Path, fps, vision, language, cache_dir, progress: bool):
+    """The successful demonstrations' normalised grid latents, the language encoder and the
+    checkpoint's encoder metadata."""
+    from tqdm import tqdm
+
+    with contextlib.redirect_stdout(io.StringIO()):
+        venc = build_visual(vision)
+    lenc = build_language(language)
+    records = positive_episodes(data)
+    cache = LatentCache(cache_dir or out.parent / "latent-cache", venc, fps)
+    lat = [
+        torch.from_numpy(cache.get(ds, r).astype(np.float32))
+        for ds, r in tqdm(records, desc="encode", unit="ep", disable=not progress)
+    ]
+    norm = LatentNormalizer(venc.latent_shape[0]).fit(torch.cat(lat))
+    with torch.no_grad():
+        lat = [norm(z) for z in lat]
+    meta = {
+        **encoders_meta(venc.spec, lenc.spec, fps, venc.latent_shape),
+        "kind": kind,
+        "tasks": sorted({r.task for _, r in records}),
+        "train_episodes": len(records),
+    }
+    return records, lat, norm, lenc, meta
+
+
+def _goal_latents(lat, records, tasks) -> torch.Tensor:
+    """(T, C, h, w): per task, the mean final latent of its demonstrations."""
+    return torch.stack(
+        [
+            torch.stack(
+                [z[-1] for z, (_, r) in zip(lat, records, strict=True) if r.task == t]
+            ).mean(0)
+            for t in tasks
+        ]
+    )
+
+
+def _fit_progress(
+    net, lat, records, lenc, steps, batch_size, lr, history, seed, rewind_p, progress
+) -> None:
+    """Rewind-augmented progress regression (baselines.progress.rewind_batch), cosine LR."""
+    from tqdm import tqdm
+
+    rng = np.random.default_rng(seed)
+    opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=0.01)
+    flat = torch.cat(lat)
+    lengths = np.array([len(z) for z in lat])
+    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+    goal_of = {t: lenc.embed_one(t) for t in {r.task for _, r in records}}
+    goals = torch.stack([goal_of[r.task] for _, r in records])
+    net.train()
+    for step in tqdm(range(steps), desc="train progress", unit="step", disable=not progress):
+        for g in opt.param_groups:
+            g["lr"] = lr * min(1.0, (step + 1) / 100) * 0.5 * (1 + np.cos(np.pi * step / steps))
+        idx, eps, labels = rewind_batch(lengths, starts, history, batch_size, rewind_p, rng)
+        logits = net(flat[torch.from_numpy(idx)], goals[torch.from_numpy(eps)])
+        loss = torch.nn.functional.binary_cross_entropy_with_logits(
+            logits, torch.from_numpy(labels).float()
+        )
+        opt.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
+        opt.step()

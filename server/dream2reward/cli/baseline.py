@@ -48,8 +48,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from dream2reward.baselines.training import train_baseline
     from dream2reward.data.dataset import Dataset
-    from dream2reward.foundations.errors import DataError
+    from dream2reward.foundations.errors import DataError, InputError
     from dream2reward.model.config import ModelConfig
+    from dream2reward.model.context import context_span
 
     m = ModelConfig()
     vision, language, fps = m.vision, m.language, args.fps
@@ -58,6 +59,12 @@ def run(args: argparse.Namespace) -> int:
 
         cfg = load_weights(args.like).config
         vision, language, fps = cfg.vision, cfg.language, fps or cfg.fps
+        span = context_span(cfg.history, cfg.history_stride, cfg.horizon)
+        if args.kind == "progress" and args.history > span:  # refused before training
+            raise InputError(
+                f"--history {args.history}: a progress head of {args.like} may read at most "
+                f"{span} grid latents (its context span), or the model will not load it"
+            )
     if fps is None:
         rates = {r.fps for d in args.data for r in Dataset(d)}
         if len(rates) != 1 or None in rates:
