@@ -118,6 +118,18 @@ def test_eval_quick_with_a_baseline_writes_every_breakdown(tmp_path, tiny_ckpt):
     report = (out / "report.md").read_text()
     for section in ("AUC by episode protocol", "AUC by failure family", "AUC by camera"):
         assert f"## {section}" in report, section
+    iv = m["intervals"]  # task-bootstrap intervals: pooled and per protocol, paired differences
+    assert set(iv["auc"]) == {"pooled", "short", "fixed"} and iv["unit"] == "task"
+    for method, row in iv["auc"]["pooled"].items():
+        assert row["value"] == pytest.approx(m["methods"][method]["auc"], abs=1e-12), method
+    assert iv["auc"]["fixed"]["Dream2Reward"]["value"] == pytest.approx(
+        b["protocol"]["fixed"]["Dream2Reward"], abs=1e-12
+    )
+    lead = iv["difference"]["pooled"][f"{combined} − progress-regression"]
+    assert lead["low"] <= lead["value"] <= lead["high"]
+    assert "Dream2Reward − angle-only" in iv["difference"]["short"]
+    assert "## How sure: AUC with 95% intervals (bootstrap over tasks)" in report
+    assert f"| {combined} − progress-regression | " in report
     assert "## AUC by task" in report and "## Direction" in report
     assert "env reward (privileged)" not in m["methods"]  # no env steps recorded
 

@@ -58,9 +58,11 @@ def run(args: argparse.Namespace) -> int:
         progress_weight=args.progress_weight,
     )
     print(f"{r['episodes']} episodes ({r['failures']} failed), {r['tasks']} tasks")
-    print(f"{'method':20s}  AUC    macro   gap")
+    iv = r["intervals"]["auc"]["pooled"]  # task-bootstrap interval of the pooled AUC
+    print(f"{'method':20s}  AUC    95% (tasks)     macro   gap")
     for name, m in r["methods"].items():
-        print(f"{name:20s}  {m['auc']:.3f}  {m['macro_auc']:.3f}  {m['gap']:+.3f}")
+        ci = f"[{iv[name]['low']:.3f}, {iv[name]['high']:.3f}]"
+        print(f"{name:20s}  {m['auc']:.3f}  {ci}  {m['macro_auc']:.3f}  {m['gap']:+.3f}")
     for name, row in r["breakdown"]["protocol"].items():
         print(
             f"protocol {name}: "

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from dream2reward.evaluation.breakdown import ENV_REWARD
+from dream2reward.evaluation.interval import interval_tables
 from dream2reward.foundations import strict_json
 from dream2reward.model.reward import ema_smooth
 
@@ -119,6 +120,7 @@ def write_report(
         "",
         *_table(results, COLUMNS),
         "",
+        *(interval_tables(results["intervals"]) if "intervals" in results else []),
         "## Transition-label statistics",
         "",
         *_table(results, CREDIT),

@@ -40,6 +40,7 @@ from dream2reward.evaluation.breakdown import (
 )
 from dream2reward.evaluation.diagnostics import log_ratio_stats, mechanism, pick_examples
 from dream2reward.evaluation.energy import denoising_energy
+from dream2reward.evaluation.interval import auc_intervals
 from dream2reward.foundations.errors import DataError, InputError
 from dream2reward.model.reward import with_progress
 from dream2reward.model.reward_model import EpisodeInput, RewardModel
@@ -225,6 +226,7 @@ def evaluate(
             **M.credit_statistics(st, ps, pt),
         }
     results["breakdown"] = breakdown(means, success, meta)
+    results["intervals"] = _intervals(means, success, meta, keep, combined)
     results["post_success"] = post_success(means, meta)
     results["hold"] = hold(means["Dream2Reward"], success, meta)
     if combined:
@@ -243,6 +245,20 @@ def evaluate(
     kept_clocks = {k: [clocks[k][i] for i in keep] for k in kept}
     write_report(out, results, kept, kept_clocks, ps, comp_kept, wrong_kept, log_ratio)
     return results
+
+
+def _intervals(means: dict, success: np.ndarray, meta: list[dict], keep: np.ndarray, combined):
+    """Task-bootstrap intervals of the pooled and per-protocol AUCs, and of the headline
+    reward's lead over every other row (`interval.auc_intervals`)."""
+    subsets = {"pooled": keep}
+    protocols = sorted({meta[i]["protocol"] for i in keep})
+    if len(protocols) > 1:
+        subsets |= {p: np.array([i for i in keep if meta[i]["protocol"] == p]) for p in protocols}
+    head = combined[0] if combined else "Dream2Reward"
+    contrasts = [(head, m) for m in means if m != head]
+    if head != "Dream2Reward":
+        contrasts.append(("Dream2Reward", "angle-only"))
+    return auc_intervals(means, success, [m["task"] for m in meta], subsets, contrasts)
 
 
 def _reversed(e: EpisodeInput) -> EpisodeInput:
