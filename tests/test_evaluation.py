@@ -132,6 +132,36 @@ def test_eval_quick_with_a_baseline_writes_every_breakdown(tmp_path, tiny_ckpt):
     assert f"| {combined} − progress-regression | " in report
     assert "## AUC by task" in report and "## Direction" in report
     assert "env reward (privileged)" not in m["methods"]  # no env steps recorded
+    _check_compare(out, tmp_path, iv)
+
+
+def _check_compare(out, tmp_path, iv) -> None:
+    """`d2r compare` of a report's two rows is the report's own paired interval, to the bit;
+    reports of other episodes, rows that are not there and reports without ids are refused."""
+    from dream2reward.evaluation.comparison import compare
+    from dream2reward.foundations.errors import DataError
+
+    r = compare(out, out, "Dream2Reward", "angle-only")
+    for subset in ("pooled", "short", "fixed"):
+        got = r["difference"][subset]["A: Dream2Reward − B: angle-only"]
+        assert got == iv["difference"][subset]["Dream2Reward − angle-only"], subset
+    assert r["counts"] == {"pooled": (16, 8), "short": (8, 4), "fixed": (8, 4)}
+    same = compare(out, out)["difference"]["pooled"]["A: Dream2Reward − B: Dream2Reward"]
+    assert (same["value"], same["low"], same["high"]) == (0.0, 0.0, 0.0)
+    with pytest.raises(InputError, match=r"has no row 'nope'; its rows are: .*angle-only"):
+        compare(out, out, "Dream2Reward", "nope")
+    z = dict(np.load(out / "streams.npz"))
+    for name, change in (("other", "episode/id"), ("old", None)):
+        (tmp_path / name).mkdir()
+        other = {k: v for k, v in z.items() if k.split("/")[0] != "episode" or change}
+        if change:
+            other[change] = np.array([*z[change][:-1], "another episode"])
+        np.savez(tmp_path / name / "streams.npz", **other)
+    with pytest.raises(InputError, match=r"different episodes \(16 and 16, 15 in common"):
+        compare(out, tmp_path / "other")
+    with pytest.raises(DataError, match=r"earlier d2r eval \(no episode ids\); rerun"):
+        compare(tmp_path / "old", out)
+    assert main(["compare", str(out), str(out), "--method-b", "angle-only"]) == 0
 
 
 def test_eval_of_a_model_with_a_progress_head_reports_the_head_alone(tmp_path, tiny_ckpt):

@@ -8,6 +8,7 @@
     d2r calibrate --model CKPT --data DIR      per-task (μ, σ) of the raw reward
     d2r label --model CKPT --data DIR --out D  per-step rewards for a whole dataset (--ray: on Ray)
     d2r eval --model CKPT --data DIR --out R   the paper's diagnostics, ablations, baselines
+    d2r compare R1 R2                          two eval reports: paired AUC intervals
     d2r bench                                  server vs in-process, batching, precompute
 
 Errors Dream2Reward raises on purpose are printed as one line (no traceback), exit code 2.
@@ -24,6 +25,7 @@ from dream2reward.cli import (
     bench,
     calibrate,
     cluster,
+    compare,
     data,
     evaluate,
     label,
@@ -33,7 +35,19 @@ from dream2reward.cli import (
 )
 from dream2reward.foundations.errors import D2RError
 
-COMMANDS = (serve, cluster, score, label, data, train, calibrate, baseline, evaluate, bench)
+COMMANDS = (
+    serve,
+    cluster,
+    score,
+    label,
+    data,
+    train,
+    calibrate,
+    baseline,
+    evaluate,
+    compare,
+    bench,
+)
 
 
 class HelpFormatter(argparse.RawDescriptionHelpFormatter):

@@ -80,13 +80,15 @@ def write_report(
     comp: dict,
     wrong: dict,
     log_ratio: dict | None = None,
+    episodes: dict[str, list[str]] | None = None,
 ) -> None:
     (out / "metrics.json").write_text(strict_json.dumps(results, indent=1))
     # every method's per-episode valid streams and their clocks (seconds from the episode's
-    # first frame), to recompute or plot anything later
+    # first frame), and each episode's id / task / protocol, to recompute or compare later
     np.savez_compressed(
         out / "streams.npz",
         success=success,
+        **{f"episode/{k}": np.array(v, dtype=str) for k, v in (episodes or {}).items()},
         **{f"{name}/{i}": s for name, st in streams.items() for i, s in enumerate(st)},
         **{f"clock/{name}/{i}": t for name in streams for i, t in enumerate(clocks[name])},
     )

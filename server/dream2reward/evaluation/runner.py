@@ -243,7 +243,12 @@ def evaluate(
 
     kept = {k: [v[i] for i in keep] for k, v in streams.items()}
     kept_clocks = {k: [clocks[k][i] for i in keep] for k in kept}
-    write_report(out, results, kept, kept_clocks, ps, comp_kept, wrong_kept, log_ratio)
+    episodes = {  # who each kept stream is, so two reports can be compared (`comparison`)
+        "id": [recs[i].id for i in keep],
+        "task": pt,
+        "protocol": [meta[i]["protocol"] for i in keep],
+    }
+    write_report(out, results, kept, kept_clocks, ps, comp_kept, wrong_kept, log_ratio, episodes)
     return results
 
 
