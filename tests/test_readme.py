@@ -104,6 +104,7 @@ PLAN: dict[str, Step] = {
     "cp -r \"$(python -c": Step("run"),
     "d2r calibrate --model runs/ten-steps": Step("run"),
     "d2r eval --model runs/mine/model --data data/demo": Step("run"),
+    "d2r compare report/ report/": Step("run"),
     "export TOKEN=": Step("env"),
     "openssl req": Step("run"),
     "printf 'max_sessions": Step("run"),
@@ -126,6 +127,7 @@ PLAN: dict[str, Step] = {
                                         "--metrics-port {free}", needs="history"),
     "d2r data metaworld --out data/mw-hard-test": Step("tiny", "~70 min", MW, needs="osmesa"),
     "d2r eval --data data/mw-hard-test": Step("run", needs="osmesa"),
+    "d2r compare reports/hard-test": Step("run", needs="osmesa"),
 }  # fmt: skip
 # (text in a Python block, how its output is compared with the ```text block after it)
 PYTHON_CHECKS = (

@@ -59,10 +59,11 @@ def run(args: argparse.Namespace) -> int:
     )
     print(f"{r['episodes']} episodes ({r['failures']} failed), {r['tasks']} tasks")
     iv = r["intervals"]["auc"]["pooled"]  # task-bootstrap interval of the pooled AUC
-    print(f"{'method':20s}  AUC    95% (tasks)     macro   gap")
+    w = max(map(len, r["methods"]))
+    print(f"{'method':{w}s}  AUC    95% (tasks)     macro  gap")
     for name, m in r["methods"].items():
         ci = f"[{iv[name]['low']:.3f}, {iv[name]['high']:.3f}]"
-        print(f"{name:20s}  {m['auc']:.3f}  {ci}  {m['macro_auc']:.3f}  {m['gap']:+.3f}")
+        print(f"{name:{w}s}  {m['auc']:.3f}  {ci}  {m['macro_auc']:.3f}  {m['gap']:+.3f}")
     for name, row in r["breakdown"]["protocol"].items():
         print(
             f"protocol {name}: "
