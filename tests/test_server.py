@@ -495,6 +495,7 @@ def test_metrics_names(server, client):
         "vision_encoder": info.vision_encoder,
         "language_encoder": info.language_encoder,
         "server_id": info.server_id,
+        "inference_overrides": "",  # the checkpoint's own settings (`d2r serve --set`: named)
     }
 
 
@@ -618,3 +619,66 @@ def test_bad_frames_are_refused_by_the_client_with_a_typed_error(client):
         with pytest.raises(InvalidFrameError, match="increasing timestamps"):
             s.score(FRAMES[1], timestamp=0.0)
         assert s.score(FRAMES[1], timestamp=0.1).index == 1  # the stream is unchanged
+
+
+def test_serve_set_overrides_inference_settings_and_says_so(tiny_ckpt, tmp_path):
+    """`d2r serve --set` loads the model with the overrides: rewards bitwise those of
+    RewardModel.load(inference=...), ModelInfo and d2r_build_info name what changed, and the
+    checkpoint's calibration (made under its own settings) is dropped. Bad overrides are one
+    line before any port is bound; a value equal to the checkpoint's own is no override."""
+    import json
+    import shutil
+
+    from dream2reward import RewardModel
+    from dream2reward.cli.main import build_parser
+    from dream2reward.cli.serve import settings_from_args
+    from dream2reward.foundations.errors import InputError
+    from dream2reward.serving import ServerSettings, background_server
+    from dream2reward.serving.errors import StartupError
+
+    def serving(loaded=None, **settings):
+        return background_server(loaded, ServerSettings(port=0, metrics_port=0, **settings))
+
+    ckpt = tmp_path / "m"
+    shutil.copytree(tiny_ckpt, ckpt)
+    (ckpt / "calibration.json").write_text(json.dumps({"*": {"mu": 0.1, "sigma": 0.5}}))
+    offline = RewardModel.load(ckpt, inference={"eps_num": 0.5}).score_episode(FRAMES, "push")
+    with serving(model=ckpt, inference={"eps_num": "0.5"}) as srv:
+        with RewardClient(f"localhost:{srv.port}") as c:
+            info = c.info()
+            with c.stream(Episode(task="push", normalized=True)) as s:
+                results = [s.score(f) for f in FRAMES]
+        build = [dict(k) for name, k in scrape(srv.metrics_port) if name == "d2r_build_info"]
+    assert info.inference_overrides == {"eps_num": "0.5"} and info.reward["eps_num"] == 0.5
+    assert not info.calibrated  # the calibration was made under eps_num's own value
+    assert same([r.raw for r in results], offline.raw) and offline.valid.any()
+    assert all(math.isnan(r.normalized) for r in results)
+    assert build[0]["inference_overrides"] == "eps_num=0.5"
+    own = RewardModel.load(ckpt).config.reward.eps_num
+    with (
+        serving(model=ckpt, inference={"eps_num": str(own)}) as srv,
+        RewardClient(f"localhost:{srv.port}") as c,
+    ):
+        info = c.info()
+    assert info.inference_overrides == {} and info.calibrated  # the checkpoint's own value
+    with (
+        pytest.raises(InputError, match=r"cannot override \['width'\] at inference; choose"),
+        serving(model=ckpt, inference={"width": "3"}),
+    ):
+        pass
+    with (
+        pytest.raises(StartupError, match=r"RewardModel.load\(inference=...\) instead"),
+        serving(RewardModel.load(ckpt), inference={"eps_num": "0.5"}),
+    ):
+        pass
+    # every way to give it: flags (repeatable), D2R_INFERENCE, a YAML mapping
+    args = build_parser().parse_args(["serve", "--set", "eps_num=0.5", "--set", "ode_steps=3"])
+    assert settings_from_args(args).inference == {"eps_num": "0.5", "ode_steps": "3"}
+    assert settings_from_args(build_parser().parse_args(["serve"])).inference == {}
+    assert ServerSettings(inference="eps_num=0.5, ode_steps=3").inference == {
+        "eps_num": "0.5",
+        "ode_steps": "3",
+    }
+    assert ServerSettings(inference={"ode_steps": 3}).inference == {"ode_steps": "3"}
+    with pytest.raises(ValueError, match="'eps_num' must be KEY=VALUE"):
+        ServerSettings(inference=["eps_num"])

@@ -58,4 +58,5 @@ def model_info(m: pb.ModelInfo) -> ModelInfo:
         history_stride=m.history_stride or 1,
         progress_weight=m.progress_weight,
         has_progress_head=m.has_progress_head,
+        inference_overrides=dict(sorted(m.inference_overrides.items())),
     )

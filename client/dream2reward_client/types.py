@@ -89,6 +89,9 @@ class ModelInfo:
     # w: raw is the alignment reward plus w·progress (0: the paper's reward)
     progress_weight: float = 0.0
     has_progress_head: bool = False  # FrameResult.progress is set
+    # settings this server changed from the checkpoint's (`d2r serve --set`), as served;
+    # empty: the checkpoint's own. Not empty: the checkpoint's calibration does not hold.
+    inference_overrides: dict[str, str] = field(default_factory=dict)
 
     @property
     def context_span(self) -> int:

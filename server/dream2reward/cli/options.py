@@ -22,16 +22,22 @@ def parse_options(pairs: list[str]) -> dict:
     return out
 
 
-def add_inference_option(p: argparse.ArgumentParser) -> None:
+INFERENCE_HELP = (
+    "override an inference-only setting of the checkpoint: noise_scale, readout, "
+    "horizon (a trained offset), ode_steps (Euler steps, 1..100), eps_num, eps_rest, tau_m, "
+    "lambda_pen, progress_weight (needs a progress head) (repeatable; e.g. --set "
+    "eps_num=1e-6 --set eps_rest=0 --set progress_weight=0 for the paper's reward)"
+)
+
+
+def add_inference_option(p: argparse.ArgumentParser, default: object = None) -> None:
+    """`--set KEY=VALUE`, repeatable: a list (default empty, or `default`)."""
     p.add_argument(
         "--set",
         action="append",
-        default=[],
+        default=[] if default is None else default,
         metavar="KEY=VALUE",
-        help="override an inference-only setting of the checkpoint: noise_scale, readout, "
-        "horizon (a trained offset), ode_steps (Euler steps, 1..100), eps_num, eps_rest, tau_m, "
-        "lambda_pen, progress_weight (needs a progress head) (repeatable; e.g. --set "
-        "eps_num=1e-6 --set eps_rest=0 --set progress_weight=0 for the paper's reward)",
+        help=INFERENCE_HELP,
     )
 
 

@@ -10,12 +10,16 @@ from pathlib import Path
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
+    from dream2reward.cli.options import add_inference_option
     from dream2reward.serving.settings import ServerSettings
 
     p = sub.add_parser(
         "serve", help="run the gRPC reward server", description=__doc__.split("\n\n")[0]
     )
     for name, f in ServerSettings.model_fields.items():
+        if name == "inference":  # KEY=VALUE pairs: the --set of every other command
+            add_inference_option(p, default=argparse.SUPPRESS)
+            continue
         flag = "--" + name.replace("_", "-")
         default = f.default_factory() if f.default_factory else f.default
         shown = "" if default in (None, []) else f" (default: {default})"
@@ -37,10 +41,19 @@ def run(args: argparse.Namespace) -> int:
     import asyncio
     import logging
 
-    from dream2reward.serving import ServerSettings, serve
+    from dream2reward.serving import serve
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s")
-    given = {k: v for k, v in vars(args).items() if k not in ("command", "run")}
-    settings = ServerSettings(**given)
-    asyncio.run(serve(settings))
+    asyncio.run(serve(settings_from_args(args)))
     return 0
+
+
+def settings_from_args(args: argparse.Namespace):
+    """ServerSettings from the flags given (the rest come from D2R_* and the YAML file);
+    `--set KEY=VALUE` is the `inference` setting."""
+    from dream2reward.serving import ServerSettings
+
+    given = {k: v for k, v in vars(args).items() if k not in ("command", "run", "set")}
+    if "set" in vars(args):
+        given["inference"] = args.set
+    return ServerSettings(**given)

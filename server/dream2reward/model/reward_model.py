@@ -63,11 +63,14 @@ class RewardModel:
         path: Path | None = None,
         meta: dict | None = None,
         max_gap_s: float = MAX_GAP_S,
+        overrides: dict | None = None,
     ):
         self.engine = engine
         self.path = path
         self.meta = meta or {}
         self.max_gap_s = max_gap_s
+        # inference settings changed from the checkpoint's own at load, as in effect
+        self.overrides = dict(overrides or {})
 
     @property
     def config(self) -> ModelConfig:
@@ -146,7 +149,9 @@ class RewardModel:
             target=w.target,
             progress=w.progress,
         )
-        return cls(engine, path, w.meta)
+        served = cfg.inference_settings()
+        changed = {k: served[k] for k in w.config.changed_settings(cfg)}
+        return cls(engine, path, w.meta, overrides=changed)
 
     def score_episode(
         self,

@@ -4,7 +4,7 @@ in one process never collide).
 Names follow Prometheus conventions (`d2r_` prefix, base units, `_total` counters):
 
     d2r_build_info{model_version, server_version, torch_version, vision_encoder,
-                   language_encoder, server_id}
+                   language_encoder, server_id, inference_overrides}
                                        gauge = 1  what is being served (from ModelInfo; appears
                                                   once the model is loaded)
     d2r_serving                        gauge      1 while gRPC health says SERVING, else 0
@@ -179,6 +179,10 @@ class ServerMetrics:
                 "vision_encoder": info.vision_encoder,
                 "language_encoder": info.language_encoder,
                 "server_id": info.server_id,
+                # `d2r serve --set`: the settings changed from the checkpoint's ("" for none)
+                "inference_overrides": ",".join(
+                    f"{k}={v}" for k, v in sorted(info.inference_overrides.items())
+                ),
             }
         )
 

@@ -48,6 +48,7 @@ def model_info(model: RewardModel, s: ServerSettings, server_id: str) -> pb.Mode
         motion_floor=motion_floor(model.meta, cfg.horizon) or 0.0,
         flow_target=cfg.target.value,
         server_id=server_id,
+        inference_overrides={k: str(v) for k, v in model.overrides.items()},
         progress_weight=cfg.progress_weight,
         has_progress_head=engine.progress_history > 0,
     )

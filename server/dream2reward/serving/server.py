@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import logging
 import signal
 import socket
@@ -25,7 +26,8 @@ import torch
 from grpc_health.v1 import health, health_pb2, health_pb2_grpc
 from grpc_reflection.v1alpha import reflection
 
-from dream2reward.model.reward_model import RewardModel
+from dream2reward.model.checkpoint import inference_config, read_config
+from dream2reward.model.reward_model import RewardModel, default_model_path
 from dream2reward.serving.auth import BearerTokenInterceptor
 from dream2reward.serving.errors import StartupError
 from dream2reward.serving.metrics import ServerMetrics
@@ -60,8 +62,22 @@ class RewardServer:
     def _denied(self, method: str, session: str | None) -> None:
         self.report.rpc("UNAUTHENTICATED", f"refused {method}: missing or invalid token", session)
 
+    def _check_inference(self) -> None:
+        """`inference` overrides, checked against the checkpoint's config before any port is
+        bound or weights read: an unknown setting or a bad value is one line, at once."""
+        s = self.settings
+        if not s.inference:
+            return
+        if self.model is not None:
+            raise StartupError(
+                "inference overrides apply when the server loads its model: load it with "
+                "RewardModel.load(inference=...) instead of passing both"
+            )
+        inference_config(read_config(s.model or default_model_path())[0], s.inference)
+
     async def start(self) -> None:
         s = self.settings
+        self._check_inference()
         deny = self._denied
         interceptors = [BearerTokenInterceptor(s.auth_tokens, deny)] if s.auth_tokens else []
         self._server = grpc.aio.server(
@@ -95,7 +111,9 @@ class RewardServer:
         # loading and warm-up happen off the event loop, before SERVING
         loop = asyncio.get_running_loop()
         if self.model is None:
-            self.model = await loop.run_in_executor(None, RewardModel.load, s.model)
+            self.model = await loop.run_in_executor(
+                None, functools.partial(RewardModel.load, s.model, inference=s.inference or None)
+            )
         engine = self.model.engine
         # calibrated tasks are registered names too: their text may appear as a label
         self.metrics.register_tasks(t for t in engine.calibration.stats if t != "*")

@@ -34,6 +34,13 @@ class ServerSettings(BaseSettings):
         False, description="require a bearer token from auth_tokens on /metrics too"
     )
     model: Path | None = Field(None, description="checkpoint directory (default: embedded model)")
+    inference: Annotated[dict[str, str], NoDecode] = Field(
+        default_factory=dict,
+        description="override an inference-only setting of the checkpoint, KEY=VALUE, as `d2r "
+        "eval --set` (flag repeatable; D2R_INFERENCE='k=v,k=v'; YAML: a mapping); ModelInfo "
+        "reports them as inference_overrides, and the checkpoint's calibration is dropped if "
+        "any changes a setting",
+    )
     replica_id: str | None = Field(
         None,
         description="name reported as server_id in SessionStarted and ModelInfo "
@@ -130,6 +137,24 @@ class ServerSettings(BaseSettings):
 
                 return json.loads(v)
             return [t for t in (s.strip() for s in v.split(",")) if t]
+        return v
+
+    @field_validator("inference", mode="before")
+    @classmethod
+    def _key_values(cls, v: object) -> object:
+        """'k=v,k=v' (a variable), ['k=v', ...] (flags) or a mapping (YAML) -> {k: 'v'}."""
+        if isinstance(v, dict):
+            return {str(k): str(x) for k, x in v.items()}
+        if isinstance(v, str):
+            v = [t for t in (s.strip() for s in v.split(",")) if t]
+        if isinstance(v, list):
+            out = {}
+            for pair in v:
+                key, sep, value = str(pair).partition("=")
+                if not sep or not key.strip():
+                    raise ValueError(f"{pair!r} must be KEY=VALUE, e.g. progress_weight=0")
+                out[key.strip()] = value.strip()
+            return out
         return v
 
     @classmethod
