@@ -126,10 +126,11 @@ def test_eval_quick_with_a_baseline_writes_every_breakdown(tmp_path, tiny_ckpt):
         b["protocol"]["fixed"]["Dream2Reward"], abs=1e-12
     )
     lead = iv["difference"]["pooled"][f"{combined} − progress-regression"]
-    assert lead["low"] <= lead["value"] <= lead["high"]
+    assert lead["why"] == "2 tasks, fewer than 5" and lead["low"] is None  # JSON: no interval
     assert "Dream2Reward − angle-only" in iv["difference"]["short"]
     assert "## How sure: AUC with 95% intervals (bootstrap over tasks)" in report
     assert f"| {combined} − progress-regression | " in report
+    assert "(no interval: 2 tasks, fewer than 5)" in report
     assert "## AUC by task" in report and "## Direction" in report
     assert "env reward (privileged)" not in m["methods"]  # no env steps recorded
     _check_compare(out, tmp_path, iv)
@@ -144,22 +145,25 @@ def _check_compare(out, tmp_path, iv) -> None:
     r = compare(out, out, "Dream2Reward", "angle-only")
     for subset in ("pooled", "short", "fixed"):
         got = r["difference"][subset]["A: Dream2Reward − B: angle-only"]
-        assert got == iv["difference"][subset]["Dream2Reward − angle-only"], subset
+        want = iv["difference"][subset]["Dream2Reward − angle-only"]
+        assert (got["value"], got["why"]) == (want["value"], want["why"]), subset
     assert r["counts"] == {"pooled": (16, 8), "short": (8, 4), "fixed": (8, 4)}
     same = compare(out, out)["difference"]["pooled"]["A: Dream2Reward − B: Dream2Reward"]
-    assert (same["value"], same["low"], same["high"]) == (0.0, 0.0, 0.0)
+    assert same["value"] == 0.0
     with pytest.raises(InputError, match=r"has no row 'nope'; its rows are: .*angle-only"):
         compare(out, out, "Dream2Reward", "nope")
     z = dict(np.load(out / "streams.npz"))
-    for name, change in (("other", "episode/id"), ("old", None)):
+    for name, change in (("other", "episode/id"), ("rerendered", "episode/dataset"), ("old", None)):
         (tmp_path / name).mkdir()
         other = {k: v for k, v in z.items() if k.split("/")[0] != "episode" or change}
         if change:
-            other[change] = np.array([*z[change][:-1], "another episode"])
+            other[change] = np.array([*z[change][:-1], "another"])
         np.savez(tmp_path / name / "streams.npz", **other)
-    with pytest.raises(InputError, match=r"different episodes \(16 and 16, 15 in common"):
+    with pytest.raises(InputError, match="list the same dataset's episodes differently"):
         compare(out, tmp_path / "other")
-    with pytest.raises(DataError, match=r"earlier d2r eval \(no episode ids\); rerun"):
+    with pytest.raises(InputError, match=r"reports of different datasets \(index digests"):
+        compare(out, tmp_path / "rerendered")
+    with pytest.raises(DataError, match=r"earlier d2r eval \(no episode ids\); run `d2r eval"):
         compare(tmp_path / "old", out)
     assert main(["compare", str(out), str(out), "--method-b", "angle-only"]) == 0
 

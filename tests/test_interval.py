@@ -4,9 +4,17 @@ the true AUC as often as they claim when tasks differ."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from sklearn.metrics import roc_auc_score
 
-from dream2reward.evaluation.interval import auc_intervals, task_weights, weighted_aucs
+from dream2reward.evaluation.interval import (
+    MIN_TASKS,
+    auc_intervals,
+    interval_tables,
+    task_weights,
+    weighted_aucs,
+)
+from dream2reward.foundations.errors import InputError
 
 
 def _tasks(n_tasks: int, per: int) -> list[str]:
@@ -52,6 +60,7 @@ def test_known_cases_perfect_separation_identical_methods_and_one_class_subsets(
     assert r["difference"]["all"]["perfect − noisy"]["low"] >= 0.0
     one = r["auc"]["successes only"]["noisy"]  # no failures: no AUC, never a number
     assert np.isnan(one["value"]) and np.isnan(one["low"]) and one["resamples"] == 0
+    assert one["why"] == "no AUC: one class only" and n["why"] is None and n["tasks"] == 5
     again = auc_intervals(means, success, _tasks(5, 4), {"all": idx}, resamples=200)
     assert again["auc"]["all"] == r["auc"]["all"]  # a fixed seed: the same report
     other = auc_intervals(means, success, _tasks(5, 4), {"all": idx}, resamples=200, seed=1)
@@ -80,3 +89,38 @@ def test_task_bootstrap_covers_the_true_auc_where_an_episode_bootstrap_does_not(
             hits[unit] += r["auc"]["all"]["m"]["low"] <= truth <= r["auc"]["all"]["m"]["high"]
     assert hits["task"] / 200 >= 0.85, hits  # nominal 0.95; 12 clusters run a little narrow
     assert hits["episode"] / 200 <= 0.75, hits
+
+
+def test_no_interval_from_too_few_tasks_or_too_few_resamples_holding_both_classes():
+    """Redrawing one task always draws it again: a zero-width interval would claim a
+    certainty the data lacks. Failures all in one task of twelve: most resamples miss them,
+    and an interval of the rest would be conditional on drawing it. Both are said, not shown."""
+    rng = np.random.default_rng(0)
+    score, success = rng.normal(size=20), np.array([True, False] * 10)
+    one = auc_intervals(
+        {"m": score, "n": -score}, success, ["t"] * 20, {"all": np.arange(20)}, [("m", "n")]
+    )
+    for x in (one["auc"]["all"]["m"], one["difference"]["all"]["m − n"]):
+        assert np.isfinite(x["value"]) and np.isnan(x["low"]) and np.isnan(x["high"])
+        assert x["why"] == f"1 task, fewer than {MIN_TASKS}"
+    cluster = _tasks(12, 5)
+    success = np.ones(60, bool)
+    success[[0, 1, 2]] = False  # every failure in task t0
+    r = auc_intervals({"m": rng.normal(size=60)}, success, cluster, {"all": np.arange(60)})
+    x = r["auc"]["all"]["m"]
+    assert np.isnan(x["low"]) and x["why"].endswith(" of 1000 resamples held both classes")
+    assert 0.5 * 1000 < x["resamples"] < 0.9 * 1000  # P(t0 drawn) = 1 - (11/12)^12 = 0.65
+    table = "\n".join(interval_tables(r))
+    assert "(no interval: " in table and "resamples held both classes)" in table
+
+
+def test_weighted_auc_refuses_what_it_cannot_rank_and_takes_any_label_dtype():
+    score, w = np.array([0.1, 0.4, 0.35, 0.8]), np.ones((1, 4))
+    labels = np.array([0, 0, 1, 1])
+    assert weighted_aucs(score, labels, w) == weighted_aucs(score, labels.astype(bool), w) == 0.75
+    with pytest.raises(InputError, match="must be finite"):
+        weighted_aucs(np.array([0.1, np.nan, 0.3, 0.2]), labels, w)
+    with pytest.raises(InputError, match="m: every episode needs a finite mean"):
+        auc_intervals(
+            {"m": np.array([0.1, np.nan, 0.3, 0.2])}, labels, ["a"] * 4, {"all": np.arange(4)}
+        )

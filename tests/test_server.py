@@ -15,7 +15,7 @@ import pytest
 import torch
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
-from conftest import moving_square, running_server, scrape
+from conftest import free_port, moving_square, running_server, scrape
 from dream2reward.model.checkpoint import motion_floor
 from dream2reward_client import (
     AsyncRewardClient,
@@ -621,7 +621,7 @@ def test_bad_frames_are_refused_by_the_client_with_a_typed_error(client):
         assert s.score(FRAMES[1], timestamp=0.1).index == 1  # the stream is unchanged
 
 
-def test_serve_set_overrides_inference_settings_and_says_so(tiny_ckpt, tmp_path):
+def test_serve_set_overrides_inference_settings_and_says_so(tiny_ckpt, tmp_path, monkeypatch):
     """`d2r serve --set` loads the model with the overrides: rewards bitwise those of
     RewardModel.load(inference=...), ModelInfo and d2r_build_info name what changed, and the
     checkpoint's calibration (made under its own settings) is dropped. Bad overrides are one
@@ -680,5 +680,52 @@ def test_serve_set_overrides_inference_settings_and_says_so(tiny_ckpt, tmp_path)
         "ode_steps": "3",
     }
     assert ServerSettings(inference={"ode_steps": 3}).inference == {"ode_steps": "3"}
-    with pytest.raises(ValueError, match="'eps_num' must be KEY=VALUE"):
-        ServerSettings(inference=["eps_num"])
+    with pytest.raises(InputError, match=r"^inference: Value error, 'eps_num' must be KEY=VALUE"):
+        settings_from_args(build_parser().parse_args(["serve", "--set", "eps_num"]))
+    # the highest source that gives any overrides gives all of them: flag > D2R_* > YAML
+    yaml = tmp_path / "serve.yaml"
+    yaml.write_text("inference:\n  eps_num: 0.5\n  tau_m: 2\n")
+    argv = ["serve", "--config", str(yaml)]
+    assert settings_from_args(build_parser().parse_args(argv)).inference == {
+        "eps_num": "0.5",
+        "tau_m": "2",
+    }
+    monkeypatch.setenv("D2R_INFERENCE", "ode_steps=3")
+    assert settings_from_args(build_parser().parse_args(argv)).inference == {"ode_steps": "3"}
+    flags = build_parser().parse_args([*argv, "--set", "progress_weight=0"])
+    assert settings_from_args(flags).inference == {"progress_weight": "0"}
+    monkeypatch.delenv("D2R_INFERENCE")
+    with pytest.raises(InputError, match=r"^max_sessions: Input should be greater than or equal"):
+        settings_from_args(build_parser().parse_args(["serve", "--max-sessions", "0"]))
+    with (  # what needs the weights is checked at load (the ports: next test)
+        pytest.raises(InputError, match=r"progress_weight 0\.5 needs a progress head"),
+        serving(model=ckpt, inference={"progress_weight": "0.5"}),
+    ):
+        pass
+
+
+def test_a_server_that_cannot_start_frees_the_ports_it_bound(tiny_ckpt):
+    """The gRPC port is bound before the metrics port and the model: a metrics port in use,
+    or a checkpoint that will not load, must not leave it held (in this process: a retry, a
+    notebook, a test's next server)."""
+    import socket
+
+    from dream2reward.foundations.errors import InputError
+    from dream2reward.serving import ServerSettings, background_server
+    from dream2reward.serving.errors import StartupError
+
+    port, busy = free_port(), free_port()
+    with socket.socket() as blocker:
+        blocker.bind(("127.0.0.1", busy))
+        blocker.listen()
+        for settings, error in (
+            ({"metrics_port": busy}, StartupError),
+            ({"metrics_port": 0, "inference": {"progress_weight": "0.5"}}, InputError),
+        ):
+            with (
+                pytest.raises(error),
+                background_server(None, ServerSettings(model=tiny_ckpt, port=port, **settings)),
+            ):
+                pass
+            with socket.socket() as probe:
+                probe.bind(("127.0.0.1", port))  # free again

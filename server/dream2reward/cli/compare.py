@@ -8,7 +8,6 @@ from pathlib import Path
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     from dream2reward.cli.options import positive_int
-    from dream2reward.evaluation.interval import RESAMPLES
 
     p = sub.add_parser(
         "compare",
@@ -21,7 +20,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("b", type=Path, help="another, of the same dataset")
     p.add_argument("--method", default="Dream2Reward", help="A's row (and B's, by default)")
     p.add_argument("--method-b", default=None, help="B's row, if another")
-    p.add_argument("--resamples", type=positive_int, default=RESAMPLES, help="bootstrap resamples")
+    p.add_argument(
+        "--resamples",
+        type=positive_int,
+        default=None,
+        help="bootstrap resamples of the tasks (default: as many as d2r eval's report draws)",
+    )
     p.set_defaults(run=run)
 
 
@@ -35,8 +39,9 @@ def run(args: argparse.Namespace) -> int:
     for s, (n, failed) in r["counts"].items():
         a, b = r["auc"][s][la], r["auc"][s][lb]
         d = r["difference"][s][f"{la} − {lb}"]
+        ci = f"(no interval: {d['why']})" if d["why"] else f"[{d['low']:+.3f}, {d['high']:+.3f}]"
         print(
             f"{s:8s}  {n:8d}  {failed:6d}  {a['value']:.3f}  {b['value']:.3f}  "
-            f"{d['value']:+.3f} [{d['low']:+.3f}, {d['high']:+.3f}]"
+            f"{d['value']:+.3f} {ci}"
         )
     return 0

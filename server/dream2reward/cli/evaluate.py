@@ -62,7 +62,8 @@ def run(args: argparse.Namespace) -> int:
     w = max(map(len, r["methods"]))
     print(f"{'method':{w}s}  AUC    95% (tasks)     macro  gap")
     for name, m in r["methods"].items():
-        ci = f"[{iv[name]['low']:.3f}, {iv[name]['high']:.3f}]"
+        x = iv[name]
+        ci = f"(no interval: {x['why']})" if x["why"] else f"[{x['low']:.3f}, {x['high']:.3f}]"
         print(f"{name:{w}s}  {m['auc']:.3f}  {ci}  {m['macro_auc']:.3f}  {m['gap']:+.3f}")
     for name, row in r["breakdown"]["protocol"].items():
         print(

@@ -50,10 +50,21 @@ def run(args: argparse.Namespace) -> int:
 
 def settings_from_args(args: argparse.Namespace):
     """ServerSettings from the flags given (the rest come from D2R_* and the YAML file);
-    `--set KEY=VALUE` is the `inference` setting."""
+    `--set KEY=VALUE` is the `inference` setting. A value no setting accepts is an InputError
+    naming the setting (one line from the CLI, not pydantic's report)."""
+    from pydantic import ValidationError
+
+    from dream2reward.foundations.errors import InputError
     from dream2reward.serving import ServerSettings
 
     given = {k: v for k, v in vars(args).items() if k not in ("command", "run", "set")}
     if "set" in vars(args):
         given["inference"] = args.set
-    return ServerSettings(**given)
+    try:
+        return ServerSettings(**given)
+    except ValidationError as e:
+        err = e.errors()[0]
+        where = ".".join(map(str, err["loc"])) or "settings"
+        raise InputError(f"{where}: {err['msg']} (`d2r serve --help` lists the settings)") from None
+    except FileNotFoundError as e:  # --config / D2R_CONFIG
+        raise InputError(str(e)) from None

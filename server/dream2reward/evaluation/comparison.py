@@ -16,11 +16,12 @@ import numpy as np
 from dream2reward.evaluation.interval import RESAMPLES, auc_intervals
 from dream2reward.foundations.errors import DataError, InputError
 
-EPISODE_KEYS = ("id", "task", "protocol")
+EPISODE_KEYS = ("id", "task", "protocol", "dataset")
 
 
 def read_streams(report: Path, method: str) -> dict:
-    """Episode means of one method of a report, with the episodes' ids, tasks and labels."""
+    """Episode means of one row of a report, with the episodes' ids, tasks, protocols and
+    labels, and the digest of the dataset's index (`dataset`)."""
     path = Path(report) / "streams.npz"
     if not path.is_file():
         raise DataError(path, "no streams.npz here; pass a directory written by `d2r eval --out`")
@@ -28,11 +29,17 @@ def read_streams(report: Path, method: str) -> dict:
         keys = set(z.files)
         if not {f"episode/{k}" for k in EPISODE_KEYS} <= keys:
             raise DataError(
-                path, "written by an earlier d2r eval (no episode ids); rerun `d2r eval` on it"
+                path,
+                "written by an earlier d2r eval (no episode ids); run `d2r eval --out "
+                f"{report}` on its dataset again",
             )
         ep = {k: z[f"episode/{k}"].tolist() for k in EPISODE_KEYS}
-        rows = sorted({k.split("/", 1)[0] for k in keys if "/" in k} - {"clock", "episode"})
-        if method not in rows:
+        ep["dataset"] = ep["dataset"][0]
+        if f"{method}/0" not in keys:
+            rows = sorted(
+                {k.rsplit("/", 1)[0] for k in keys if k.split("/")[0] not in ("clock", "episode")}
+                - {"success"}
+            )
             raise InputError(f"{report} has no row {method!r}; its rows are: {', '.join(rows)}")
         means = np.array([z[f"{method}/{i}"].mean() for i in range(len(ep["id"]))])
         return {**ep, "success": z["success"].astype(bool), "means": means}
@@ -43,18 +50,20 @@ def compare(
     b: Path,
     method_a: str = "Dream2Reward",
     method_b: str | None = None,
-    resamples: int = RESAMPLES,
+    resamples: int | None = None,
     seed: int = 0,
 ) -> dict:
-    """Pooled and per-protocol AUC of A's and B's rows, with paired intervals of A − B."""
+    """Pooled and per-protocol AUC of A's and B's rows, with paired intervals of A − B
+    (`resamples`: default RESAMPLES, as `d2r eval`'s report)."""
     method_b = method_b or method_a
     ra, rb = read_streams(a, method_a), read_streams(b, method_b)
-    if ra["id"] != rb["id"]:
-        same = len(set(ra["id"]) & set(rb["id"]))
+    if ra["dataset"] != rb["dataset"]:
         raise InputError(
-            f"{a} and {b} are reports of different episodes ({len(ra['id'])} and "
-            f"{len(rb['id'])}, {same} in common); compare two `d2r eval` runs of one dataset"
+            f"{a} and {b} are reports of different datasets (index digests "
+            f"{ra['dataset'][:12]} and {rb['dataset'][:12]}); compare two `d2r eval` runs of one"
         )
+    if ra["id"] != rb["id"]:
+        raise InputError(f"{a} and {b} list the same dataset's episodes differently; rerun both")
     if not np.array_equal(ra["success"], rb["success"]):
         raise InputError(f"{a} and {b} label the same episodes differently; rerun both evals")
     labels = (f"A: {method_a}", f"B: {method_b}")
@@ -68,7 +77,7 @@ def compare(
         ra["task"],
         subsets,
         contrasts=[labels],
-        resamples=resamples,
+        resamples=resamples or RESAMPLES,
         seed=seed,
     )
     counts = {s: (len(i), int((~ra["success"][i]).sum())) for s, i in subsets.items()}

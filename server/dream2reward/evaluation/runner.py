@@ -22,6 +22,7 @@ Methods (all from the same frozen encoders):
 
 from __future__ import annotations
 
+import hashlib
 from pathlib import Path
 
 import numpy as np
@@ -248,22 +249,37 @@ def evaluate(
         "task": pt,
         "protocol": [meta[i]["protocol"] for i in keep],
     }
+    index = hashlib.sha256((ds.root / "episodes.jsonl").read_bytes()).hexdigest()
+    episodes["dataset"] = [index]  # which dataset: the digest of its index
     write_report(out, results, kept, kept_clocks, ps, comp_kept, wrong_kept, log_ratio, episodes)
     return results
 
 
-def _intervals(means: dict, success: np.ndarray, meta: list[dict], keep: np.ndarray, combined):
-    """Task-bootstrap intervals of the pooled and per-protocol AUCs, and of the headline
-    reward's lead over every other row (`interval.auc_intervals`)."""
-    subsets = {"pooled": keep}
-    protocols = sorted({meta[i]["protocol"] for i in keep})
+def _intervals(
+    means: dict[str, np.ndarray],
+    success: np.ndarray,
+    meta: list[dict],
+    keep: np.ndarray,
+    combined: tuple[str, str] | None,
+) -> dict:
+    """Task-bootstrap intervals of the pooled and per-protocol AUCs of the pooled episodes
+    (`keep`), and of the headline reward's lead over every other row (`interval`)."""
+    kept = [meta[i] for i in keep]
+    subsets = {"pooled": np.arange(len(keep))}
+    protocols = sorted({m["protocol"] for m in kept})
     if len(protocols) > 1:
-        subsets |= {p: np.array([i for i in keep if meta[i]["protocol"] == p]) for p in protocols}
+        subsets |= {p: np.flatnonzero([m["protocol"] == p for m in kept]) for p in protocols}
     head = combined[0] if combined else "Dream2Reward"
     contrasts = [(head, m) for m in means if m != head]
     if head != "Dream2Reward":
         contrasts.append(("Dream2Reward", "angle-only"))
-    return auc_intervals(means, success, [m["task"] for m in meta], subsets, contrasts)
+    return auc_intervals(
+        {m: x[keep] for m, x in means.items()},
+        success[keep],
+        [m["task"] for m in kept],
+        subsets,
+        contrasts,
+    )
 
 
 def _reversed(e: EpisodeInput) -> EpisodeInput:

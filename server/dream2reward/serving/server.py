@@ -64,14 +64,16 @@ class RewardServer:
 
     def _check_inference(self) -> None:
         """`inference` overrides, checked against the checkpoint's config before any port is
-        bound or weights read: an unknown setting or a bad value is one line, at once."""
+        bound or weights read: an unknown setting or a bad value is one line, at once (what
+        needs the weights, a progress head for progress_weight, is checked at load)."""
         s = self.settings
         if not s.inference:
             return
         if self.model is not None:
             raise StartupError(
-                "inference overrides apply when the server loads its model: load it with "
-                "RewardModel.load(inference=...) instead of passing both"
+                f"inference overrides {s.inference} (--set, D2R_INFERENCE or the YAML's "
+                "`inference:`) apply when the server loads its model: load it with "
+                "RewardModel.load(inference=...) instead of passing a loaded one"
             )
         inference_config(read_config(s.model or default_model_path())[0], s.inference)
 
@@ -106,14 +108,17 @@ class RewardServer:
         try:
             self._bind()
         except StartupError:
-            await self._server.stop(None)  # release a port already bound
+            await self._release()  # a port already bound
             raise
         # loading and warm-up happen off the event loop, before SERVING
         loop = asyncio.get_running_loop()
         if self.model is None:
-            self.model = await loop.run_in_executor(
-                None, functools.partial(RewardModel.load, s.model, inference=s.inference or None)
-            )
+            load = functools.partial(RewardModel.load, s.model, inference=s.inference or None)
+            try:
+                self.model = await loop.run_in_executor(None, load)
+            except BaseException:
+                await self._release()  # a checkpoint that will not load
+                raise
         engine = self.model.engine
         # calibrated tasks are registered names too: their text may appear as a label
         self.metrics.register_tasks(t for t in engine.calibration.stats if t != "*")
@@ -144,6 +149,15 @@ class RewardServer:
             self.port,
             self.metrics_port,
         )
+
+    async def _release(self) -> None:
+        """Free the ports of a server that will not serve. A gRPC server that was never started
+        keeps its bound port through stop(): it is started to be stopped."""
+        await self._server.start()
+        await self._server.stop(None)
+        if self._http:
+            self._http.shutdown()
+            self._http = None
 
     def _bind(self) -> None:
         """Both ports, exclusively, or a one-line StartupError (before the model loads)."""

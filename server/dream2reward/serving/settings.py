@@ -37,9 +37,10 @@ class ServerSettings(BaseSettings):
     inference: Annotated[dict[str, str], NoDecode] = Field(
         default_factory=dict,
         description="override an inference-only setting of the checkpoint, KEY=VALUE, as `d2r "
-        "eval --set` (flag repeatable; D2R_INFERENCE='k=v,k=v'; YAML: a mapping); ModelInfo "
-        "reports them as inference_overrides, and the checkpoint's calibration is dropped if "
-        "any changes a setting",
+        "eval --set` (flag repeatable; D2R_INFERENCE='k=v,k=v'; YAML: a mapping; the highest "
+        "source that gives any replaces the others' whole set); ModelInfo reports them as "
+        "inference_overrides, and the checkpoint's calibration is dropped if any changes a "
+        "setting",
     )
     replica_id: str | None = Field(
         None,
