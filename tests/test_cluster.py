@@ -179,8 +179,8 @@ def test_scale_up_from_two_to_three_under_load(tiny_ckpt, tiny_model, tmp_path):
 
 
 def test_d2r_cluster_up_serves_until_sigterm(tiny_ckpt, tmp_path):
-    """The one command: `d2r cluster up` starts replicas and the proxy, serves, and leaves
-    nothing running after SIGTERM."""
+    """The one command: `d2r cluster up` starts replicas and the proxy, serves (every replica
+    with the `--set` given), and leaves nothing running after SIGTERM."""
     import signal
     import subprocess
     import sys
@@ -191,6 +191,7 @@ def test_d2r_cluster_up_serves_until_sigterm(tiny_ckpt, tmp_path):
     cmd = [str(Path(sys.executable).parent / "d2r"), "cluster", "up", "--replicas", "2"]
     cmd += ["--model", str(tiny_ckpt), "--port", str(port), "--workdir", str(tmp_path)]
     cmd += ["--first-replica-port", str(first), "--first-metrics-port", str(metrics)]
+    cmd += ["--set", "eps_num=0.5"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     lines = []
     for line in proc.stdout:
@@ -199,7 +200,8 @@ def test_d2r_cluster_up_serves_until_sigterm(tiny_ckpt, tmp_path):
             break
     assert f"serving on 127.0.0.1:{port}" in "".join(lines), lines
     with RewardClient(f"127.0.0.1:{port}") as c:
-        assert c.info().server_id in ("r0", "r1")
+        info = c.info()
+    assert info.server_id in ("r0", "r1") and info.inference_overrides == {"eps_num": "0.5"}
     proc.send_signal(signal.SIGTERM)
     assert proc.wait(60) == 0
     time.sleep(0.5)

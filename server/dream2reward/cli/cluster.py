@@ -9,6 +9,8 @@ from pathlib import Path
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
+    from dream2reward.cli.options import add_inference_option
+
     p = sub.add_parser(
         "cluster",
         help="run replicas behind a consistent-hashing proxy (nginx) on this machine",
@@ -24,6 +26,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--slots", type=int, default=8, help="most replicas the proxy can take")
     p.add_argument("--workdir", type=Path, default=None, help="logs and the proxy config")
+    add_inference_option(p)  # every replica's `d2r serve --set`
     p.set_defaults(run=run)
 
 
@@ -41,6 +44,7 @@ def run(args: argparse.Namespace) -> int:
         args.first_metrics_port,
         args.slots,
         args.workdir or Path("d2r-cluster"),
+        serve_args=tuple(a for kv in args.set for a in ("--set", kv)),
     )
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
