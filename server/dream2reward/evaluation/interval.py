@@ -89,7 +89,8 @@ def auc_intervals(
     `means[m][i]`: episode i's mean reward under method m; `cluster[i]`: its task; `subsets`:
     name -> episode indices (e.g. pooled, one protocol). Returns
     `{"auc": {subset: {method: summary}}, "difference": {subset: {"a − b": summary}}}`, each
-    summary `{value, low, high, resamples}`; the fixed `seed` makes the report reproducible.
+    summary `{value, low, high, resamples, tasks, why}` (`why`: the reason low/high are NaN,
+    else None); the fixed `seed` makes the report reproducible.
     """
     success = np.asarray(success, bool)
     for m, x in means.items():
@@ -115,6 +116,8 @@ def auc_intervals(
 def interval_tables(intervals: dict) -> list[str]:
     """Markdown: each method's AUC with its interval per subset, then the paired differences."""
 
+    draws = intervals["draws"]
+
     def cell(x: dict, signed: bool = False) -> str:
         f = "{:+.3f}" if signed else "{:.3f}"
         if not np.isfinite(x["value"]):
@@ -124,14 +127,12 @@ def interval_tables(intervals: dict) -> list[str]:
         kept = f" ({x['resamples']}/{draws})" if x["resamples"] < draws else ""
         return f"{f.format(x['value'])} [{f.format(x['low'])}, {f.format(x['high'])}]{kept}"
 
-    draws = intervals["draws"]
-
     subsets = list(intervals["auc"])
     pct = f"{intervals['level']:.0%}"
     md = [
         f"## How sure: AUC with {pct} intervals (bootstrap over tasks)",
         "",
-        f"Percentile intervals from {intervals['draws']} resamples of the tasks (every episode "
+        f"Percentile intervals from {draws} resamples of the tasks (every episode "
         "of a drawn task kept, `evaluation/interval.py`); differences are paired, on the same "
         "resamples. An interval that contains 0 is a difference these episodes cannot resolve; "
         f"none is given for fewer than {MIN_TASKS} tasks, or when under {MIN_KEPT:.0%} of the "
