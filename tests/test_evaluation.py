@@ -150,6 +150,8 @@ def _check_compare(out, tmp_path, iv) -> None:
     assert r["counts"] == {"pooled": (16, 8), "short": (8, 4), "fixed": (8, 4)}
     same = compare(out, out)["difference"]["pooled"]["A: Dream2Reward − B: Dream2Reward"]
     assert same["value"] == 0.0
+    with pytest.raises(InputError, match=r"resamples must be 1\.\.100000"):
+        compare(out, out, resamples=10**6)  # a limit: R × N weights are held at once
     with pytest.raises(InputError, match=r"has no row 'nope'; its rows are: .*angle-only"):
         compare(out, out, "Dream2Reward", "nope")
     z = dict(np.load(out / "streams.npz"))

@@ -10,7 +10,7 @@ import numpy as np
 from dream2reward.data.dataset import Dataset
 from dream2reward.data.rollout_modes import POST_SUCCESS_MODES
 from dream2reward.evaluation.breakdown import breakdown, episode_meta
-from dream2reward.evaluation.interval import auc_intervals
+from dream2reward.evaluation.interval import auc_intervals, interval_tables
 from dream2reward.model.calibration import Calibration
 
 data, report, cal_path = sys.argv[1:4]
@@ -28,13 +28,7 @@ subsets = {"pooled": np.arange(len(meta))}
 subsets |= {p: np.flatnonzero([m["protocol"] == p for m in meta]) for p in ("short", "fixed")}
 tasks = [m["task"] for m in meta]
 iv = auc_intervals(means, success, tasks, subsets, [("normalized", "raw")])
-for kind in ("auc", "difference"):
-    for name in iv[kind]["pooled"]:
-        cells = [iv[kind][s][name] for s in subsets]
-        print(
-            f"{name:20s} "
-            + "  ".join(f"{c['value']:+.3f} [{c['low']:+.3f}, {c['high']:+.3f}]" for c in cells)
-        )
+print("\n".join(interval_tables(iv)))  # the report's own tables
 b = breakdown(means, success, meta)
 for key in ("family", "camera"):
     for g, r in b[key].items():

@@ -10,7 +10,7 @@ import numpy as np
 from dream2reward.data.dataset import Dataset
 from dream2reward.data.rollout_modes import POST_SUCCESS_MODES
 from dream2reward.evaluation.breakdown import episode_meta
-from dream2reward.evaluation.interval import auc_intervals
+from dream2reward.evaluation.interval import auc_intervals, interval_tables
 
 data, v4_dir, h1_dir = sys.argv[1:4]
 meta = [episode_meta(r) for r in Dataset(data)]
@@ -37,10 +37,4 @@ subsets = {"pooled": np.arange(n)}
 subsets |= {p: np.flatnonzero([m["protocol"] == p for m in meta]) for p in ("short", "fixed")}
 contrasts = [("v4 (r + 0.5 p)", m) for m in means if not m.startswith("v4")]
 iv = auc_intervals(means, v4["success"], [m["task"] for m in meta], subsets, contrasts)
-for kind in ("auc", "difference"):
-    for name in iv[kind]["pooled"]:
-        cells = [iv[kind][s][name] for s in subsets]
-        print(
-            f"{name:40s} "
-            + "  ".join(f"{c['value']:+.3f} [{c['low']:+.3f}, {c['high']:+.3f}]" for c in cells)
-        )
+print("\n".join(interval_tables(iv)))  # the report's own tables

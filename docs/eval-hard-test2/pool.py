@@ -9,7 +9,7 @@ import sys
 import numpy as np
 
 from dream2reward.evaluation.comparison import read_streams
-from dream2reward.evaluation.interval import auc_intervals
+from dream2reward.evaluation.interval import auc_intervals, interval_tables
 
 rows = {}
 for arg in sys.argv[1:]:
@@ -34,13 +34,7 @@ iv = auc_intervals(
     [(head, k) for k in rows if k != head],
 )
 print(f"{n} episodes ({int((~first['success']).sum())} failed), {len(set(first['task']))} tasks")
-for kind in ("auc", "difference"):
-    for name in iv[kind]["pooled"]:
-        cells = [iv[kind][s][name] for s in subsets]
-        print(
-            f"{name:12s} "
-            + "  ".join(f"{c['value']:+.3f} [{c['low']:+.3f}, {c['high']:+.3f}]" for c in cells)
-        )
+print("\n".join(interval_tables(iv)))  # the report's own tables
 
 # per failure family and camera on the union, every row (each family against the experts of
 # its protocols, as `d2r eval`'s breakdown): records looked up by id in each report's dataset

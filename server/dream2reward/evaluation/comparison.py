@@ -17,6 +17,7 @@ from dream2reward.evaluation.interval import RESAMPLES, auc_intervals
 from dream2reward.foundations.errors import DataError, InputError
 
 EPISODE_KEYS = ("id", "task", "protocol", "dataset")
+MAX_RESAMPLES = 100_000  # resamples × episodes floats are held at once
 
 
 def read_streams(report: Path, method: str) -> dict:
@@ -56,6 +57,8 @@ def compare(
     """Pooled and per-protocol AUC of A's and B's rows, with paired intervals of A − B
     (`resamples`: default RESAMPLES, as `d2r eval`'s report)."""
     method_b = method_b or method_a
+    if resamples is not None and not 1 <= resamples <= MAX_RESAMPLES:
+        raise InputError(f"resamples must be 1..{MAX_RESAMPLES} (each is a row of weights)")
     ra, rb = read_streams(a, method_a), read_streams(b, method_b)
     if ra["dataset"] != rb["dataset"]:
         raise InputError(
