@@ -266,6 +266,70 @@ def test_rewind_labels_decrease_on_the_rewound_part():
     assert back and all(labels[i] == idx[i, -1] / 9 for i in back)
 
 
+def test_success_labels_reach_one_at_the_first_successful_step_and_stay_there():
+    """--label success: y_t = min(1, t / t*); without ends the labels are ReWiND's t / (T - 1)."""
+    from dream2reward.baselines.progress import rewind_batch, success_step
+    from dream2reward.data.steps import Steps
+
+    def steps(flags):  # 3 env steps a frame at 10 fps, as Meta-World's grid
+        t = len(flags)
+        z = np.zeros(t, bool)
+        return Steps(
+            np.zeros((t + 1, 1)), np.zeros((t, 1)), np.arange(t + 1) / 30, z, z, None, flags
+        )
+
+    flags = np.zeros(30, bool)
+    flags[[13, 14, 20]] = True  # first success after step 13: observation 14, grid step 5
+    assert success_step(0.0, steps(flags), 10.0, 11) == 5
+    assert success_step(0.0, steps(flags), 10.0, 4) == 3  # clipped to the clip's last step
+    assert success_step(0.0, steps(np.zeros(30, bool)), 10.0, 11) is None
+    assert success_step(0.0, None, 10.0, 11) is None
+
+    lengths, starts = np.array([10, 7]), np.array([0, 10])
+    args = (lengths, starts, 4, 500, 0.5)
+    idx, eps, labels = rewind_batch(*args, np.random.default_rng(1), np.array([4, 6]))
+    t = idx[:, -1] - starts[eps]
+    assert np.array_equal(labels, np.minimum(1.0, t / np.array([4, 6])[eps]))
+    assert (labels[(eps == 0) & (t >= 4)] == 1).all() and ((eps == 0) & (t > 4)).any()
+    old = rewind_batch(*args, np.random.default_rng(1))
+    same = rewind_batch(*args, np.random.default_rng(1), lengths - 1)
+    assert all(np.array_equal(a, b) for a, b in zip(old, same, strict=True))
+    assert np.array_equal(old[2], (old[0][:, -1] - starts[old[1]]) / (lengths - 1)[old[1]])
+
+
+def test_train_baseline_label_success_reads_the_recorded_success_flags(tmp_path, capsys):
+    from dream2reward.cli.main import main
+    from dream2reward.data.steps import Steps
+
+    w = DatasetWriter(tmp_path / "d")
+    for i in range(3):
+        t, z = 33, np.zeros(33, bool)  # 12 frames at 10 fps, 3 env steps a frame
+        flags = np.arange(t) >= 10 + i
+        rec = Steps(
+            np.zeros((t + 1, 1)), np.zeros((t, 1)), np.arange(t + 1) / 30, z, z, None, flags
+        )
+        f = moving_square(12, seed=i)
+        w.add(Episode(f"ep{i}", "push the square", f, uniform_timestamps(12, 10.0), steps=rec))
+    make_dataset(tmp_path / "plain", n=1)
+    path = train_tiny_baseline(
+        "progress",
+        tmp_path / "d",
+        tmp_path / "p",
+        tiny_config().vision,
+        tmp_path / "c",
+        label="success",
+    )
+    meta = json.loads((path / "baseline.json").read_text())
+    assert meta["label"] == "success" and meta["label_unflagged_episodes"] == 0
+    argv = ["train-baseline", "--kind", "progress", "--steps", "2", "--fps", "10", "--label"]
+    out = ["--out", str(tmp_path / "q"), "--cache-dir", str(tmp_path / "c")]
+    assert main([*argv, "success", "--data", str(tmp_path / "plain"), *out]) == 0
+    assert "1 of 1 demonstrations recorded no success flag" in capsys.readouterr().out
+    assert json.loads((tmp_path / "q" / "baseline.json").read_text())["label"] == "success"
+    with pytest.raises(SystemExit):
+        main([*argv, "frames", "--data", str(tmp_path / "plain"), *out])
+
+
 def test_train_cli_init_takes_the_checkpoints_settings(tmp_path, capsys):
     from dream2reward.cli.main import main
     from dream2reward.model.checkpoint import load_weights

@@ -1,5 +1,10 @@
-"""Progress regression in the style of ROBOMETER / ReWiND: predict normalised time t/T of a
+"""Progress regression in the style of ROBOMETER / ReWiND: predict normalised time of a
 successful demonstration from the current latent, its H-1 predecessors and the goal.
+
+Labels (`LABELS`): "time" is ReWiND's y_t = t / (T - 1) over the whole clip; "success" is
+y_t = min(1, t / t*), with t* the first grid step at which the demonstration is successful
+(`success_step`), so a demonstration that keeps running after success labels its whole tail 1:
+a finished, held task is complete, whatever the tail's length.
 
 Rewind augmentation: with probability `rewind_p` a training sequence runs forward to a split
 point k, then backwards for L ≤ k steps, labelled with the (decreasing) progress of the
@@ -39,6 +44,21 @@ class ProgressRegression(BaselineScorer):
         return torch.sigmoid(logits).double().numpy()
 
 
+LABELS = ("time", "success")
+
+
+def success_step(frame_t0: float, steps, fps: float, grid_steps: int) -> int | None:
+    """t*: the first grid step (on a grid of `fps` from the first frame's time `frame_t0`) at
+    or after the observation that follows the first env step flagged successful; clipped to
+    the clip's last grid step. None when the episode recorded no success flags or none is set.
+    """
+    if steps is None or steps.success is None or not steps.success.any():
+        return None
+    t = float(steps.timestamps[int(np.argmax(steps.success)) + 1])  # observation after step i
+    k = int(np.ceil((t - frame_t0) * fps - 1e-6))
+    return min(max(k, 0), grid_steps - 1)
+
+
 def rewind_batch(
     lengths: np.ndarray,
     starts: np.ndarray,
@@ -46,8 +66,11 @@ def rewind_batch(
     n: int,
     rewind_p: float,
     rng: np.random.Generator,
+    ends: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(n, H) flat latent indices, (n,) episode ids, (n,) progress labels."""
+    """(n, H) flat latent indices, (n,) episode ids, (n,) progress labels. `ends`: per episode
+    the grid step t* whose label reaches 1 (labels min(1, t / t*)); None: each clip's last step
+    (ReWiND's t / (T - 1))."""
     probs = lengths / lengths.sum()
     idx, eps, labels = np.empty((n, history), np.int64), np.empty(n, np.int64), np.empty(n)
     for i in range(n):
@@ -62,5 +85,6 @@ def rewind_batch(
         pos = int(rng.integers(len(seq)))
         hist = seq[np.maximum(np.arange(pos - history + 1, pos + 1), 0)]
         idx[i], eps[i] = starts[e] + hist, e
-        labels[i] = seq[pos] / max(1, t_len - 1)
+        end = t_len - 1 if ends is None else int(ends[e])
+        labels[i] = min(1.0, seq[pos] / max(1, end))
     return idx, eps, labels

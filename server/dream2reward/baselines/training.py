@@ -10,7 +10,7 @@ import numpy as np
 import torch
 
 from dream2reward.baselines.common import encoders_meta, save_baseline
-from dream2reward.baselines.progress import ProgressNet, rewind_batch
+from dream2reward.baselines.progress import LABELS, ProgressNet, rewind_batch, success_step
 from dream2reward.encoders import EncoderSpec, build_language, build_visual
 from dream2reward.foundations.batch_invariance import Numerics
 from dream2reward.foundations.errors import D2RError
@@ -36,6 +36,7 @@ def train_baseline(
     progress: bool = True,
     net: dict | None = None,
     threads: int = 1,
+    label: str = "time",
 ) -> Path:
     """Train a baseline; `net` overrides ProgressNet's width, depth, cond_dim (recorded in the
     checkpoint, which model.progress_head and ProgressRegression build from). Runs at
@@ -45,6 +46,8 @@ def train_baseline(
     if kind not in ("progress", "goal"):
         raise D2RError(f"unknown baseline {kind!r}; choose progress or goal")
     out = Path(out)
+    if label not in LABELS:
+        raise D2RError(f"unknown progress label {label!r}; choose one of {', '.join(LABELS)}")
     with Numerics(threads).pinned():
         records, lat, norm, lenc, meta = _positives(
             kind, data, out, fps, vision, language, cache_dir, progress
@@ -55,8 +58,9 @@ def train_baseline(
         net_options = dict(net or {})
         torch.manual_seed(seed)  # before the network's initialisation
         fit = ProgressNet(meta["latent_shape"], history, lenc.dim, **net_options)
+        ends, unflagged = (None, 0) if label == "time" else _success_ends(records, lat, fps)
         _fit_progress(
-            fit, lat, records, lenc, steps, batch_size, lr, history, seed, rewind_p, progress
+            fit, lat, records, lenc, steps, batch_size, lr, history, seed, rewind_p, progress, ends
         )
     meta = {
         **meta,
@@ -66,6 +70,8 @@ def train_baseline(
         "steps": steps,
         "batch_size": batch_size,
         "net": net_options,
+        "label": label,
+        **({"label_unflagged_episodes": unflagged} if label == "success" else {}),
     }
     return save_baseline(out, meta, norm, {f"net.{k}": v for k, v in fit.state_dict().items()})
 
@@ -108,10 +114,24 @@ def _goal_latents(lat, records, tasks) -> torch.Tensor:
     )
 
 
+def _success_ends(records, lat, fps: float) -> tuple[np.ndarray, int]:
+    """Per demonstration its t* (baselines.progress.success_step) and how many recorded no
+    success flag, whose t* is their last grid step (ReWiND's reading: the clip ends at success).
+    """
+    ends, unflagged = [], 0
+    for (ds, rec), z in zip(records, lat, strict=True):
+        ep = ds.load(rec)
+        k = success_step(float(ep.timestamps[0]), ep.steps, fps, len(z))
+        unflagged += k is None
+        ends.append(len(z) - 1 if k is None else k)
+    return np.array(ends), unflagged
+
+
 def _fit_progress(
-    net, lat, records, lenc, steps, batch_size, lr, history, seed, rewind_p, progress
+    net, lat, records, lenc, steps, batch_size, lr, history, seed, rewind_p, progress, ends=None
 ) -> None:
-    """Rewind-augmented progress regression (baselines.progress.rewind_batch), cosine LR."""
+    """Rewind-augmented progress regression (baselines.progress.rewind_batch), cosine LR;
+    `ends`: the grid step each demonstration's label reaches 1 (None: its last)."""
     from tqdm import tqdm
 
     rng = np.random.default_rng(seed)
@@ -125,7 +145,7 @@ def _fit_progress(
     for step in tqdm(range(steps), desc="train progress", unit="step", disable=not progress):
         for g in opt.param_groups:
             g["lr"] = lr * min(1.0, (step + 1) / 100) * 0.5 * (1 + np.cos(np.pi * step / steps))
-        idx, eps, labels = rewind_batch(lengths, starts, history, batch_size, rewind_p, rng)
+        idx, eps, labels = rewind_batch(lengths, starts, history, batch_size, rewind_p, rng, ends)
         logits = net(flat[torch.from_numpy(idx)], goals[torch.from_numpy(eps)])
         loss = torch.nn.functional.binary_cross_entropy_with_logits(
             logits, torch.from_numpy(labels).float()

@@ -39,6 +39,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--history", type=positive_int, default=4, help="progress: grid latents the regressor reads"
     )
+    p.add_argument(
+        "--label",
+        choices=["time", "success"],
+        default="time",
+        help="progress: regress t/T of each clip (time, ReWiND's), or min(1, t/t*) with t* the "
+        "first successful step in the clip's recorded env steps (success)",
+    )
     p.add_argument("--width", type=positive_int, default=None, help="progress: network width (64)")
     p.add_argument("--depth", type=positive_int, default=None, help="progress: FiLM blocks (2)")
     p.add_argument("--cache-dir", default=None, help="latent cache (default: next to --out)")
@@ -83,7 +90,18 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         cache_dir=args.cache_dir,
         threads=args.threads,
+        label=args.label,
         net={k: v for k, v in (("width", args.width), ("depth", args.depth)) if v is not None},
     )
     print(f"{args.kind} baseline -> {path}")
+    if args.kind == "progress" and args.label == "success":
+        import json
+
+        meta = json.loads((path / "baseline.json").read_text())
+        n, total = meta["label_unflagged_episodes"], meta["train_episodes"]
+        if n:
+            print(
+                f"warning: {n} of {total} demonstrations recorded no success flag; their "
+                "labels reach 1 at their last frame, as with --label time"
+            )
     return 0
