@@ -28,12 +28,15 @@ def _steps(reward: float | None) -> Steps:
     )
 
 
-def _labelled(root, steps: bool = False, rewards: bool = True):
-    """Two tasks; per seed an expert (success) and a stalled square (failure), in both
-    protocols, plus a post-success episode, as the Meta-World generator records them; with
-    `steps`, each episode also records its env steps and the env's reward (expert 1, else 0)."""
+def _labelled(
+    root, steps: bool = False, rewards: bool = True, tasks=("push the square", "pull the square")
+):
+    """Per task (two by default) and seed an expert (success) and a stalled square (failure),
+    in both protocols, plus a post-success episode, as the Meta-World generator records them;
+    with `steps`, each episode also records its env steps and the env's reward (expert 1, else
+    0). Task names must differ in their first four characters (the episode ids)."""
     w = DatasetWriter(root)
-    for task in ("push the square", "pull the square"):
+    for task in tasks:
         for seed in range(2):
             for mode, speed in (("expert", 2.0), ("stall", 0.0)):
                 for protocol in ("short", "fixed"):
@@ -168,6 +171,27 @@ def _check_compare(out, tmp_path, iv) -> None:
     with pytest.raises(DataError, match=r"earlier d2r eval \(no episode ids\); run `d2r eval"):
         compare(tmp_path / "old", out)
     assert main(["compare", str(out), str(out), "--method-b", "angle-only"]) == 0
+
+
+def test_compare_gives_a_reports_own_paired_intervals_to_the_bit(tmp_path, tiny_ckpt):
+    """On a report with enough tasks for intervals, `d2r compare` of its two rows is the
+    report's paired interval: value, bounds, resamples and tasks identical."""
+    from dream2reward.evaluation.comparison import compare
+
+    tasks = [f"{verb} the square" for verb in ("push", "pull", "lift", "drop", "spin", "turn")]
+    data = _labelled(tmp_path / "d", tasks=tasks)
+    out = tmp_path / "report"
+    assert (
+        main(["eval", "--model", str(tiny_ckpt), "--data", str(data), "--out", str(out), "--quick"])
+        == 0
+    )
+    iv = json.loads((out / "metrics.json").read_text())["intervals"]
+    r = compare(out, out, "Dream2Reward", "angle-only")
+    for subset in ("pooled", "short", "fixed"):
+        want = iv["difference"][subset]["Dream2Reward − angle-only"]
+        got = r["difference"][subset]["A: Dream2Reward − B: angle-only"]
+        assert want["low"] is not None and want["tasks"] == 6, (subset, want)
+        assert {k: got[k] for k in want} == want, subset
 
 
 def test_eval_of_a_model_with_a_progress_head_reports_the_head_alone(tmp_path, tiny_ckpt):
