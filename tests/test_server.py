@@ -694,6 +694,8 @@ def test_serve_set_overrides_inference_settings_and_says_so(tiny_ckpt, tmp_path,
     assert settings_from_args(build_parser().parse_args(argv)).inference == {"ode_steps": "3"}
     flags = build_parser().parse_args([*argv, "--set", "progress_weight=0"])
     assert settings_from_args(flags).inference == {"progress_weight": "0"}
+    python = ServerSettings(config=str(yaml), inference={"progress_weight": 0})  # replaces too
+    assert python.inference == {"progress_weight": "0"}
     monkeypatch.delenv("D2R_INFERENCE")
     with pytest.raises(InputError, match=r"^max_sessions: Input should be greater than or equal"):
         settings_from_args(build_parser().parse_args(["serve", "--max-sessions", "0"]))

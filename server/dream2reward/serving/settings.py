@@ -164,6 +164,11 @@ class ServerSettings(BaseSettings):
     ) -> tuple[PydanticBaseSettingsSource, ...]:
         import os
 
+        kwargs = init_settings.init_kwargs  # type: ignore[attr-defined]
+        if isinstance(kwargs.get("inference"), dict):  # as KEY=VALUE items, so that a mapping
+            # from Python replaces the YAML's whole set as a flag's list does (pydantic-settings
+            # merges two mappings key by key)
+            kwargs["inference"] = [f"{k}={v}" for k, v in kwargs["inference"].items()]
         sources: list[PydanticBaseSettingsSource] = [init_settings, env_settings]
         path = (
             init_settings.init_kwargs.get("config")  # type: ignore[attr-defined]
