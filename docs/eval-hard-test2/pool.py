@@ -2,7 +2,8 @@
 intervals (both seeds of a task resampled together), from the two sets' `d2r eval` reports.
 Episode means per episode do not depend on which other episodes are scored (each is scored
 alone, bitwise), so this is the report a `d2r eval` of the union would give for these rows.
-Usage: pool.py NAME=REPORT1,REPORT2 [NAME=REPORT1,REPORT2 ...]   (first NAME: the headline)"""
+Usage: pool.py NAME=REPORT1,REPORT2[@ROW] [NAME=...]   (first NAME: the headline; ROW: the
+report row to read, default Dream2Reward, e.g. "S1p=r1,r2@progress head")"""
 
 import sys
 
@@ -14,7 +15,8 @@ from dream2reward.evaluation.interval import auc_intervals, interval_tables
 rows = {}
 for arg in sys.argv[1:]:
     name, paths = arg.split("=", 1)
-    parts = [read_streams(p, "Dream2Reward") for p in paths.split(",")]
+    paths, _, row = paths.partition("@")
+    parts = [read_streams(p, row or "Dream2Reward") for p in paths.split(",")]
     rows[name] = {k: [x for p in parts for x in p[k]] for k in ("id", "task", "protocol")}
     rows[name]["success"] = np.concatenate([p["success"] for p in parts])
     rows[name]["means"] = np.concatenate([p["means"] for p in parts])
@@ -45,7 +47,7 @@ from dream2reward.data.dataset import Dataset  # noqa: E402
 from dream2reward.evaluation.breakdown import breakdown, episode_meta  # noqa: E402
 
 recs = {}
-for path in sys.argv[1].split("=", 1)[1].split(","):
+for path in sys.argv[1].split("=", 1)[1].partition("@")[0].split(","):
     root = json.loads((Path(path) / "metrics.json").read_text())["dataset"]
     recs |= {r.id: r for r in Dataset(root)}
 meta = [episode_meta(recs[i]) for i in first["id"]]
