@@ -279,11 +279,25 @@ def test_success_labels_reach_one_at_the_first_successful_step_and_stay_there():
         )
 
     flags = np.zeros(30, bool)
-    flags[[13, 14, 20]] = True  # first success after step 13: observation 14, grid step 5
-    assert success_step(0.0, steps(flags), 10.0, 11) == 5
-    assert success_step(0.0, steps(flags), 10.0, 4) == 3  # clipped to the clip's last step
-    assert success_step(0.0, steps(np.zeros(30, bool)), 10.0, 11) is None
-    assert success_step(0.0, None, 10.0, 11) is None
+    flags[[13, 14, 20]] = True  # first success after step 13: observation 14 (t = 0.467 s)
+    frames = np.arange(11) / 10  # a frame every 3 steps, from t = 0: grid steps 0..10
+    assert success_step(frames, steps(flags), 10.0) == 5  # the first frame at or after it
+    assert success_step(frames[:4], steps(flags), 10.0) is None  # no frame after success
+    assert success_step(frames, steps(np.zeros(30, bool)), 10.0) is None
+    assert success_step(frames, None, 10.0) is None
+    # frames off the grid (every 3 steps at 80 Hz: 37.5 ms) on a 10 fps grid: a step's frame
+    # is the one nearest it, which can come before the success; t* is a frame after it
+    fast = Steps(
+        np.zeros((31, 1)),
+        np.zeros((30, 1)),
+        np.arange(31) / 80,
+        *[np.zeros(30, bool)] * 2,
+        None,
+        np.arange(30) >= 6,
+    )  # success at observation 7: 87.5 ms
+    assert (
+        success_step(np.arange(10) * 0.0375, fast, 10.0) == 2
+    )  # frame 5 (187.5 ms); step 1 is frame 2 (75 ms)
 
     lengths, starts = np.array([10, 7]), np.array([0, 10])
     args = (lengths, starts, 4, 500, 0.5)
@@ -320,7 +334,13 @@ def test_train_baseline_label_success_reads_the_recorded_success_flags(tmp_path,
         label="success",
     )
     meta = json.loads((path / "baseline.json").read_text())
-    assert meta["label"] == "success" and meta["label_unflagged_episodes"] == 0
+    assert meta["label"] == "success" and meta["label_fallback_episodes"] == 0
+    from dream2reward.baselines.training import _success_ends
+    from dream2reward.data.dataset import Dataset
+
+    ds = Dataset(tmp_path / "d")  # first successes after steps 10, 11, 12: observations 11-13
+    ends, fallback = _success_ends([(ds, r) for r in ds], [np.zeros(12)] * 3, 10.0)
+    assert ends.tolist() == [4, 4, 5] and fallback == 0  # the frames at or after them
     argv = ["train-baseline", "--kind", "progress", "--steps", "2", "--fps", "10", "--label"]
     out = ["--out", str(tmp_path / "q"), "--cache-dir", str(tmp_path / "c")]
     assert main([*argv, "success", "--data", str(tmp_path / "plain"), *out]) == 0
@@ -328,6 +348,17 @@ def test_train_baseline_label_success_reads_the_recorded_success_flags(tmp_path,
     assert json.loads((tmp_path / "q" / "baseline.json").read_text())["label"] == "success"
     with pytest.raises(SystemExit):
         main([*argv, "frames", "--data", str(tmp_path / "plain"), *out])
+    goal = [
+        "train-baseline",
+        "--kind",
+        "goal",
+        "--label",
+        "success",
+        "--data",
+        str(tmp_path / "plain"),
+    ]
+    assert main([*goal, *out]) == 2
+    assert "--label chooses a progress baseline's labels" in capsys.readouterr().err
 
 
 def test_train_cli_init_takes_the_checkpoints_settings(tmp_path, capsys):

@@ -47,16 +47,22 @@ class ProgressRegression(BaselineScorer):
 LABELS = ("time", "success")
 
 
-def success_step(frame_t0: float, steps, fps: float, grid_steps: int) -> int | None:
-    """t*: the first grid step (on a grid of `fps` from the first frame's time `frame_t0`) at
-    or after the observation that follows the first env step flagged successful; clipped to
-    the clip's last grid step. None when the episode recorded no success flags or none is set.
-    """
+def success_step(timestamps: np.ndarray, steps, fps: float) -> int | None:
+    """t*: the grid step of the first on-grid frame (frames placed on a grid of `fps` as
+    GridClock places them) taken at or after the observation that follows the first env step
+    flagged successful. None when the episode recorded no success flags, none is set, or no
+    frame was taken after the success."""
+    from dream2reward.model.grid import GridClock
+
     if steps is None or steps.success is None or not steps.success.any():
         return None
     t = float(steps.timestamps[int(np.argmax(steps.success)) + 1])  # observation after step i
-    k = int(np.ceil((t - frame_t0) * fps - 1e-6))
-    return min(max(k, 0), grid_steps - 1)
+    clock = GridClock(fps)
+    for ts in timestamps:
+        p = clock.place(float(ts))
+        if p.step is not None and ts >= t - 1e-9:
+            return p.step
+    return None
 
 
 def rewind_batch(

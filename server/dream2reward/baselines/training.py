@@ -58,7 +58,7 @@ def train_baseline(
         net_options = dict(net or {})
         torch.manual_seed(seed)  # before the network's initialisation
         fit = ProgressNet(meta["latent_shape"], history, lenc.dim, **net_options)
-        ends, unflagged = (None, 0) if label == "time" else _success_ends(records, lat, fps)
+        ends, fallback = (None, 0) if label == "time" else _success_ends(records, lat, fps)
         _fit_progress(
             fit, lat, records, lenc, steps, batch_size, lr, history, seed, rewind_p, progress, ends
         )
@@ -71,7 +71,7 @@ def train_baseline(
         "batch_size": batch_size,
         "net": net_options,
         "label": label,
-        **({"label_unflagged_episodes": unflagged} if label == "success" else {}),
+        **({"label_fallback_episodes": fallback} if label == "success" else {}),
     }
     return save_baseline(out, meta, norm, {f"net.{k}": v for k, v in fit.state_dict().items()})
 
@@ -115,16 +115,16 @@ def _goal_latents(lat, records, tasks) -> torch.Tensor:
 
 
 def _success_ends(records, lat, fps: float) -> tuple[np.ndarray, int]:
-    """Per demonstration its t* (baselines.progress.success_step) and how many recorded no
-    success flag, whose t* is their last grid step (ReWiND's reading: the clip ends at success).
-    """
-    ends, unflagged = [], 0
+    """Per demonstration its t* (baselines.progress.success_step), and how many fell back to
+    their last grid step (ReWiND's reading: the clip ends at success) because they recorded no
+    success flag or no frame after it."""
+    ends, fallback = [], 0
     for (ds, rec), z in zip(records, lat, strict=True):
-        ep = ds.load(rec)
-        k = success_step(float(ep.timestamps[0]), ep.steps, fps, len(z))
-        unflagged += k is None
-        ends.append(len(z) - 1 if k is None else k)
-    return np.array(ends), unflagged
+        ep = ds.load(rec) if rec.env_steps else None  # no env steps recorded: no flags
+        k = None if ep is None else success_step(ep.timestamps, ep.steps, fps)
+        fallback += k is None
+        ends.append(len(z) - 1 if k is None else min(k, len(z) - 1))
+    return np.array(ends), fallback
 
 
 def _fit_progress(

@@ -59,6 +59,10 @@ def run(args: argparse.Namespace) -> int:
     from dream2reward.model.config import ModelConfig
     from dream2reward.model.context import context_span
 
+    if args.kind != "progress" and args.label != "time":
+        raise InputError(
+            "--label chooses a progress baseline's labels; leave it out with --kind goal"
+        )
     m = ModelConfig()
     vision, language, fps = m.vision, m.language, args.fps
     if args.like is not None:
@@ -98,10 +102,10 @@ def run(args: argparse.Namespace) -> int:
         import json
 
         meta = json.loads((path / "baseline.json").read_text())
-        n, total = meta["label_unflagged_episodes"], meta["train_episodes"]
+        n, total = meta["label_fallback_episodes"], meta["train_episodes"]
         if n:
             print(
-                f"warning: {n} of {total} demonstrations recorded no success flag; their "
-                "labels reach 1 at their last frame, as with --label time"
+                f"warning: {n} of {total} demonstrations recorded no success flag (or no frame "
+                "after it); their labels reach 1 at their last frame, as with --label time"
             )
     return 0
