@@ -6,6 +6,7 @@ Usage: normalised.py dev | test   (from the repository root, reports under repor
 
 import json
 import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -38,7 +39,7 @@ def union(parts: list[dict]) -> dict:
 
 which = sys.argv[1]
 ep = union([v5(f"reports/{r}", w) for r, w in SETS[which]])
-cal = {k: (v["mu"], v["sigma"]) for k, v in json.loads(open(CAL).read()).items()}
+cal = {k: (v["mu"], v["sigma"]) for k, v in json.loads(Path(CAL).read_text()).items()}
 mu = np.array([cal[t][0] for t in ep["task"]])
 sigma = np.array([cal[t][1] for t in ep["task"]])
 means = {
@@ -49,8 +50,10 @@ means = {
 subsets = {"pooled": np.arange(len(ep["id"]))}
 subsets |= {q: np.flatnonzero(np.array(ep["protocol"]) == q) for q in ("short", "fixed")}
 pairs = [("normalised", "raw"), ("centred (not eligible)", "raw")]
-print(f"{which}: {len(ep['id'])} episodes ({int((~ep['success']).sum())} failed), "
-      f"{len(set(ep['task']))} tasks; v5 as served, shipped calibration")
+print(
+    f"{which}: {len(ep['id'])} episodes ({int((~ep['success']).sum())} failed), "
+    f"{len(set(ep['task']))} tasks; v5 as served, shipped calibration"
+)
 print("\n".join(interval_tables(auc_intervals(means, ep["success"], ep["task"], subsets, pairs))))
 print("\npooled normalised − raw, lower bound by bootstrap seed:")
 for seed in range(6):
