@@ -4,7 +4,10 @@ successful demonstration from the current latent, its H-1 predecessors and the g
 Labels (`LABELS`): "time" is ReWiND's y_t = t / (T - 1) over the whole clip; "success" is
 y_t = min(1, t / t*), with t* the first grid step at which the demonstration is successful
 (`success_step`), so a demonstration that keeps running after success labels its whole tail 1:
-a finished, held task is complete, whatever the tail's length.
+a finished, held task is complete, whatever the tail's length. "done" is half of each:
+y_t = min(1, t / t*) / 2 + [t ≥ t*] / 2, so the label jumps from 1/2 to 1 at success and the
+regressor must tell a finished task from one stopped just short of it (the frames before t*
+of the same successful demonstrations are its negatives).
 
 Rewind augmentation: with probability `rewind_p` a training sequence runs forward to a split
 point k, then backwards for L ≤ k steps, labelled with the (decreasing) progress of the
@@ -44,7 +47,7 @@ class ProgressRegression(BaselineScorer):
         return torch.sigmoid(logits).double().numpy()
 
 
-LABELS = ("time", "success")
+LABELS = ("time", "success", "done")
 
 
 def success_step(timestamps: np.ndarray, steps, fps: float) -> int | None:
@@ -73,10 +76,11 @@ def rewind_batch(
     rewind_p: float,
     rng: np.random.Generator,
     ends: np.ndarray | None = None,
+    done: bool = False,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(n, H) flat latent indices, (n,) episode ids, (n,) progress labels. `ends`: per episode
     the grid step t* whose label reaches 1 (labels min(1, t / t*)); None: each clip's last step
-    (ReWiND's t / (T - 1))."""
+    (ReWiND's t / (T - 1)). `done`: the "done" label, min(1, t / t*) / 2 + [t ≥ t*] / 2."""
     probs = lengths / lengths.sum()
     idx, eps, labels = np.empty((n, history), np.int64), np.empty(n, np.int64), np.empty(n)
     for i in range(n):
@@ -93,4 +97,6 @@ def rewind_batch(
         idx[i], eps[i] = starts[e] + hist, e
         end = t_len - 1 if ends is None else int(ends[e])
         labels[i] = min(1.0, seq[pos] / max(1, end))
+        if done:
+            labels[i] = labels[i] / 2 + (seq[pos] >= end) / 2
     return idx, eps, labels

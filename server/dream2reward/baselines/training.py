@@ -60,7 +60,19 @@ def train_baseline(
         fit = ProgressNet(meta["latent_shape"], history, lenc.dim, **net_options)
         ends, fallback = (None, 0) if label == "time" else _success_ends(records, lat, fps)
         _fit_progress(
-            fit, lat, records, lenc, steps, batch_size, lr, history, seed, rewind_p, progress, ends
+            fit,
+            lat,
+            records,
+            lenc,
+            steps,
+            batch_size,
+            lr,
+            history,
+            seed,
+            rewind_p,
+            progress,
+            ends,
+            done=label == "done",
         )
     meta = {
         **meta,
@@ -71,7 +83,7 @@ def train_baseline(
         "batch_size": batch_size,
         "net": net_options,
         "label": label,
-        **({"label_fallback_episodes": fallback} if label == "success" else {}),
+        **({"label_fallback_episodes": fallback} if label != "time" else {}),
     }
     return save_baseline(out, meta, norm, {f"net.{k}": v for k, v in fit.state_dict().items()})
 
@@ -128,10 +140,23 @@ def _success_ends(records, lat, fps: float) -> tuple[np.ndarray, int]:
 
 
 def _fit_progress(
-    net, lat, records, lenc, steps, batch_size, lr, history, seed, rewind_p, progress, ends=None
+    net,
+    lat,
+    records,
+    lenc,
+    steps,
+    batch_size,
+    lr,
+    history,
+    seed,
+    rewind_p,
+    progress,
+    ends=None,
+    done=False,
 ) -> None:
     """Rewind-augmented progress regression (baselines.progress.rewind_batch), cosine LR;
-    `ends`: the grid step each demonstration's label reaches 1 (None: its last)."""
+    `ends`: the grid step each demonstration's label reaches 1 (None: its last); `done`: the
+    "done" label (half progress, half a completion indicator)."""
     from tqdm import tqdm
 
     rng = np.random.default_rng(seed)
@@ -145,7 +170,9 @@ def _fit_progress(
     for step in tqdm(range(steps), desc="train progress", unit="step", disable=not progress):
         for g in opt.param_groups:
             g["lr"] = lr * min(1.0, (step + 1) / 100) * 0.5 * (1 + np.cos(np.pi * step / steps))
-        idx, eps, labels = rewind_batch(lengths, starts, history, batch_size, rewind_p, rng, ends)
+        idx, eps, labels = rewind_batch(
+            lengths, starts, history, batch_size, rewind_p, rng, ends, done
+        )
         logits = net(flat[torch.from_numpy(idx)], goals[torch.from_numpy(eps)])
         loss = torch.nn.functional.binary_cross_entropy_with_logits(
             logits, torch.from_numpy(labels).float()

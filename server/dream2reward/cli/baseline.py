@@ -41,10 +41,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--label",
-        choices=["time", "success"],
+        choices=["time", "success", "done"],
         default="time",
         help="progress: regress t/T of each clip (time, ReWiND's), or min(1, t/t*) with t* the "
-        "first successful step in the clip's recorded env steps (success)",
+        "first successful step in the clip's recorded env steps (success), or half of that "
+        "plus half [t >= t*], a jump at success (done)",
     )
     p.add_argument("--width", type=positive_int, default=None, help="progress: network width (64)")
     p.add_argument("--depth", type=positive_int, default=None, help="progress: FiLM blocks (2)")
@@ -98,7 +99,7 @@ def run(args: argparse.Namespace) -> int:
         net={k: v for k, v in (("width", args.width), ("depth", args.depth)) if v is not None},
     )
     print(f"{args.kind} baseline -> {path}")
-    if args.kind == "progress" and args.label == "success":
+    if args.kind == "progress" and args.label != "time":
         import json
 
         meta = json.loads((path / "baseline.json").read_text())
