@@ -311,6 +311,22 @@ def test_success_labels_reach_one_at_the_first_successful_step_and_stay_there():
     assert np.array_equal(old[2], (old[0][:, -1] - starts[old[1]]) / (lengths - 1)[old[1]])
 
 
+def test_done_labels_are_half_progress_and_jump_to_one_at_success():
+    """--label done: y_t = min(1, t / t*) / 2 + [t >= t*] / 2, on the same draws as success."""
+    from dream2reward.baselines.progress import rewind_batch
+
+    lengths, starts, ends = np.array([10, 7]), np.array([0, 10]), np.array([4, 6])
+    args = (lengths, starts, 4, 500, 0.5)
+    idx, eps, labels = rewind_batch(*args, np.random.default_rng(1), ends, True)
+    t, end = idx[:, -1] - starts[eps], ends[eps]
+    assert np.array_equal(labels, np.minimum(1.0, t / end) / 2 + (t >= end) / 2)
+    assert labels[t < end].max() < 0.5 and (labels[t >= end] == 1).all()
+    same = rewind_batch(*args, np.random.default_rng(1), ends)  # the same sequences drawn
+    assert np.array_equal(idx, same[0]) and np.array_equal(eps, same[1])
+    rewound = (idx[:, -1] < idx[:, -2]) & (t < end)  # undoing progress lowers the label
+    assert rewound.any() and (labels[rewound] == t[rewound] / end[rewound] / 2).all()
+
+
 def test_train_baseline_label_success_reads_the_recorded_success_flags(tmp_path, capsys):
     from dream2reward.cli.main import main
     from dream2reward.data.steps import Steps
@@ -346,6 +362,10 @@ def test_train_baseline_label_success_reads_the_recorded_success_flags(tmp_path,
     assert main([*argv, "success", "--data", str(tmp_path / "plain"), *out]) == 0
     assert "1 of 1 demonstrations recorded no success flag" in capsys.readouterr().out
     assert json.loads((tmp_path / "q" / "baseline.json").read_text())["label"] == "success"
+    assert main([*argv, "done", "--data", str(tmp_path / "plain"), *out]) == 0
+    meta = json.loads((tmp_path / "q" / "baseline.json").read_text())
+    assert meta["label"] == "done" and meta["label_fallback_episodes"] == 1
+    assert "1 of 1 demonstrations recorded no success flag" in capsys.readouterr().out
     with pytest.raises(SystemExit):
         main([*argv, "frames", "--data", str(tmp_path / "plain"), *out])
     goal = [
