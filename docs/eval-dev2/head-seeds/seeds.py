@@ -2,7 +2,8 @@
 dev sets. For each set, r = raw − w_served·p_S1 from the S1 run's streams; each head's p_t is
 computed per frame from grid latents as BaselineScorer serves it (heads_sweep.py's method) and
 checked against the served S1 stream. Per-set head streams are cached in OUT/<set>.npz.
-Usage: seeds.py OUT name=headdir,...   (the first head must be the shipped S1, seed 0)"""
+Usage: seeds.py OUT name=headdir,... [CANDIDATE]   (the first head must be the shipped S1,
+seed 0; CANDIDATE: the row judged by the rule, default E3, the mean of every head given)"""
 
 import json
 import sys
@@ -71,12 +72,12 @@ for h in P:
     means[f"{h} alone"] = np.array([b.mean() for b in P[h]])
 subsets = {"pooled": np.arange(len(r))}
 subsets |= {q: np.flatnonzero(np.array(ep["protocol"]) == q) for q in ("short", "fixed")}
-head = "E3 r+1p"
+head = f"{sys.argv[3] if len(sys.argv) > 3 else 'E3'} r+1p"
 pairs = [(head, "v5 (S1, w=1)")] + [(k, "v5 (S1, w=1)") for k in means if "r+1p" in k and k != head]
 n_tasks = len(set(ep["task"]))
 print(f"four dev sets: {len(r)} episodes ({int((~success).sum())} failed), {n_tasks} tasks")
 print("\n".join(interval_tables(auc_intervals(means, success, ep["task"], subsets, pairs))))
-print("\nE3 − v5 pooled, by bootstrap seed:")
+print(f"\n{head} − v5 pooled, by bootstrap seed:")
 for seed in range(6):
     d = auc_intervals(means, success, ep["task"], subsets, pairs[:1], seed=seed)
     d = d["difference"]["pooled"][f"{head} − v5 (S1, w=1)"]
