@@ -327,6 +327,31 @@ def test_done_labels_are_half_progress_and_jump_to_one_at_success():
     assert rewound.any() and (labels[rewound] == t[rewound] / end[rewound] / 2).all()
 
 
+def test_rewind_cost_makes_undoing_cost_more_than_it_undid():
+    """--rewind-cost c: a rewound frame s after split k is labelled max(0, y_k - c (y_k - y_s));
+    forward frames and the draws are unchanged, and c = 1 is ReWiND's label bit for bit."""
+    from dream2reward.baselines.progress import rewind_batch
+
+    # clips of 6 frames and a history of 12: every window holds its whole sequence, so the
+    # split point k is the window's peak and a frame is rewound iff it is below that peak
+    lengths, starts, ends = np.array([6, 6]), np.array([0, 6]), np.array([3, 5])
+    args = (lengths, starts, 12, 800, 1.0)
+    old = rewind_batch(*args, np.random.default_rng(3), ends)
+    same = rewind_batch(*args, np.random.default_rng(3), ends, False, 1.0)
+    new = rewind_batch(*args, np.random.default_rng(3), ends, False, 2.0)
+    assert all(np.array_equal(a, b) for a, b in zip(old, same, strict=True))
+    assert np.array_equal(old[0], new[0]) and np.array_equal(old[1], new[1])
+    idx, eps = old[0], old[1]
+    t, k, end = idx[:, -1] - starts[eps], idx.max(1) - starts[eps], ends[eps]
+    back = t < k
+    y_s, y_k = np.minimum(1.0, t / end), np.minimum(1.0, k / end)
+    assert back.any() and np.array_equal(old[2], y_s)
+    assert np.array_equal(new[2][~back], y_s[~back])
+    assert np.allclose(new[2][back], np.maximum(0.0, y_k - 2 * (y_k - y_s))[back])
+    assert (new[2][back] < old[2][back]).any() and (new[2] == 0).any()  # the floor is reached
+    assert (new[2][back & (t >= end)] == 1).all()  # rewinding within the held tail costs nothing
+
+
 def test_train_baseline_label_success_reads_the_recorded_success_flags(tmp_path, capsys):
     from dream2reward.cli.main import main
     from dream2reward.data.steps import Steps
@@ -365,7 +390,12 @@ def test_train_baseline_label_success_reads_the_recorded_success_flags(tmp_path,
     assert main([*argv, "done", "--data", str(tmp_path / "plain"), *out]) == 0
     meta = json.loads((tmp_path / "q" / "baseline.json").read_text())
     assert meta["label"] == "done" and meta["label_fallback_episodes"] == 1
+    assert meta["rewind_cost"] == 1.0
     assert "1 of 1 demonstrations recorded no success flag" in capsys.readouterr().out
+    for bad in ("11", "nan", "-1"):
+        cost = ["--rewind-cost", bad, "--data", str(tmp_path / "plain")]
+        assert main([*argv, "done", *cost, *out]) == 2
+        assert "rewind cost" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main([*argv, "frames", "--data", str(tmp_path / "plain"), *out])
     goal = [
@@ -378,7 +408,9 @@ def test_train_baseline_label_success_reads_the_recorded_success_flags(tmp_path,
         str(tmp_path / "plain"),
     ]
     assert main([*goal, *out]) == 2
-    assert "--label chooses a progress baseline's labels" in capsys.readouterr().err
+    assert (
+        "--label and --rewind-cost choose a progress baseline's labels" in capsys.readouterr().err
+    )
 
 
 def test_train_cli_init_takes_the_checkpoints_settings(tmp_path, capsys):

@@ -11,7 +11,11 @@ of the same successful demonstrations are its negatives).
 
 Rewind augmentation: with probability `rewind_p` a training sequence runs forward to a split
 point k, then backwards for L ≤ k steps, labelled with the (decreasing) progress of the
-frames it revisits, so the regressor learns that undoing progress lowers the reward.
+frames it revisits, so the regressor learns that undoing progress lowers the reward. With a
+`rewind_cost` c > 1 a rewound frame is labelled max(0, y_k − c (y_k − y_s)) instead of y_s
+(c = 1, ReWiND's): undoing costs c times what it undid, so the same state scores lower when the
+recent frames show it being reached backwards, and the regressor must read the direction of
+motion from its history.
 The native reward is the predicted progress p_t ∈ [0, 1].
 """
 
@@ -48,6 +52,7 @@ class ProgressRegression(BaselineScorer):
 
 
 LABELS = ("time", "success", "done")
+MAX_REWIND_COST = 10.0  # `rewind_cost` c in [0, 10]
 
 
 def success_step(timestamps: np.ndarray, steps, fps: float) -> int | None:
@@ -77,10 +82,13 @@ def rewind_batch(
     rng: np.random.Generator,
     ends: np.ndarray | None = None,
     done: bool = False,
+    rewind_cost: float = 1.0,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(n, H) flat latent indices, (n,) episode ids, (n,) progress labels. `ends`: per episode
     the grid step t* whose label reaches 1 (labels min(1, t / t*)); None: each clip's last step
-    (ReWiND's t / (T - 1)). `done`: the "done" label, min(1, t / t*) / 2 + [t ≥ t*] / 2."""
+    (ReWiND's t / (T - 1)). `done`: the "done" label, min(1, t / t*) / 2 + [t ≥ t*] / 2.
+    `rewind_cost` c: rewound frame s after split point k is labelled max(0, y_k − c (y_k − y_s)).
+    """
     probs = lengths / lengths.sum()
     idx, eps, labels = np.empty((n, history), np.int64), np.empty(n, np.int64), np.empty(n)
     for i in range(n):
@@ -96,7 +104,14 @@ def rewind_batch(
         hist = seq[np.maximum(np.arange(pos - history + 1, pos + 1), 0)]
         idx[i], eps[i] = starts[e] + hist, e
         end = t_len - 1 if ends is None else int(ends[e])
-        labels[i] = min(1.0, seq[pos] / max(1, end))
-        if done:
-            labels[i] = labels[i] / 2 + (seq[pos] >= end) / 2
+        labels[i] = _label(seq[pos], end, done)
+        if rewind_cost != 1.0 and pos > seq.argmax():  # a rewound frame: seq's peak is k
+            top = _label(seq[seq.argmax()], end, done)
+            labels[i] = max(0.0, top - rewind_cost * (top - labels[i]))
     return idx, eps, labels
+
+
+def _label(t: int, end: int, done: bool) -> float:
+    """y_t: min(1, t / t*), or the "done" label min(1, t / t*) / 2 + [t ≥ t*] / 2."""
+    y = min(1.0, t / max(1, end))
+    return y / 2 + (t >= end) / 2 if done else y

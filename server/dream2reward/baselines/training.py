@@ -10,7 +10,13 @@ import numpy as np
 import torch
 
 from dream2reward.baselines.common import encoders_meta, save_baseline
-from dream2reward.baselines.progress import LABELS, ProgressNet, rewind_batch, success_step
+from dream2reward.baselines.progress import (
+    LABELS,
+    MAX_REWIND_COST,
+    ProgressNet,
+    rewind_batch,
+    success_step,
+)
 from dream2reward.encoders import EncoderSpec, build_language, build_visual
 from dream2reward.foundations.batch_invariance import Numerics
 from dream2reward.foundations.errors import D2RError
@@ -37,6 +43,7 @@ def train_baseline(
     net: dict | None = None,
     threads: int = 1,
     label: str = "time",
+    rewind_cost: float = 1.0,
 ) -> Path:
     """Train a baseline; `net` overrides ProgressNet's width, depth, cond_dim (recorded in the
     checkpoint, which model.progress_head and ProgressRegression build from). Runs at
@@ -48,6 +55,11 @@ def train_baseline(
     out = Path(out)
     if label not in LABELS:
         raise D2RError(f"unknown progress label {label!r}; choose one of {', '.join(LABELS)}")
+    if not 0 <= rewind_cost <= MAX_REWIND_COST:
+        raise D2RError(
+            f"rewind cost {rewind_cost} is out of range; give 0..{MAX_REWIND_COST:g} "
+            "(1: a rewound frame keeps its own progress, ReWiND's)"
+        )
     with Numerics(threads).pinned():
         records, lat, norm, lenc, meta = _positives(
             kind, data, out, fps, vision, language, cache_dir, progress
@@ -73,12 +85,14 @@ def train_baseline(
             progress,
             ends,
             done=label == "done",
+            rewind_cost=rewind_cost,
         )
     meta = {
         **meta,
         "name": "progress-regression",
         "history": history,
         "rewind_p": rewind_p,
+        "rewind_cost": rewind_cost,
         "steps": steps,
         "batch_size": batch_size,
         "net": net_options,
@@ -153,10 +167,12 @@ def _fit_progress(
     progress,
     ends=None,
     done=False,
+    rewind_cost=1.0,
 ) -> None:
     """Rewind-augmented progress regression (baselines.progress.rewind_batch), cosine LR;
     `ends`: the grid step each demonstration's label reaches 1 (None: its last); `done`: the
-    "done" label (half progress, half a completion indicator)."""
+    "done" label (half progress, half a completion indicator); `rewind_cost`: what undoing
+    costs in a rewound sequence (rewind_batch)."""
     from tqdm import tqdm
 
     rng = np.random.default_rng(seed)
@@ -171,7 +187,7 @@ def _fit_progress(
         for g in opt.param_groups:
             g["lr"] = lr * min(1.0, (step + 1) / 100) * 0.5 * (1 + np.cos(np.pi * step / steps))
         idx, eps, labels = rewind_batch(
-            lengths, starts, history, batch_size, rewind_p, rng, ends, done
+            lengths, starts, history, batch_size, rewind_p, rng, ends, done, rewind_cost
         )
         logits = net(flat[torch.from_numpy(idx)], goals[torch.from_numpy(eps)])
         loss = torch.nn.functional.binary_cross_entropy_with_logits(

@@ -47,6 +47,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "first successful step in the clip's recorded env steps (success), or half of that "
         "plus half [t >= t*], a jump at success (done)",
     )
+    p.add_argument(
+        "--rewind-cost",
+        type=float,
+        default=1.0,
+        help="progress: a rewound frame's label is y_k - c (y_k - y_s) for split point k, floored "
+        "at 0; 1 keeps its own progress (ReWiND's), 2 makes undoing cost twice what it undid "
+        "(0..10)",
+    )
     p.add_argument("--width", type=positive_int, default=None, help="progress: network width (64)")
     p.add_argument("--depth", type=positive_int, default=None, help="progress: FiLM blocks (2)")
     p.add_argument("--cache-dir", default=None, help="latent cache (default: next to --out)")
@@ -60,9 +68,10 @@ def run(args: argparse.Namespace) -> int:
     from dream2reward.model.config import ModelConfig
     from dream2reward.model.context import context_span
 
-    if args.kind != "progress" and args.label != "time":
+    if args.kind != "progress" and (args.label != "time" or args.rewind_cost != 1.0):
         raise InputError(
-            "--label chooses a progress baseline's labels; leave it out with --kind goal"
+            "--label and --rewind-cost choose a progress baseline's labels; leave them out "
+            "with --kind goal"
         )
     m = ModelConfig()
     vision, language, fps = m.vision, m.language, args.fps
@@ -96,6 +105,7 @@ def run(args: argparse.Namespace) -> int:
         cache_dir=args.cache_dir,
         threads=args.threads,
         label=args.label,
+        rewind_cost=args.rewind_cost,
         net={k: v for k, v in (("width", args.width), ("depth", args.depth)) if v is not None},
     )
     print(f"{args.kind} baseline -> {path}")
