@@ -317,7 +317,7 @@ def test_done_labels_are_half_progress_and_jump_to_one_at_success():
 
     lengths, starts, ends = np.array([10, 7]), np.array([0, 10]), np.array([4, 6])
     args = (lengths, starts, 4, 500, 0.5)
-    idx, eps, labels = rewind_batch(*args, np.random.default_rng(1), ends, True)
+    idx, eps, labels = rewind_batch(*args, np.random.default_rng(1), ends, done=True)
     t, end = idx[:, -1] - starts[eps], ends[eps]
     assert np.array_equal(labels, np.minimum(1.0, t / end) / 2 + (t >= end) / 2)
     assert labels[t < end].max() < 0.5 and (labels[t >= end] == 1).all()
@@ -337,8 +337,8 @@ def test_rewind_cost_makes_undoing_cost_more_than_it_undid():
     lengths, starts, ends = np.array([6, 6]), np.array([0, 6]), np.array([3, 5])
     args = (lengths, starts, 12, 800, 1.0)
     old = rewind_batch(*args, np.random.default_rng(3), ends)
-    same = rewind_batch(*args, np.random.default_rng(3), ends, False, 1.0)
-    new = rewind_batch(*args, np.random.default_rng(3), ends, False, 2.0)
+    same = rewind_batch(*args, np.random.default_rng(3), ends, rewind_cost=1.0)
+    new = rewind_batch(*args, np.random.default_rng(3), ends, rewind_cost=2.0)
     assert all(np.array_equal(a, b) for a, b in zip(old, same, strict=True))
     assert np.array_equal(old[0], new[0]) and np.array_equal(old[1], new[1])
     idx, eps = old[0], old[1]

@@ -81,6 +81,7 @@ def rewind_batch(
     rewind_p: float,
     rng: np.random.Generator,
     ends: np.ndarray | None = None,
+    *,
     done: bool = False,
     rewind_cost: float = 1.0,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -166,6 +166,7 @@ def _fit_progress(
     rewind_p,
     progress,
     ends=None,
+    *,
     done=False,
     rewind_cost=1.0,
 ) -> None:
@@ -187,7 +188,15 @@ def _fit_progress(
         for g in opt.param_groups:
             g["lr"] = lr * min(1.0, (step + 1) / 100) * 0.5 * (1 + np.cos(np.pi * step / steps))
         idx, eps, labels = rewind_batch(
-            lengths, starts, history, batch_size, rewind_p, rng, ends, done, rewind_cost
+            lengths,
+            starts,
+            history,
+            batch_size,
+            rewind_p,
+            rng,
+            ends,
+            done=done,
+            rewind_cost=rewind_cost,
         )
         logits = net(flat[torch.from_numpy(idx)], goals[torch.from_numpy(eps)])
         loss = torch.nn.functional.binary_cross_entropy_with_logits(
