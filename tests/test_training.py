@@ -268,7 +268,7 @@ def test_rewind_labels_decrease_on_the_rewound_part():
 
 def test_success_labels_reach_one_at_the_first_successful_step_and_stay_there():
     """--label success: y_t = min(1, t / t*); without ends the labels are ReWiND's t / (T - 1)."""
-    from dream2reward.baselines.progress import rewind_batch, success_step
+    from dream2reward.baselines.progress import LabelRule, rewind_batch, success_step
     from dream2reward.data.steps import Steps
 
     def steps(flags):  # 3 env steps a frame at 10 fps, as Meta-World's grid
@@ -301,27 +301,29 @@ def test_success_labels_reach_one_at_the_first_successful_step_and_stay_there():
 
     lengths, starts = np.array([10, 7]), np.array([0, 10])
     args = (lengths, starts, 4, 500, 0.5)
-    idx, eps, labels = rewind_batch(*args, np.random.default_rng(1), np.array([4, 6]))
+    idx, eps, labels = rewind_batch(*args, np.random.default_rng(1), LabelRule(np.array([4, 6])))
     t = idx[:, -1] - starts[eps]
     assert np.array_equal(labels, np.minimum(1.0, t / np.array([4, 6])[eps]))
     assert (labels[(eps == 0) & (t >= 4)] == 1).all() and ((eps == 0) & (t > 4)).any()
     old = rewind_batch(*args, np.random.default_rng(1))
-    same = rewind_batch(*args, np.random.default_rng(1), lengths - 1)
+    same = rewind_batch(*args, np.random.default_rng(1), LabelRule(lengths - 1))
     assert all(np.array_equal(a, b) for a, b in zip(old, same, strict=True))
     assert np.array_equal(old[2], (old[0][:, -1] - starts[old[1]]) / (lengths - 1)[old[1]])
 
 
 def test_done_labels_are_half_progress_and_jump_to_one_at_success():
     """--label done: y_t = min(1, t / t*) / 2 + [t >= t*] / 2, on the same draws as success."""
-    from dream2reward.baselines.progress import rewind_batch
+    from dream2reward.baselines.progress import LabelRule, rewind_batch
 
     lengths, starts, ends = np.array([10, 7]), np.array([0, 10]), np.array([4, 6])
     args = (lengths, starts, 4, 500, 0.5)
-    idx, eps, labels = rewind_batch(*args, np.random.default_rng(1), ends, done=True)
+    idx, eps, labels = rewind_batch(*args, np.random.default_rng(1), LabelRule(ends, done=True))
     t, end = idx[:, -1] - starts[eps], ends[eps]
     assert np.array_equal(labels, np.minimum(1.0, t / end) / 2 + (t >= end) / 2)
     assert labels[t < end].max() < 0.5 and (labels[t >= end] == 1).all()
-    same = rewind_batch(*args, np.random.default_rng(1), ends)  # the same sequences drawn
+    same = rewind_batch(
+        *args, np.random.default_rng(1), LabelRule(ends)
+    )  # the same sequences drawn
     assert np.array_equal(idx, same[0]) and np.array_equal(eps, same[1])
     rewound = (idx[:, -1] < idx[:, -2]) & (t < end)  # undoing progress lowers the label
     assert rewound.any() and (labels[rewound] == t[rewound] / end[rewound] / 2).all()
@@ -330,15 +332,15 @@ def test_done_labels_are_half_progress_and_jump_to_one_at_success():
 def test_rewind_cost_makes_undoing_cost_more_than_it_undid():
     """--rewind-cost c: a rewound frame s after split k is labelled max(0, y_k - c (y_k - y_s));
     forward frames and the draws are unchanged, and c = 1 is ReWiND's label bit for bit."""
-    from dream2reward.baselines.progress import rewind_batch
+    from dream2reward.baselines.progress import LabelRule, rewind_batch
 
     # clips of 6 frames and a history of 12: every window holds its whole sequence, so the
     # split point k is the window's peak and a frame is rewound iff it is below that peak
     lengths, starts, ends = np.array([6, 6]), np.array([0, 6]), np.array([3, 5])
     args = (lengths, starts, 12, 800, 1.0)
-    old = rewind_batch(*args, np.random.default_rng(3), ends)
-    same = rewind_batch(*args, np.random.default_rng(3), ends, rewind_cost=1.0)
-    new = rewind_batch(*args, np.random.default_rng(3), ends, rewind_cost=2.0)
+    old = rewind_batch(*args, np.random.default_rng(3), LabelRule(ends))
+    same = rewind_batch(*args, np.random.default_rng(3), LabelRule(ends, rewind_cost=1.0))
+    new = rewind_batch(*args, np.random.default_rng(3), LabelRule(ends, rewind_cost=2.0))
     assert all(np.array_equal(a, b) for a, b in zip(old, same, strict=True))
     assert np.array_equal(old[0], new[0]) and np.array_equal(old[1], new[1])
     idx, eps = old[0], old[1]
@@ -349,7 +351,8 @@ def test_rewind_cost_makes_undoing_cost_more_than_it_undid():
     assert np.array_equal(new[2][~back], y_s[~back])
     assert np.allclose(new[2][back], np.maximum(0.0, y_k - 2 * (y_k - y_s))[back])
     assert (new[2][back] < old[2][back]).any() and (new[2] == 0).any()  # the floor is reached
-    assert (new[2][back & (t >= end)] == 1).all()  # rewinding within the held tail costs nothing
+    held = back & (t >= end)  # rewinding within the held tail costs nothing
+    assert held.any() and (new[2][held] == 1).all()
 
 
 def test_train_baseline_label_success_reads_the_recorded_success_flags(tmp_path, capsys):

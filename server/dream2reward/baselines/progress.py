@@ -21,6 +21,7 @@ The native reward is the predicted progress p_t ∈ [0, 1].
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -73,6 +74,35 @@ def success_step(timestamps: np.ndarray, steps, fps: float) -> int | None:
     return None
 
 
+@dataclass(frozen=True)
+class LabelRule:
+    """How rewind_batch labels a frame. `ends`: per episode the grid step t* whose label
+    reaches 1 (labels min(1, t / t*)); None: each clip's last step (ReWiND's t / (T - 1)).
+    `done`: the "done" label, min(1, t / t*) / 2 + [t ≥ t*] / 2. `rewind_cost` c: a rewound
+    frame s after split point k is labelled max(0, y_k − c (y_k − y_s)); c = 1 is ReWiND's y_s."""
+
+    ends: np.ndarray | None = None
+    done: bool = False
+    rewind_cost: float = 1.0
+
+    def end(self, episode: int, length: int) -> int:
+        """The grid step at which episode `episode` (of `length` grid steps) is labelled 1."""
+        return length - 1 if self.ends is None else int(self.ends[episode])
+
+    def label(self, seq: np.ndarray, pos: int, end: int) -> float:
+        """y of frame seq[pos] of a drawn sequence (forward, or forward to k then rewound)."""
+        y = self._y(seq[pos], end)
+        k = int(seq.argmax())  # the split point; a forward sequence's last frame
+        if self.rewind_cost != 1.0 and pos > k:
+            top = self._y(seq[k], end)
+            y = max(0.0, top - self.rewind_cost * (top - y))
+        return y
+
+    def _y(self, t: int, end: int) -> float:
+        y = min(1.0, t / max(1, end))
+        return y / 2 + (t >= end) / 2 if self.done else y
+
+
 def rewind_batch(
     lengths: np.ndarray,
     starts: np.ndarray,
@@ -80,16 +110,9 @@ def rewind_batch(
     n: int,
     rewind_p: float,
     rng: np.random.Generator,
-    ends: np.ndarray | None = None,
-    *,
-    done: bool = False,
-    rewind_cost: float = 1.0,
+    rule: LabelRule = LabelRule(),
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(n, H) flat latent indices, (n,) episode ids, (n,) progress labels. `ends`: per episode
-    the grid step t* whose label reaches 1 (labels min(1, t / t*)); None: each clip's last step
-    (ReWiND's t / (T - 1)). `done`: the "done" label, min(1, t / t*) / 2 + [t ≥ t*] / 2.
-    `rewind_cost` c: rewound frame s after split point k is labelled max(0, y_k − c (y_k − y_s)).
-    """
+    """(n, H) flat latent indices, (n,) episode ids, (n,) progress labels (`rule`)."""
     probs = lengths / lengths.sum()
     idx, eps, labels = np.empty((n, history), np.int64), np.empty(n, np.int64), np.empty(n)
     for i in range(n):
@@ -104,15 +127,5 @@ def rewind_batch(
         pos = int(rng.integers(len(seq)))
         hist = seq[np.maximum(np.arange(pos - history + 1, pos + 1), 0)]
         idx[i], eps[i] = starts[e] + hist, e
-        end = t_len - 1 if ends is None else int(ends[e])
-        labels[i] = _label(seq[pos], end, done)
-        if rewind_cost != 1.0 and pos > seq.argmax():  # a rewound frame: seq's peak is k
-            top = _label(seq[seq.argmax()], end, done)
-            labels[i] = max(0.0, top - rewind_cost * (top - labels[i]))
+        labels[i] = rule.label(seq, pos, rule.end(e, t_len))
     return idx, eps, labels
-
-
-def _label(t: int, end: int, done: bool) -> float:
-    """y_t: min(1, t / t*), or the "done" label min(1, t / t*) / 2 + [t ≥ t*] / 2."""
-    y = min(1.0, t / max(1, end))
-    return y / 2 + (t >= end) / 2 if done else y

@@ -13,6 +13,7 @@ from dream2reward.baselines.common import encoders_meta, save_baseline
 from dream2reward.baselines.progress import (
     LABELS,
     MAX_REWIND_COST,
+    LabelRule,
     ProgressNet,
     rewind_batch,
     success_step,
@@ -71,21 +72,9 @@ def train_baseline(
         torch.manual_seed(seed)  # before the network's initialisation
         fit = ProgressNet(meta["latent_shape"], history, lenc.dim, **net_options)
         ends, fallback = (None, 0) if label == "time" else _success_ends(records, lat, fps)
+        rule = LabelRule(ends, done=label == "done", rewind_cost=rewind_cost)
         _fit_progress(
-            fit,
-            lat,
-            records,
-            lenc,
-            steps,
-            batch_size,
-            lr,
-            history,
-            seed,
-            rewind_p,
-            progress,
-            ends,
-            done=label == "done",
-            rewind_cost=rewind_cost,
+            fit, lat, records, lenc, steps, batch_size, lr, history, seed, rewind_p, progress, rule
         )
     meta = {
         **meta,
@@ -154,26 +143,10 @@ def _success_ends(records, lat, fps: float) -> tuple[np.ndarray, int]:
 
 
 def _fit_progress(
-    net,
-    lat,
-    records,
-    lenc,
-    steps,
-    batch_size,
-    lr,
-    history,
-    seed,
-    rewind_p,
-    progress,
-    ends=None,
-    *,
-    done=False,
-    rewind_cost=1.0,
+    net, lat, records, lenc, steps, batch_size, lr, history, seed, rewind_p, progress, rule
 ) -> None:
-    """Rewind-augmented progress regression (baselines.progress.rewind_batch), cosine LR;
-    `ends`: the grid step each demonstration's label reaches 1 (None: its last); `done`: the
-    "done" label (half progress, half a completion indicator); `rewind_cost`: what undoing
-    costs in a rewound sequence (rewind_batch)."""
+    """Rewind-augmented progress regression (baselines.progress.rewind_batch), cosine LR,
+    labelled by `rule` (baselines.progress.LabelRule)."""
     from tqdm import tqdm
 
     rng = np.random.default_rng(seed)
@@ -187,17 +160,7 @@ def _fit_progress(
     for step in tqdm(range(steps), desc="train progress", unit="step", disable=not progress):
         for g in opt.param_groups:
             g["lr"] = lr * min(1.0, (step + 1) / 100) * 0.5 * (1 + np.cos(np.pi * step / steps))
-        idx, eps, labels = rewind_batch(
-            lengths,
-            starts,
-            history,
-            batch_size,
-            rewind_p,
-            rng,
-            ends,
-            done=done,
-            rewind_cost=rewind_cost,
-        )
+        idx, eps, labels = rewind_batch(lengths, starts, history, batch_size, rewind_p, rng, rule)
         logits = net(flat[torch.from_numpy(idx)], goals[torch.from_numpy(eps)])
         loss = torch.nn.functional.binary_cross_entropy_with_logits(
             logits, torch.from_numpy(labels).float()
