@@ -62,7 +62,9 @@ ep = {k: [x for p in parts for x in p[k]] for k in ("id", "task", "protocol")}
 success = np.concatenate([p["success"] for p in parts])
 r = [x for p in parts for x in p["r"]]
 P = {h: [x for p in parts for x in p["P"][h]] for h in scorers}
-P["E3"] = [np.mean([P[h][k] for h in scorers], axis=0) for k in range(len(r))]
+candidate = sys.argv[3] if len(sys.argv) > 3 else "E3"
+if candidate == "E3":  # the mean of the heads is a row only when it is the one judged
+    P["E3"] = [np.mean([P[h][k] for h in scorers], axis=0) for k in range(len(r))]
 s1 = next(iter(scorers))
 means = {"v5 (S1, w=1)": np.array([(a + b).mean() for a, b in zip(r, P[s1], strict=True)])}
 for h in P:
@@ -72,7 +74,7 @@ for h in P:
     means[f"{h} alone"] = np.array([b.mean() for b in P[h]])
 subsets = {"pooled": np.arange(len(r))}
 subsets |= {q: np.flatnonzero(np.array(ep["protocol"]) == q) for q in ("short", "fixed")}
-head = f"{sys.argv[3] if len(sys.argv) > 3 else 'E3'} r+1p"
+head = f"{candidate} r+1p"
 pairs = [(head, "v5 (S1, w=1)")] + [(k, "v5 (S1, w=1)") for k in means if "r+1p" in k and k != head]
 n_tasks = len(set(ep["task"]))
 print(f"four dev sets: {len(r)} episodes ({int((~success).sum())} failed), {n_tasks} tasks")
