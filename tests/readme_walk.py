@@ -116,6 +116,32 @@ def wait_serving(proc, port: int, creds, ready_s: float, log: Path) -> None:
     raise AssertionError(f"not SERVING on {target}:\n{log.read_text()[-3000:]}")
 
 
+def python_session(bs: list[rb.Block], cwd: Path, env: dict, logs: Path):
+    """README's ```python blocks run in order as one script against a real `d2r serve` on the
+    embedded default model (`localhost:50051` -> a free port): (index, block, what it
+    printed) for each, to compare with the ```text block after it."""
+    port = free_port()
+    addr = f"localhost:{port}"
+    pys = [(i, b) for i, b in enumerate(bs) if b.lang == "python"]
+    script = []
+    for n, (_, b) in enumerate(pys):
+        script += [f"print('@@block {n}', flush=True)", b.text.replace("localhost:50051", addr)]
+    (logs / "session.py").write_text("\n".join(script))
+    with server(f"d2r serve --port {port} --metrics-port 0", cwd, env, port, logs):
+        out = subprocess.run(
+            [sys.executable, str(logs / "session.py")],
+            cwd=cwd,
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=600,
+        )
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-5000:]
+    printed = re.split(r"^@@block \d+\n", out.stdout, flags=re.M)[1:]
+    assert len(printed) == len(pys), out.stdout
+    return [(i, b, got) for (i, b), got in zip(pys, printed, strict=True)]
+
+
 def check_output(cmd: rb.Command, got: str) -> None:
     """A transcript's output is what the command prints to stdout (progress bars and Ray's log
     lines go to stderr); curl's metrics by name, labels and the d2r counters' values."""

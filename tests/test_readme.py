@@ -31,15 +31,12 @@ import json
 import re
 import shutil
 import subprocess
-import sys
 from pathlib import Path
 
 import grpc
 import pytest
 import readme_blocks as rb
-from readme_walk import SAMPLE, Step, Walk, base_env, server
-
-from conftest import free_port
+from readme_walk import SAMPLE, Step, Walk, base_env, python_session
 
 HAS_NGINX = shutil.which("nginx") is not None or Path("/usr/sbin/nginx").exists()
 HAS_OSMESA = ctypes.util.find_library("OSMesa") is not None
@@ -222,28 +219,10 @@ def clone(tmp_path_factory) -> Path:
 def test_python_examples(clone, tmp_path):
     pytest.importorskip("metaworld")
     pytest.importorskip("stable_baselines3")
-    bs, env, port = rb.blocks(), base_env(), free_port()
-    addr = f"localhost:{port}"
+    bs, env = rb.blocks(), base_env()
     export = next(c for c in shell_commands() if c.text.startswith("export MUJOCO_GL="))
     env.update(rb.env_assignments(export.text.removeprefix("export ")))
-    pys = [(i, b) for i, b in enumerate(bs) if b.lang == "python"]
-    script = []
-    for n, (_, b) in enumerate(pys):
-        script += [f"print('@@block {n}', flush=True)", b.text.replace("localhost:50051", addr)]
-    (tmp_path / "session.py").write_text("\n".join(script))
-    with server(f"d2r serve --port {port} --metrics-port 0", clone, env, port, tmp_path):
-        out = subprocess.run(
-            [sys.executable, str(tmp_path / "session.py")],
-            cwd=clone,
-            env=env,
-            capture_output=True,
-            text=True,
-            timeout=600,
-        )
-    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-5000:]
-    printed = re.split(r"^@@block \d+\n", out.stdout, flags=re.M)[1:]
-    assert len(printed) == len(pys), out.stdout
-    for (i, b), got in zip(pys, printed, strict=True):
+    for i, b, got in python_session(bs, clone, env, tmp_path):
         why = rb.same_text(got, bs[i + 1].text, floats=python_check(b) == "exact")
         assert why is None, f"README line {b.line}: {why}"
 
