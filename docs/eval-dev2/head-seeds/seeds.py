@@ -2,8 +2,10 @@
 dev sets. For each set, r = raw − w_served·p_S1 from the S1 run's streams; each head's p_t is
 computed per frame from grid latents as BaselineScorer serves it (heads_sweep.py's method) and
 checked against the served S1 stream. Per-set head streams are cached in OUT/<set>.npz.
-Usage: seeds.py OUT name=headdir,... [CANDIDATE]   (the first head must be the shipped S1,
-seed 0; CANDIDATE: the row judged by the rule, default E3, the mean of every head given)"""
+Usage: seeds.py OUT name=headdir,... [CANDIDATE [BASELINE]]   (the first head must be the
+shipped S1, seed 0, whose dev runs the streams come from; CANDIDATE: the row judged by the
+rule, default E3, the mean of every head given; BASELINE: the head it is judged against at
+w = 1, default S1 as served, "v5 (S1, w=1)")"""
 
 import json
 import sys
@@ -75,14 +77,16 @@ for h in P:
 subsets = {"pooled": np.arange(len(r))}
 subsets |= {q: np.flatnonzero(np.array(ep["protocol"]) == q) for q in ("short", "fixed")}
 head = f"{candidate} r+1p"
-pairs = [(head, "v5 (S1, w=1)")] + [(k, "v5 (S1, w=1)") for k in means if "r+1p" in k and k != head]
+base = f"{sys.argv[4]} r+1p" if len(sys.argv) > 4 else "v5 (S1, w=1)"  # judged against
+others = [k for k in means if ("r+1p" in k or k == "v5 (S1, w=1)") and k not in (head, base)]
+pairs = [(head, base)] + [(k, base) for k in others]
 n_tasks = len(set(ep["task"]))
 print(f"four dev sets: {len(r)} episodes ({int((~success).sum())} failed), {n_tasks} tasks")
 print("\n".join(interval_tables(auc_intervals(means, success, ep["task"], subsets, pairs))))
-print(f"\n{head} − v5 pooled, by bootstrap seed:")
+print(f"\n{head} − {'v5' if base == 'v5 (S1, w=1)' else base} pooled, by bootstrap seed:")
 for seed in range(6):
     d = auc_intervals(means, success, ep["task"], subsets, pairs[:1], seed=seed)
-    d = d["difference"]["pooled"][f"{head} − v5 (S1, w=1)"]
+    d = d["difference"]["pooled"][f"{head} − {base}"]
     print(f"  seed {seed}: {d['value']:+.4f} [{d['low']:+.5f}, {d['high']:+.4f}]")
 recs = {}
 for s, _ in SETS:
