@@ -73,7 +73,7 @@ PLAN: dict[str, Step] = {
     "d2r label --data data/rl-offline": Step("run", needs="osmesa"),
     "d2r label --model examples/offline_rl/progress-v2": Step("run", needs="osmesa"),
     "python examples/offline_rl/run.py": Step("tiny", "~40 min", RL_OFFLINE, needs="osmesa"),
-    "mkdir -p runs/rl-offline-v5": Step("run"),
+    "mkdir -p runs/rl-offline-v6": Step("run"),
     "grep -v '\"method\": \"d2r'": Step("run"),  # v3's rows less d2r's: the resumed run's start
     "python examples/offline_rl/top_episodes.py": Step(
         "tiny", "~20 s", "--tasks drawer-open-v3", needs="osmesa"),
