@@ -23,6 +23,7 @@ class Block:
     lang: str
     text: str
     line: int  # of the opening fence, 1-based
+    span: tuple[int, int] = (0, 0)  # the body's [start, end) offsets in the README's text
 
 
 @dataclass(frozen=True)
@@ -36,7 +37,17 @@ def blocks(text: str | None = None) -> list[Block]:
     text = README.read_text() if text is None else text
     out = []
     for m in re.finditer(r"^```(\w*)\n(.*?)^```$", text, re.M | re.S):
-        out.append(Block(m.group(1), m.group(2), text.count("\n", 0, m.start()) + 1))
+        line = text.count("\n", 0, m.start()) + 1
+        out.append(Block(m.group(1), m.group(2), line, m.span(2)))
+    return out
+
+
+def commands(bs: list[Block] | None = None) -> list[Command]:
+    """Every shell command of the README in order: ```bash blocks and `$ ` transcript lines."""
+    out = []
+    for b in blocks() if bs is None else bs:
+        out += shell_commands(b) if b.lang == "bash" else []
+        out += transcript_commands(b) if b.lang == "text" else []
     return out
 
 

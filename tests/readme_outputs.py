@@ -5,7 +5,6 @@ the diff: `python tests/readme_outputs.py` from the repository root, in the [dev
 
 from __future__ import annotations
 
-import re
 import sys
 import tempfile
 from pathlib import Path
@@ -13,28 +12,22 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import readme_blocks as rb
-from readme_walk import base_env, python_session
-from test_readme import shell_commands
+from readme_walk import python_session
 
 
 def main() -> None:
     text = rb.README.read_text()
     bs = rb.blocks(text)
-    env = base_env()
-    export = next(c for c in shell_commands() if c.text.startswith("export MUJOCO_GL="))
-    env.update(rb.env_assignments(export.text.removeprefix("export ")))
     with tempfile.TemporaryDirectory() as logs:
-        new = {i + 1: got for i, _, got in python_session(bs, rb.ROOT, env, Path(logs))}
-    fences = list(re.finditer(r"^```(\w*)\n(.*?)^```$", text, re.M | re.S))
-    assert len(fences) == len(bs)
+        printed = python_session(bs, rb.ROOT, Path(logs))
     out, at = [], 0
-    for k, m in enumerate(fences):
-        if k in new:
-            assert m.group(1) == "text", f"README line {bs[k].line}: not a ```text block"
-            out += [text[at : m.start(2)], new[k]]
-            at = m.end(2)
+    for i, _, got in printed:  # the blocks come in order, so the spans do too
+        after = bs[i + 1]
+        assert after.lang == "text", f"README line {after.line}: not a ```text block"
+        out += [text[at : after.span[0]], got]
+        at = after.span[1]
     rb.README.write_text("".join(out) + text[at:])
-    print(f"rewrote {len(new)} output blocks of {rb.README}")
+    print(f"rewrote {len(printed)} output blocks of {rb.README}")
 
 
 if __name__ == "__main__":

@@ -116,10 +116,14 @@ def wait_serving(proc, port: int, creds, ready_s: float, log: Path) -> None:
     raise AssertionError(f"not SERVING on {target}:\n{log.read_text()[-3000:]}")
 
 
-def python_session(bs: list[rb.Block], cwd: Path, env: dict, logs: Path):
+def python_session(bs: list[rb.Block], cwd: Path, logs: Path):
     """README's ```python blocks run in order as one script against a real `d2r serve` on the
-    embedded default model (`localhost:50051` -> a free port): (index, block, what it
-    printed) for each, to compare with the ```text block after it."""
+    embedded default model (`localhost:50051` -> a free port), with the README's `export
+    MUJOCO_GL=...` line in effect: (index, block, what it printed) for each, to compare with
+    the ```text block after it."""
+    env = base_env()
+    export = next(c for c in rb.commands(bs) if c.text.startswith("export MUJOCO_GL="))
+    env.update(rb.env_assignments(export.text.removeprefix("export ")))
     port = free_port()
     addr = f"localhost:{port}"
     pys = [(i, b) for i, b in enumerate(bs) if b.lang == "python"]

@@ -36,7 +36,7 @@ from pathlib import Path
 import grpc
 import pytest
 import readme_blocks as rb
-from readme_walk import SAMPLE, Step, Walk, base_env, python_session
+from readme_walk import SAMPLE, Step, Walk, python_session
 
 HAS_NGINX = shutil.which("nginx") is not None or Path("/usr/sbin/nginx").exists()
 HAS_OSMESA = ctypes.util.find_library("OSMesa") is not None
@@ -149,19 +149,17 @@ def python_check(block: rb.Block) -> str:
 
 
 def shell_commands() -> list[rb.Command]:
-    out = []
-    for b in rb.blocks():
-        out += rb.shell_commands(b) if b.lang == "bash" else []
-        out += rb.transcript_commands(b) if b.lang == "text" else []
-    return out
+    return rb.commands()
 
 
 def test_every_block_is_accounted_for():
     from dream2reward.cli.main import build_parser
 
-    bs = rb.blocks()
+    text = rb.README.read_text()
+    bs = rb.blocks(text)
     for i, b in enumerate(bs):
         assert b.lang in ("python", "bash", "text"), f"README line {b.line}: ```{b.lang}"
+        assert text[slice(*b.span)] == b.text  # what tests/readme_outputs.py rewrites
         if b.lang == "text":  # a Python example's output, or a transcript
             assert bs[i - 1].lang == "python" or rb.transcript_commands(b), b.line
         if b.lang == "python":  # compared with its output
@@ -219,10 +217,8 @@ def clone(tmp_path_factory) -> Path:
 def test_python_examples(clone, tmp_path):
     pytest.importorskip("metaworld")
     pytest.importorskip("stable_baselines3")
-    bs, env = rb.blocks(), base_env()
-    export = next(c for c in shell_commands() if c.text.startswith("export MUJOCO_GL="))
-    env.update(rb.env_assignments(export.text.removeprefix("export ")))
-    for i, b, got in python_session(bs, clone, env, tmp_path):
+    bs = rb.blocks()
+    for i, b, got in python_session(bs, clone, tmp_path):
         why = rb.same_text(got, bs[i + 1].text, floats=python_check(b) == "exact")
         assert why is None, f"README line {b.line}: {why}"
 

@@ -321,9 +321,8 @@ def test_done_labels_are_half_progress_and_jump_to_one_at_success():
     t, end = idx[:, -1] - starts[eps], ends[eps]
     assert np.array_equal(labels, np.minimum(1.0, t / end) / 2 + (t >= end) / 2)
     assert labels[t < end].max() < 0.5 and (labels[t >= end] == 1).all()
-    same = rewind_batch(
-        *args, np.random.default_rng(1), LabelRule(ends)
-    )  # the same sequences drawn
+    # the same sequences drawn
+    same = rewind_batch(*args, np.random.default_rng(1), LabelRule(ends))
     assert np.array_equal(idx, same[0]) and np.array_equal(eps, same[1])
     rewound = (idx[:, -1] < idx[:, -2]) & (t < end)  # undoing progress lowers the label
     assert rewound.any() and (labels[rewound] == t[rewound] / end[rewound] / 2).all()

@@ -92,8 +92,10 @@ class LabelRule:
     def label(self, seq: np.ndarray, pos: int, end: int) -> float:
         """y of frame seq[pos] of a drawn sequence (forward, or forward to k then rewound)."""
         y = self._y(seq[pos], end)
+        if self.rewind_cost == 1.0:  # ReWiND's label: the frame's own
+            return y
         k = int(seq.argmax())  # the split point; a forward sequence's last frame
-        if self.rewind_cost != 1.0 and pos > k:
+        if pos > k:
             top = self._y(seq[k], end)
             y = max(0.0, top - self.rewind_cost * (top - y))
         return y
