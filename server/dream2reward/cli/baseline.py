@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from dream2reward.baselines.progress import LABELS, MAX_REWIND_COST
 from dream2reward.cli.options import positive_int
 
 
@@ -41,7 +42,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--label",
-        choices=["time", "success", "done"],
+        choices=LABELS,
         default="time",
         help="progress: regress t/T of each clip (time, ReWiND's), or min(1, t/t*) with t* the "
         "first successful step in the clip's recorded env steps (success), or half of that "
@@ -53,7 +54,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         default=1.0,
         help="progress: a rewound frame's label is y_k - c (y_k - y_s) for split point k, floored "
         "at 0; 1 keeps its own progress (ReWiND's), 2 makes undoing cost twice what it undid "
-        "(0..10)",
+        f"(0..{MAX_REWIND_COST:g})",
     )
     p.add_argument("--width", type=positive_int, default=None, help="progress: network width (64)")
     p.add_argument("--depth", type=positive_int, default=None, help="progress: FiLM blocks (2)")
