@@ -15,18 +15,24 @@ import readme_blocks as rb
 from readme_walk import python_session
 
 
-def main() -> None:
-    text = rb.README.read_text()
-    bs = rb.blocks(text)
-    with tempfile.TemporaryDirectory() as logs:
-        printed = python_session(bs, rb.ROOT, Path(logs))
+def splice(text: str, bs: list[rb.Block], printed) -> str:
+    """`text` with the ```text block after each printed ```python block `i` replaced by `got`
+    (`printed`: (i, block, got) in README order, as `python_session` returns them)."""
     out, at = [], 0
     for i, _, got in printed:  # the blocks come in order, so the spans do too
         after = bs[i + 1]
         assert after.lang == "text", f"README line {after.line}: not a ```text block"
         out += [text[at : after.span[0]], got]
         at = after.span[1]
-    rb.README.write_text("".join(out) + text[at:])
+    return "".join(out) + text[at:]
+
+
+def main() -> None:
+    text = rb.README.read_text()
+    bs = rb.blocks(text)
+    with tempfile.TemporaryDirectory() as logs:
+        printed = python_session(bs, rb.ROOT, Path(logs))
+    rb.README.write_text(splice(text, bs, printed))
     print(f"rewrote {len(printed)} output blocks of {rb.README}")
 
 

@@ -152,6 +152,21 @@ def shell_commands() -> list[rb.Command]:
     return rb.commands()
 
 
+def test_readme_outputs_splices_only_the_output_blocks():
+    """tests/readme_outputs.py: the README's own outputs splice back to the README unchanged,
+    and a new output replaces only the ```text block after its ```python block."""
+    from readme_outputs import splice
+
+    text = rb.README.read_text()
+    bs = rb.blocks(text)
+    printed = [(i, b, bs[i + 1].text) for i, b in enumerate(bs) if b.lang == "python"]
+    assert splice(text, bs, printed) == text
+    i, b, got = printed[-1]
+    new = splice(text, bs, [*printed[:-1], (i, b, got + "one more line\n")])
+    start, end = bs[i + 1].span
+    assert new == text[:start] + got + "one more line\n" + text[end:]
+
+
 def test_every_block_is_accounted_for():
     from dream2reward.cli.main import build_parser
 
