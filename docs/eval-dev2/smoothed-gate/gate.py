@@ -1,0 +1,125 @@
+"""Session 21 (rule.md): r_t + p_t · g(ā_t^K) against v6's r_t + p_t, from `d2r eval` per-step
+streams of v6 (r = raw − p; a_t the angle-only row; ā_t^K the mean of a over the episode's last K
+scored steps up to t). Usage, from the repository root:
+  gate.py explore REPORT[,REPORT...]             every candidate, pooled / short / fixed
+  gate.py judge   KIND:K REPORT[,REPORT...]      one candidate against v6, with intervals
+  gate.py rl      KIND:K REPORT                  data/rl-offline: AUC per task and what the top
+                                                 quarter by episode-mean reward holds"""
+
+import json
+import sys
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+from dream2reward.data.dataset import Dataset
+from dream2reward.evaluation.breakdown import auc, breakdown, episode_meta, hold
+from dream2reward.evaluation.interval import auc_intervals, interval_tables
+
+KS = (1, 2, 4, 8, 16, 32)
+KINDS = ("hard", "soft")
+
+
+def recent_mean(a: np.ndarray, k: int) -> np.ndarray:
+    """ā_t: mean of a over the last k entries up to t (fewer at the start), causal."""
+    c = np.concatenate([[0.0], np.cumsum(a)])
+    t = np.arange(1, len(a) + 1)
+    lo = np.maximum(t - k, 0)
+    return (c[t] - c[lo]) / (t - lo)
+
+
+def gated(r: np.ndarray, p: np.ndarray, a: np.ndarray, kind: str, k: int) -> np.ndarray:
+    m = recent_mean(a, k)
+    g = (m > 0).astype(float) if kind == "hard" else np.maximum(0.0, m)
+    return r + p * g
+
+
+def load(reports: list[str]) -> dict:
+    """Per-episode per-step r, p, a of v6's streams, with ids, tasks, protocols, labels, meta."""
+    out = {k: [] for k in ("id", "task", "protocol", "r", "p", "a", "meta")}
+    success = []
+    for rep in reports:
+        with np.load(f"{rep}/streams.npz", allow_pickle=False) as z:
+            n = len(z["episode/id"])
+            for k in ("id", "task", "protocol"):
+                out[k] += z[f"episode/{k}"].tolist()
+            for i in range(n):
+                raw, a, p = (z[f"{m}/{i}"] for m in ("Dream2Reward", "angle-only", "progress head"))
+                out["r"].append(raw - p)
+                out["p"].append(p)
+                out["a"].append(a)
+            success.append(z["success"].astype(bool))
+        root = json.loads(Path(f"{rep}/metrics.json").read_text())["dataset"]
+        recs = {x.id: x for x in Dataset(root)}
+        out["meta"] += [episode_meta(recs[i]) for i in out["id"][len(out["meta"]) :]]
+    out["success"] = np.concatenate(success)
+    return out
+
+
+def means(d: dict, kind: str | None, k: int = 0) -> np.ndarray:
+    if kind is None:  # v6 as served
+        return np.array([(r + p).mean() for r, p in zip(d["r"], d["p"], strict=True)])
+    return np.array(
+        [gated(r, p, a, kind, k).mean() for r, p, a in zip(d["r"], d["p"], d["a"], strict=True)]
+    )
+
+
+def subsets(d: dict) -> dict:
+    proto = np.array(d["protocol"])
+    s = {"pooled": np.arange(len(d["success"]))}
+    return s | {q: np.flatnonzero(proto == q) for q in ("short", "fixed")}
+
+
+def main() -> None:
+    cmd, rest = sys.argv[1], sys.argv[2:]
+    if cmd == "explore":
+        d = load(rest[0].split(","))
+        sub = subsets(d)
+        print(f"{len(d['success'])} episodes, {len(set(d['task']))} tasks")
+        rows = {"v6": means(d, None)} | {
+            f"{kind}:{k}": means(d, kind, k) for k in KS for kind in KINDS
+        }
+        res = auc_intervals(rows, d["success"], d["task"], sub)["auc"]
+        for name in rows:
+            print(f"{name:8s} " + "  ".join(f"{s} {res[s][name]['value']:.4f}" for s in sub))
+        best = max((n for n in rows if n != "v6"), key=lambda n: res["pooled"][n]["value"])
+        print(f"chosen (highest pooled; max() keeps the first of ties, K then hard first): {best}")
+        return
+    kind, k = rest[0].split(":")
+    d = load(rest[1].split(","))
+    sub, name = subsets(d), f"gate {kind}:{k}"
+    rows = {name: means(d, kind, int(k)), "v6": means(d, None)}
+    if cmd == "rl":
+        print(" ".join(f"{m} {auc(x, d['success']):.3f}" for m, x in rows.items()))
+        for t in sorted(set(d["task"])):
+            i = np.flatnonzero(np.array(d["task"]) == t)
+            print(
+                f"  {t}: "
+                + " ".join(f"{m} {auc(x[i], d['success'][i]):.3f}" for m, x in rows.items())
+            )
+            for m, x in rows.items():
+                top = i[np.argsort(-x[i], kind="stable")[: round(0.25 * len(i))]]
+                modes = Counter(d["meta"][j]["mode"] for j in top)
+                ok = int(d["success"][top].sum())
+                print(f"    top {len(top)} by {m}: {ok} successful, {dict(modes.most_common())}")
+        return
+    print(f"{len(d['success'])} episodes, {len(set(d['task']))} tasks")
+    res = auc_intervals(rows, d["success"], d["task"], sub, [(name, "v6")])
+    print("\n".join(interval_tables(res)))
+    print(f"\n{name} − v6 pooled, by bootstrap seed:")
+    for seed in range(6):
+        r = auc_intervals(rows, d["success"], d["task"], sub, [(name, "v6")], seed=seed)
+        x = r["difference"]["pooled"][f"{name} − v6"]
+        print(f"  seed {seed}: {x['value']:+.4f} [{x['low']:+.5f}, {x['high']:+.4f}]")
+    b = breakdown(rows, d["success"], d["meta"])
+    print(f"\n{'family':14s} {name:>10s}     v6")
+    for f, row in b["family"].items():
+        print(f"{f:14s} {row[name]:10.3f} {row['v6']:6.3f}")
+    for m, x in rows.items():
+        h = hold(x, d["success"], d["meta"])
+        print(f"hold {m}: " + " / ".join(f"{v:+.3f}" for v in h.values()))
+
+
+if __name__ == "__main__":
+    main()
