@@ -1,7 +1,8 @@
 """Session 21 (rule.md): r_t + p_t · g(ā_t^K) against v6's r_t + p_t, from `d2r eval` per-step
 streams of v6 (r = raw − p; a_t the angle-only row; ā_t^K the mean of a over the episode's last K
 scored steps up to t). Usage, from the repository root:
-  gate.py explore REPORT[,REPORT...]             every candidate, pooled / short / fixed
+  gate.py explore REPORT[,REPORT...] [tau]       every candidate (or the τ grid), pooled / short /
+                                                 fixed; KIND:K[:TAU] names a candidate
   gate.py judge   KIND:K REPORT[,REPORT...]      one candidate against v6, with intervals
   gate.py rl      KIND:K REPORT                  data/rl-offline: AUC per task and what the top
                                                  quarter by episode-mean reward holds"""
@@ -19,6 +20,7 @@ from dream2reward.evaluation.interval import auc_intervals, interval_tables
 
 KS = (1, 2, 4, 8, 16, 32)
 KINDS = ("hard", "soft")
+TAUS = (0.1, 0.2, 0.3)
 
 
 def recent_mean(a: np.ndarray, k: int) -> np.ndarray:
@@ -29,9 +31,12 @@ def recent_mean(a: np.ndarray, k: int) -> np.ndarray:
     return (c[t] - c[lo]) / (t - lo)
 
 
-def gated(r: np.ndarray, p: np.ndarray, a: np.ndarray, kind: str, k: int) -> np.ndarray:
+def gated(
+    r: np.ndarray, p: np.ndarray, a: np.ndarray, kind: str, k: int, tau: float = 0.0
+) -> np.ndarray:
+    """r + p · g(ā^k): hard 1[ā > τ], soft max(0, ā)."""
     m = recent_mean(a, k)
-    g = (m > 0).astype(float) if kind == "hard" else np.maximum(0.0, m)
+    g = (m > tau).astype(float) if kind == "hard" else np.maximum(0.0, m)
     return r + p * g
 
 
@@ -57,12 +62,17 @@ def load(reports: list[str]) -> dict:
     return out
 
 
-def means(d: dict, kind: str | None, k: int = 0) -> np.ndarray:
+def means(d: dict, kind: str | None, k: int = 0, tau: float = 0.0) -> np.ndarray:
     if kind is None:  # v6 as served
         return np.array([(r + p).mean() for r, p in zip(d["r"], d["p"], strict=True)])
-    return np.array(
-        [gated(r, p, a, kind, k).mean() for r, p, a in zip(d["r"], d["p"], d["a"], strict=True)]
-    )
+    rows = zip(d["r"], d["p"], d["a"], strict=True)
+    return np.array([gated(r, p, a, kind, k, tau).mean() for r, p, a in rows])
+
+
+def candidate(spec: str) -> tuple[str, int, float]:
+    """KIND:K[:TAU] -> (kind, K, τ)."""
+    kind, k, *tau = spec.split(":")
+    return kind, int(k), float(tau[0]) if tau else 0.0
 
 
 def subsets(d: dict) -> dict:
@@ -77,19 +87,20 @@ def main() -> None:
         d = load(rest[0].split(","))
         sub = subsets(d)
         print(f"{len(d['success'])} episodes, {len(set(d['task']))} tasks")
-        rows = {"v6": means(d, None)} | {
-            f"{kind}:{k}": means(d, kind, k) for k in KS for kind in KINDS
-        }
+        if rest[1:] == ["tau"]:  # the amendment's grid: ties go to smaller τ, then smaller K
+            specs = [f"hard:{k}:{t}" for t in TAUS for k in (8, 32)]
+        else:
+            specs = [f"{kind}:{k}" for k in KS for kind in KINDS]
+        rows = {"v6": means(d, None)} | {c: means(d, *candidate(c)) for c in specs}
         res = auc_intervals(rows, d["success"], d["task"], sub)["auc"]
         for name in rows:
             print(f"{name:8s} " + "  ".join(f"{s} {res[s][name]['value']:.4f}" for s in sub))
         best = max((n for n in rows if n != "v6"), key=lambda n: res["pooled"][n]["value"])
-        print(f"chosen (highest pooled; max() keeps the first of ties, K then hard first): {best}")
+        print(f"chosen (highest pooled; max() keeps the first of ties in the order listed): {best}")
         return
-    kind, k = rest[0].split(":")
     d = load(rest[1].split(","))
-    sub, name = subsets(d), f"gate {kind}:{k}"
-    rows = {name: means(d, kind, int(k)), "v6": means(d, None)}
+    sub, name = subsets(d), f"gate {rest[0]}"
+    rows = {name: means(d, *candidate(rest[0])), "v6": means(d, None)}
     if cmd == "rl":
         print(" ".join(f"{m} {auc(x, d['success']):.3f}" for m, x in rows.items()))
         for t in sorted(set(d["task"])):
