@@ -1,0 +1,57 @@
+"""Session 21 (rule.md): r_t + p_t^k against v6's r_t + p_t, from v6's `d2r eval` per-step
+streams (r = raw − p). Usage, from the repository root:
+  power.py explore REPORT[,REPORT...]      k = 1, 2, 3, 4, 6, 8: pooled / short / fixed
+  power.py judge K REPORT[,REPORT...]      one k against v6, with intervals and families"""
+
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "smoothed-gate"))
+from gate import load, subsets  # v6's streams, as the gate read them
+
+from dream2reward.evaluation.breakdown import breakdown
+from dream2reward.evaluation.interval import auc_intervals, interval_tables
+
+KS = (1, 2, 3, 4, 6, 8)
+
+
+def means(d: dict, k: float) -> np.ndarray:
+    return np.array([(r + p**k).mean() for r, p in zip(d["r"], d["p"], strict=True)])
+
+
+def main() -> None:
+    cmd, rest = sys.argv[1], sys.argv[2:]
+    if cmd == "explore":
+        d = load(rest[0].split(","))
+        sub = subsets(d)
+        print(f"{len(d['success'])} episodes, {len(set(d['task']))} tasks")
+        rows = {f"k={k}": means(d, k) for k in KS}
+        res = auc_intervals(rows, d["success"], d["task"], sub)["auc"]
+        for name in rows:
+            print(f"{name:5s} " + "  ".join(f"{s} {res[s][name]['value']:.4f}" for s in sub))
+        best = max(rows, key=lambda n: res["pooled"][n]["value"])  # first of ties: smaller k
+        gain = res["pooled"][best]["value"] - res["pooled"]["k=1"]["value"]
+        print(f"chosen: {best} ({gain:+.4f} over v6; goes on only if > +0.002)")
+        return
+    k = float(rest[0])
+    d = load(rest[1].split(","))
+    sub, name = subsets(d), f"r+p^{rest[0]}"
+    rows = {name: means(d, k), "v6": means(d, 1)}
+    print(f"{len(d['success'])} episodes, {len(set(d['task']))} tasks")
+    res = auc_intervals(rows, d["success"], d["task"], sub, [(name, "v6")])
+    print("\n".join(interval_tables(res)))
+    print(f"\n{name} − v6 pooled, by bootstrap seed:")
+    for seed in range(6):
+        r = auc_intervals(rows, d["success"], d["task"], sub, [(name, "v6")], seed=seed)
+        x = r["difference"]["pooled"][f"{name} − v6"]
+        print(f"  seed {seed}: {x['value']:+.4f} [{x['low']:+.5f}, {x['high']:+.4f}]")
+    b = breakdown(rows, d["success"], d["meta"])
+    print(f"\n{'family':14s} {name:>8s}     v6")
+    for f, row in b["family"].items():
+        print(f"{f:14s} {row[name]:8.3f} {row['v6']:6.3f}")
+
+
+if __name__ == "__main__":
+    main()
