@@ -13,7 +13,7 @@ import pytest
 
 from conftest import moving_square, write_tiny_checkpoint
 from dream2reward.cli.main import main
-from dream2reward.data import Dataset, DatasetWriter, Episode, uniform_timestamps
+from dream2reward.data import Dataset, DatasetWriter, Episode, provenance, uniform_timestamps
 from dream2reward.data.readers import import_hdf5, import_video_folder
 from dream2reward.data.video import write_mp4, write_npz
 from dream2reward.foundations.errors import DataError
@@ -208,6 +208,11 @@ def test_metaworld_generator_tiny_dataset(tmp_path):
     assert np.array_equal(Dataset(again).load(Dataset(again).records[0]).frames, ep.frames)
     assert main(args) == 0  # resuming a complete dataset writes nothing new
     assert len(Dataset(out)) == 2
+    runs = provenance.read(out)  # one line per run: what rendered it, on which stack
+    assert len(runs) == 2 and runs[0]["recipe"]["tasks"] == ["reach-v3"]
+    assert runs[0]["recipe"]["cameras"] == ["4:48x48"] and runs[0]["recipe"]["seed_start"] == 7
+    assert runs[0]["versions"]["mujoco"] and runs[0]["versions"]["metaworld"]
+    assert runs[0]["machine"] and isinstance(runs[0]["simd"], list)
 
 
 @pytest.mark.sim

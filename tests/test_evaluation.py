@@ -98,6 +98,7 @@ def test_eval_quick_with_a_baseline_writes_every_breakdown(tmp_path, tiny_ckpt):
         r, p = streams[f"Dream2Reward/{i}"], streams[f"progress-regression/{i}"]
         assert len(r) and np.array_equal(streams[f"{combined}/{i}"], r + 0.5 * p[len(p) - len(r) :])
     assert m["episodes"] == 16 and m["post_success_episodes"] == 2  # post-success never pooled
+    assert m["dataset_provenance"] == []  # written by DatasetWriter alone: no render recipe
     assert m["inference"] == {"eps_num": 0.5}
     methods = {"Dream2Reward", "angle-only", "magnitude-only", "progress-regression"}
     assert methods <= set(m["methods"])

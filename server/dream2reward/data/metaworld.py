@@ -38,11 +38,12 @@ import re
 import zlib
 from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
+from dream2reward.data import provenance
 from dream2reward.data.dataset import DatasetWriter
 from dream2reward.data.episode import Episode
 from dream2reward.data.metaworld_tasks import ALL_TASKS, INSTRUCTIONS
@@ -158,6 +159,8 @@ def generate(cfg: GeneratorConfig, out: str | Path, progress: bool = True) -> in
     from tqdm import tqdm
 
     writer = DatasetWriter(out)
+    recipe = asdict(cfg) | {"cameras": [str(c) for c in cfg.cameras]}
+    provenance.record(out, {"generator": "metaworld", **recipe})
     jobs = [
         (task, seed)
         for task in cfg.tasks

@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from dream2reward.baselines import load_scorer
+from dream2reward.data import provenance
 from dream2reward.data.dataset import Dataset
 from dream2reward.data.rollout_modes import POST_SUCCESS_MODES
 from dream2reward.evaluation import metrics as M
@@ -204,6 +205,7 @@ def evaluate(
     ps, pt = success[keep], [task[i] for i in keep]
     results = {
         "dataset": str(ds.root),
+        "dataset_provenance": provenance.read(ds.root),  # the stack that rendered it
         "episodes": int(pooled.sum()),
         "successes": int(ps.sum()),
         "failures": int((~ps).sum()),
