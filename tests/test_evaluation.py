@@ -9,7 +9,7 @@ import pytest
 
 from conftest import moving_square, train_tiny_baseline
 from dream2reward.cli.main import main
-from dream2reward.data import DatasetWriter, Episode, uniform_timestamps
+from dream2reward.data import DatasetWriter, Episode, provenance, uniform_timestamps
 from dream2reward.data.steps import Steps
 from dream2reward.foundations.errors import InputError
 
@@ -82,6 +82,7 @@ def test_eval_quick_with_a_baseline_writes_every_breakdown(tmp_path, tiny_ckpt):
     progress = train_tiny_baseline(
         "progress", tmp_path / "demos", tmp_path / "p", vision, tmp_path / "cache", steps=2
     )
+    provenance.record(data, {"generator": "test"})  # as d2r data metaworld does
     out = tmp_path / "report"
     args = ["eval", "--model", str(tiny_ckpt), "--data", str(data), "--out", str(out)]
     with pytest.raises(InputError, match="exactly one progress baseline"):
@@ -98,7 +99,8 @@ def test_eval_quick_with_a_baseline_writes_every_breakdown(tmp_path, tiny_ckpt):
         r, p = streams[f"Dream2Reward/{i}"], streams[f"progress-regression/{i}"]
         assert len(r) and np.array_equal(streams[f"{combined}/{i}"], r + 0.5 * p[len(p) - len(r) :])
     assert m["episodes"] == 16 and m["post_success_episodes"] == 2  # post-success never pooled
-    assert m["dataset_provenance"] == []  # written by DatasetWriter alone: no render recipe
+    assert m["dataset_provenance"][0]["recipe"] == {"generator": "test"}  # what rendered it
+    assert "Rendered with metaworld" in (out / "report.md").read_text()
     assert m["inference"] == {"eps_num": 0.5}
     methods = {"Dream2Reward", "angle-only", "magnitude-only", "progress-regression"}
     assert methods <= set(m["methods"])

@@ -105,6 +105,7 @@ def write_report(
         "from the episode-mean native reward (pooled; macro over tasks); gap: success − "
         "failure after per-method min–max to [0, 1]; per-step statistics on per-task "
         "median/MAD-normalised streams, macro over tasks.",
+        *_rendered_by(results.get("dataset_provenance", [])),
         *(
             [
                 "",
@@ -250,6 +251,20 @@ def _plt():
     import matplotlib.pyplot as plt
 
     return plt
+
+
+def _rendered_by(runs: list[dict]) -> list[str]:
+    """One line per distinct stack that rendered the dataset (data.provenance), if recorded."""
+    seen = []
+    for r in runs:
+        v = r.get("versions", {})
+        line = (
+            f"metaworld {v.get('metaworld')}, mujoco {v.get('mujoco')}, numpy {v.get('numpy')} "
+            f"on {r.get('machine')} ({', '.join(r.get('simd', [])) or 'no SIMD recorded'})"
+        )
+        if line not in seen:
+            seen.append(line)
+    return ["", "Rendered with " + "; then ".join(seen) + "."] if seen else []
 
 
 def _roc(out: Path, streams: dict, success: np.ndarray) -> Path:
