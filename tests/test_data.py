@@ -208,8 +208,9 @@ def test_metaworld_generator_tiny_dataset(tmp_path):
     assert np.array_equal(Dataset(again).load(Dataset(again).records[0]).frames, ep.frames)
     assert main(args) == 0  # resuming a complete dataset writes nothing new
     assert len(Dataset(out)) == 2
-    runs = provenance.read(out)  # one line per run: what rendered it, on which stack
-    assert len(runs) == 2 and runs[0]["recipe"]["tasks"] == ["reach-v3"]
+    runs = provenance.read(out)  # one line per run that wrote episodes: what, on which stack
+    assert len(runs) == 1 and runs[0]["recipe"]["tasks"] == ["reach-v3"]
+    assert runs[0]["episodes"] == 2 and runs[0]["gl"] == "osmesa" and runs[0]["cpu"]
     assert runs[0]["recipe"]["cameras"] == ["4:48x48"] and runs[0]["recipe"]["seed_start"] == 7
     assert runs[0]["versions"]["mujoco"] and runs[0]["versions"]["metaworld"]
     assert runs[0]["machine"] and isinstance(runs[0]["simd"], list)
@@ -349,3 +350,14 @@ def run_label(argv: list[str]) -> int:
 
     args = build_parser().parse_args(argv)
     return args.run(args)
+
+
+def test_provenance_lines_read_back_and_a_bad_line_is_a_data_error(tmp_path):
+    assert provenance.read(tmp_path) == []  # made before provenance was kept
+    line = provenance.record(tmp_path, {"generator": "test"}, 3)
+    assert provenance.read(tmp_path) == [line] and line["episodes"] == 3
+    assert set(line["versions"]) == set(provenance.PACKAGES) and line["python"]
+    with (tmp_path / provenance.PROVENANCE).open("a") as f:
+        f.write("{not json\n")
+    with pytest.raises(DataError, match="line 2 is not JSON"):
+        provenance.read(tmp_path)

@@ -82,7 +82,7 @@ def test_eval_quick_with_a_baseline_writes_every_breakdown(tmp_path, tiny_ckpt):
     progress = train_tiny_baseline(
         "progress", tmp_path / "demos", tmp_path / "p", vision, tmp_path / "cache", steps=2
     )
-    provenance.record(data, {"generator": "test"})  # as d2r data metaworld does
+    provenance.record(data, {"generator": "test"}, 16)  # as d2r data metaworld does
     out = tmp_path / "report"
     args = ["eval", "--model", str(tiny_ckpt), "--data", str(data), "--out", str(out)]
     with pytest.raises(InputError, match="exactly one progress baseline"):

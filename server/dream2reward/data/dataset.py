@@ -6,6 +6,7 @@ A dataset is a directory::
     DIR/<path>              one file per episode: .npz (`frames` uint8 T×H×W×3, optional
                             `timestamps` float seconds, optional `step_*` arrays: the env
                             steps, `data.steps`) or a video (.mp4, read with OpenCV)
+    DIR/provenance.jsonl    optional: what rendered it, one line per run (`data.provenance`)
 
 Timestamps come from the npz when present, else from the record's `fps`, else from the
 video container's frame rate. `success` is true/false for labelled rollouts and absent

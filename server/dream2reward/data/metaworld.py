@@ -159,8 +159,6 @@ def generate(cfg: GeneratorConfig, out: str | Path, progress: bool = True) -> in
     from tqdm import tqdm
 
     writer = DatasetWriter(out)
-    recipe = asdict(cfg) | {"cameras": [str(c) for c in cfg.cameras]}
-    provenance.record(out, {"generator": "metaworld", **recipe})
     jobs = [
         (task, seed)
         for task in cfg.tasks
@@ -169,14 +167,19 @@ def generate(cfg: GeneratorConfig, out: str | Path, progress: bool = True) -> in
     ]
     written = 0
     bar = tqdm(total=len(jobs), desc="meta-world", unit="seed", disable=not progress)
-    with ProcessPoolExecutor(max_workers=cfg.workers) if cfg.workers > 1 else _Inline() as pool:
-        for episodes in pool.map(_render_seed, [cfg] * len(jobs), *zip(*jobs, strict=True)):
-            for ep, extra in episodes:
-                if ep.id not in writer:
-                    writer.add(ep, **extra)
-                    written += 1
-            bar.update(1)
-    bar.close()
+    try:
+        with ProcessPoolExecutor(cfg.workers) if cfg.workers > 1 else _Inline() as pool:
+            for episodes in pool.map(_render_seed, [cfg] * len(jobs), *zip(*jobs, strict=True)):
+                for ep, extra in episodes:
+                    if ep.id not in writer:
+                        writer.add(ep, **extra)
+                        written += 1
+                bar.update(1)
+    finally:  # what rendered the episodes this run wrote, even if it stopped part-way
+        bar.close()
+        if written:
+            recipe = asdict(cfg) | {"cameras": [str(c) for c in cfg.cameras]}
+            provenance.record(out, {"generator": "metaworld", **recipe}, written)
     return written
 
 

@@ -1,27 +1,31 @@
-"""Where a dataset was made: one JSON line per `d2r data` run, in DIR/provenance.jsonl.
+"""Where a dataset was made: one JSON line per `d2r data metaworld` run that wrote episodes, in
+DIR/provenance.jsonl (imports of recorded files write none).
 
 Rendering is deterministic for one software stack on one machine (the same seed gives the same
 frames and flags), but not promised across machines: in Session 21 the four dev sets,
 re-rendered from their recipes on another machine (AVX2; the earlier one's CPU and versions
-were not recorded), differed in the success flag of 2 of 600 episodes (MODEL_CARD, "Reading the
-numbers honestly"). So a dataset records the recipe and the stack that made it, and `d2r eval`
-copies the record into its metrics, next to the figures it explains. The line is metadata
-only: the episodes' index and its digest do not include it.
+were not recorded), differed in the success flags of at least 2 of 600 episodes (MODEL_CARD,
+"Reading the numbers honestly"). So a dataset records the recipe and the stack that made it,
+and `d2r eval` copies the record into its metrics and report, next to the figures it explains.
+The line is metadata only: the episodes' index and its digest do not include it.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import platform
-from datetime import UTC, datetime
+from datetime import datetime, timezone
 from importlib import metadata
 from pathlib import Path
 
 import numpy as np
 
+from dream2reward.foundations.errors import DataError
+
 PROVENANCE = "provenance.jsonl"
 # The packages whose versions can change a rendered frame or an env's success flag.
-PACKAGES = ("dream2reward", "metaworld", "mujoco", "gymnasium", "numpy")
+PACKAGES = ("dream2reward", "metaworld", "mujoco", "gymnasium", "numpy", "PyOpenGL")
 # CPU features whose presence changes floating-point results (numpy's SIMD dispatch).
 SIMD = ("SSE42", "AVX", "FMA3", "AVX2", "AVX512F", "AVX512_SKX", "NEON", "ASIMD", "SVE")
 
@@ -47,15 +51,29 @@ def stack() -> dict:
         "versions": versions,
         "python": platform.python_version(),
         "machine": platform.machine(),
+        "cpu": cpu_model(),
         "system": platform.system(),
         "simd": simd_features(),
+        "gl": os.environ.get("MUJOCO_GL", "osmesa"),  # the workers' default (data.metaworld)
     }
 
 
-def record(root: str | Path, recipe: dict) -> dict:
-    """Append this run's line (UTC time, `recipe`, `stack()`) to root/provenance.jsonl."""
-    line = {"created": datetime.now(UTC).isoformat(timespec="seconds"), "recipe": recipe}
-    line |= stack()
+def cpu_model() -> str:
+    """The CPU's model name (Linux: /proc/cpuinfo), else what `platform` knows."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def record(root: str | Path, recipe: dict, episodes: int) -> dict:
+    """Append this run's line (UTC time, `recipe`, episodes written, `stack()`) to
+    root/provenance.jsonl."""
+    now = datetime.now(timezone.utc).isoformat(timespec="seconds")
+    line = {"created": now, "recipe": recipe, "episodes": episodes} | stack()
     with (Path(root) / PROVENANCE).open("a") as f:
         f.write(json.dumps(line, sort_keys=True, default=str) + "\n")
     return line
@@ -66,4 +84,13 @@ def read(root: str | Path) -> list[dict]:
     path = Path(root) / PROVENANCE
     if not path.is_file():
         return []
-    return [json.loads(x) for x in path.read_text().splitlines() if x.strip()]
+    runs = []
+    for n, text in enumerate(path.read_text().splitlines(), 1):
+        if text.strip():
+            try:
+                runs.append(json.loads(text))
+            except json.JSONDecodeError as e:
+                raise DataError(
+                    path, f"line {n} is not JSON ({e.msg}); restore it or delete the file"
+                ) from None
+    return runs

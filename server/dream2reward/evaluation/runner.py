@@ -69,6 +69,7 @@ def evaluate(
     from tqdm import tqdm
 
     ds, out = Dataset(data), Path(out)
+    rendered_by = provenance.read(ds.root)  # before any scoring: a bad file fails fast
     unlabeled = [r.id for r in ds if r.success is None]
     if unlabeled:
         raise DataError(
@@ -205,7 +206,7 @@ def evaluate(
     ps, pt = success[keep], [task[i] for i in keep]
     results = {
         "dataset": str(ds.root),
-        "dataset_provenance": provenance.read(ds.root),  # the stack that rendered it
+        "dataset_provenance": rendered_by,
         "episodes": int(pooled.sum()),
         "successes": int(ps.sum()),
         "failures": int((~ps).sum()),
