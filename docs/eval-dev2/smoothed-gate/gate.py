@@ -4,6 +4,9 @@ scored steps up to t). Usage, from the repository root:
   gate.py explore REPORT[,REPORT...] [tau]       every candidate (or the τ grid), pooled / short /
                                                  fixed; KIND:K[:TAU] names a candidate
   gate.py judge   KIND:K REPORT[,REPORT...]      one candidate against v6, with intervals
+  gate.py families REPORT[,REPORT...]            per family: episode-mean a_t (mean, lowest
+                                                 episode) and, per protocol, p over the last
+                                                 quarter of each episode (failed ones)
   gate.py rl      KIND:K REPORT                  data/rl-offline: AUC per task and what the top
                                                  quarter by episode-mean reward holds"""
 
@@ -81,8 +84,30 @@ def subsets(d: dict) -> dict:
     return s | {q: np.flatnonzero(proto == q) for q in ("short", "fixed")}
 
 
+def families(d: dict) -> None:
+    """What the gate and the power levers were built on (rule files), printed from the streams."""
+    modes = sorted({m["mode"] for m in d["meta"]})
+    print(f"{'family':14s} episodes  mean a  lowest a | last-quarter p (failed; expert: all)")
+    for f in modes:
+        idx = [i for i, m in enumerate(d["meta"]) if m["mode"] == f]
+        a = np.array([d["a"][i].mean() for i in idx])
+        quarter = []
+        for proto in ("short", "fixed"):
+            sel = [
+                i
+                for i in idx
+                if d["meta"][i]["protocol"] == proto and (f == "expert" or not d["success"][i])
+            ]
+            q = [d["p"][i][-max(1, len(d["p"][i]) // 4) :].mean() for i in sel]
+            quarter.append(f"{proto} {np.mean(q):.3f} ({len(q)})" if q else f"{proto} -")
+        print(f"{f:14s} {len(idx):8d} {a.mean():+7.3f} {a.min():+9.3f} | " + "  ".join(quarter))
+
+
 def main() -> None:
     cmd, rest = sys.argv[1], sys.argv[2:]
+    if cmd == "families":
+        families(load(rest[0].split(",")))
+        return
     if cmd == "explore":
         d = load(rest[0].split(","))
         sub = subsets(d)
