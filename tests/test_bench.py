@@ -41,6 +41,9 @@ def test_bench_smoke(tiny_ckpt, tmp_path):
     )
     saved = json.loads((tmp_path / "bench.json").read_text())
     assert saved["ratios"] == r["ratios"]
+    m = saved["machine"]  # which machine, and how busy: absolute figures compare only on one
+    assert m["cpu"] and m["cores"] >= 1 and m["torch_threads"] >= 1 and isinstance(m["simd"], list)
+    assert len(m["load_before"]) == len(m["load_after"]) == 3
     assert (tmp_path / "bench.png").read_bytes()[:4] == b"\x89PNG"
 
 

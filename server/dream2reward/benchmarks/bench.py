@@ -20,6 +20,7 @@ Absolute times on a shared machine drift; the ratios within one run are what to 
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import threading
@@ -28,8 +29,10 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from dream2reward.foundations import strict_json
+from dream2reward.foundations.machine import cpu_model, simd_features
 from dream2reward.model.episode_state import EpisodeState
 from dream2reward.model.reward_model import RewardModel
 from dream2reward.serving.metrics import ServerMetrics
@@ -250,6 +253,17 @@ def _stage_means(metrics: ServerMetrics) -> dict[str, float]:
     return out
 
 
+def machine() -> dict:
+    """The CPU, its cores, torch's threads and the 1/5/15-min load average at the start."""
+    return {
+        "cpu": cpu_model(),
+        "cores": os.cpu_count(),
+        "simd": simd_features(),
+        "torch_threads": torch.get_num_threads(),
+        "load_before": list(os.getloadavg()),
+    }
+
+
 def run_bench(
     model_path: str | Path | None,
     out: str | Path,
@@ -279,6 +293,7 @@ def run_bench(
     )
     res: dict = {
         "config": asdict(cfg),
+        "machine": machine(),  # absolute figures compare only on one machine, idle alike
         "model": str(model.path),
         "model_fps": model.config.fps,
         "in_process": {},
@@ -354,6 +369,7 @@ def run_bench(
     }
     b = res["paced_latency_budget_ms"]
     b["rest"] = b["p50"] - b["encode_stage"] - b["grpc_floor"]
+    res["machine"]["load_after"] = list(os.getloadavg())
     (out / "bench.json").write_text(strict_json.dumps(res, indent=1))
     _plot(res, out / "bench.png")
     return res

@@ -19,24 +19,12 @@ from datetime import datetime, timezone
 from importlib import metadata
 from pathlib import Path
 
-import numpy as np
-
 from dream2reward.foundations.errors import DataError
+from dream2reward.foundations.machine import cpu_model, simd_features
 
 PROVENANCE = "provenance.jsonl"
 # The packages whose versions can change a rendered frame or an env's success flag.
 PACKAGES = ("dream2reward", "metaworld", "mujoco", "gymnasium", "numpy", "PyOpenGL")
-# CPU features whose presence changes floating-point results (numpy's SIMD dispatch).
-SIMD = ("SSE42", "AVX", "FMA3", "AVX2", "AVX512F", "AVX512_SKX", "NEON", "ASIMD", "SVE")
-
-
-def simd_features() -> list[str]:
-    """The features of SIMD that numpy found on this CPU ([] if numpy does not say)."""
-    try:
-        from numpy._core._multiarray_umath import __cpu_features__ as found
-    except ImportError:  # numpy < 2
-        found = getattr(np.core._multiarray_umath, "__cpu_features__", {})
-    return [f for f in SIMD if found.get(f)]
 
 
 def stack() -> dict:
@@ -56,17 +44,6 @@ def stack() -> dict:
         "simd": simd_features(),
         "gl": os.environ.get("MUJOCO_GL", "osmesa"),  # the workers' default (data.metaworld)
     }
-
-
-def cpu_model() -> str:
-    """The CPU's model name (Linux: /proc/cpuinfo), else what `platform` knows."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def record(root: str | Path, recipe: dict, episodes: int) -> dict:
