@@ -9,10 +9,9 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "smoothed-gate"))
-from gate import load, subsets  # v6's streams, as the gate read them
+from gate import judge, load, subsets  # v6's streams, as the gate read them
 
-from dream2reward.evaluation.breakdown import breakdown
-from dream2reward.evaluation.interval import auc_intervals, interval_tables
+from dream2reward.evaluation.interval import auc_intervals
 
 KS = (1, 2, 3, 4, 6, 8)
 
@@ -37,20 +36,8 @@ def main() -> None:
         return
     k = float(rest[0])
     d = load(rest[1].split(","))
-    sub, name = subsets(d), f"r+p^{rest[0]}"
-    rows = {name: means(d, k), "v6": means(d, 1)}
-    print(f"{len(d['success'])} episodes, {len(set(d['task']))} tasks")
-    res = auc_intervals(rows, d["success"], d["task"], sub, [(name, "v6")])
-    print("\n".join(interval_tables(res)))
-    print(f"\n{name} − v6 pooled, by bootstrap seed:")
-    for seed in range(6):
-        r = auc_intervals(rows, d["success"], d["task"], sub, [(name, "v6")], seed=seed)
-        x = r["difference"]["pooled"][f"{name} − v6"]
-        print(f"  seed {seed}: {x['value']:+.4f} [{x['low']:+.5f}, {x['high']:+.4f}]")
-    b = breakdown(rows, d["success"], d["meta"])
-    print(f"\n{'family':14s} {name:>8s}     v6")
-    for f, row in b["family"].items():
-        print(f"{f:14s} {row[name]:8.3f} {row['v6']:6.3f}")
+    name = f"r+p^{rest[0]}"
+    judge(d, {name: means(d, k), "v6": means(d, 1)}, name, width=8)
 
 
 if __name__ == "__main__":

@@ -103,6 +103,24 @@ def families(d: dict) -> None:
         print(f"{f:14s} {len(idx):8d} {a.mean():+7.3f} {a.min():+9.3f} | " + "  ".join(quarter))
 
 
+def judge(d: dict, rows: dict, name: str, width: int) -> None:
+    """`name` against v6 (both in `rows`): intervals, the pooled difference at bootstrap seeds
+    0-5, and the families (the rules' step-1 report)."""
+    sub = subsets(d)
+    print(f"{len(d['success'])} episodes, {len(set(d['task']))} tasks")
+    res = auc_intervals(rows, d["success"], d["task"], sub, [(name, "v6")])
+    print("\n".join(interval_tables(res)))
+    print(f"\n{name} − v6 pooled, by bootstrap seed:")
+    for seed in range(6):
+        r = auc_intervals(rows, d["success"], d["task"], sub, [(name, "v6")], seed=seed)
+        x = r["difference"]["pooled"][f"{name} − v6"]
+        print(f"  seed {seed}: {x['value']:+.4f} [{x['low']:+.5f}, {x['high']:+.4f}]")
+    b = breakdown(rows, d["success"], d["meta"])
+    print(f"\n{'family':14s} {name:>{width}s}     v6")
+    for f, row in b["family"].items():
+        print(f"{f:14s} {row[name]:{width}.3f} {row['v6']:6.3f}")
+
+
 def main() -> None:
     cmd, rest = sys.argv[1], sys.argv[2:]
     if cmd == "families":
@@ -140,18 +158,7 @@ def main() -> None:
                 ok = int(d["success"][top].sum())
                 print(f"    top {len(top)} by {m}: {ok} successful, {dict(modes.most_common())}")
         return
-    print(f"{len(d['success'])} episodes, {len(set(d['task']))} tasks")
-    res = auc_intervals(rows, d["success"], d["task"], sub, [(name, "v6")])
-    print("\n".join(interval_tables(res)))
-    print(f"\n{name} − v6 pooled, by bootstrap seed:")
-    for seed in range(6):
-        r = auc_intervals(rows, d["success"], d["task"], sub, [(name, "v6")], seed=seed)
-        x = r["difference"]["pooled"][f"{name} − v6"]
-        print(f"  seed {seed}: {x['value']:+.4f} [{x['low']:+.5f}, {x['high']:+.4f}]")
-    b = breakdown(rows, d["success"], d["meta"])
-    print(f"\n{'family':14s} {name:>10s}     v6")
-    for f, row in b["family"].items():
-        print(f"{f:14s} {row[name]:10.3f} {row['v6']:6.3f}")
+    judge(d, rows, name, width=10)
     for m, x in rows.items():
         h = hold(x, d["success"], d["meta"])
         print(f"hold {m}: " + " / ".join(f"{v:+.3f}" for v in h.values()))
