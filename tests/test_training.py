@@ -411,7 +411,8 @@ def test_train_baseline_label_success_reads_the_recorded_success_flags(tmp_path,
     ]
     assert main([*goal, *out]) == 2
     assert (
-        "--label and --rewind-cost choose a progress baseline's labels" in capsys.readouterr().err
+        "--label, --rewind-cost and --mismatch-* choose a progress baseline's labels"
+        in capsys.readouterr().err
     )
 
 
@@ -452,3 +453,48 @@ def test_train_cli_refuses_a_history_stride_out_of_range(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "at most 256" in err and "Traceback" not in err
     assert not (tmp_path / "o").exists()
+
+
+def test_instruction_mismatch_pairs_clips_with_other_tasks_at_label_zero():
+    """Mismatch(p, near): a share p of the draws get another task's instruction and label 0,
+    from the `near` tasks whose first latents are closest (all others when 0); p = 0 is the
+    identity, so the default training is unchanged bit for bit."""
+    from dream2reward.baselines.progress import Mismatch
+
+    first = np.array([[0.0], [1.0], [5.0], [1.5]])  # task 1's nearest: 3, then 0, then 2
+    assert [o.tolist() for o in Mismatch(0.5, near=1).others(first)] == [[1], [3], [3], [1]]
+    assert Mismatch(0.5, near=2).others(first)[1].tolist() == [3, 0]
+    assert [o.tolist() for o in Mismatch(0.5).others(first)][2] == [0, 1, 3]
+    tasks, labels = np.repeat(np.arange(4), 500), np.linspace(0, 1, 2000)
+    same = Mismatch().apply(tasks, labels, Mismatch().others(first), np.random.default_rng(0))
+    assert same[0] is tasks and same[1] is labels
+    said, y = Mismatch(0.3).apply(tasks, labels, Mismatch().others(first), np.random.default_rng(0))
+    hit = said != tasks
+    assert 0.25 < hit.mean() < 0.35 and (y[hit] == 0).all()
+    assert np.array_equal(y[~hit], labels[~hit])
+    said, _ = Mismatch(1.0, near=1).apply(
+        tasks, labels, Mismatch(near=1).others(first), np.random.default_rng(1)
+    )
+    assert np.array_equal(said, np.array([1, 3, 3, 1]).repeat(500))
+
+
+def test_train_baseline_with_instruction_mismatch_records_it(tmp_path, capsys):
+    from dream2reward.cli.main import main
+
+    w = DatasetWriter(tmp_path / "d")
+    for i in range(4):
+        task = ("push the square", "lift the square")[i % 2]
+        w.add(Episode(f"ep{i}", task, moving_square(12, seed=i), uniform_timestamps(12, 10.0)))
+    argv = ["train-baseline", "--kind", "progress", "--steps", "3", "--fps", "10"]
+    out = ["--out", str(tmp_path / "p"), "--cache-dir", str(tmp_path / "c")]
+    mis = ["--mismatch-p", "0.25", "--mismatch-near", "1"]
+    assert main([*argv, *mis, "--data", str(tmp_path / "d"), *out]) == 0
+    meta = json.loads((tmp_path / "p" / "baseline.json").read_text())
+    assert meta["mismatch"] == {"p": 0.25, "near": 1}
+    capsys.readouterr()
+    for bad in (["--mismatch-p", "0.95"], ["--mismatch-p", "nan"], ["--mismatch-near", "-1"]):
+        assert main([*argv, *bad, "--data", str(tmp_path / "d"), *out]) == 2
+        assert "instruction mismatch" in capsys.readouterr().err
+    one = make_dataset(tmp_path / "one", n=2)  # a single task: no other instruction to pair
+    assert main([*argv, *mis, "--data", str(one), *out]) == 2
+    assert "at least two tasks" in capsys.readouterr().err

@@ -16,6 +16,11 @@ frames it revisits, so the regressor learns that undoing progress lowers the rew
 (c = 1, ReWiND's): undoing costs c times what it undid, so the same state scores lower when the
 recent frames show it being reached backwards, and the regressor must read the direction of
 motion from its history.
+Instruction mismatch (`Mismatch`, ReWiND's video-language mismatch): with probability p a drawn
+sequence is paired with another task's instruction and labelled 0, since the clip makes no
+progress on a task it does not do; `near` K draws that task from the K whose demonstrations
+start most alike (hard negatives: Meta-World's reach, push and pick-place share one scene), so
+the head cannot answer from the scene alone and must read what the instruction asks of it.
 The native reward is the predicted progress p_t ∈ [0, 1].
 """
 
@@ -54,6 +59,39 @@ class ProgressRegression(BaselineScorer):
 
 LABELS = ("time", "success", "done")
 MAX_REWIND_COST = 10.0  # `rewind_cost` c in [0, 10]
+MAX_MISMATCH_P = 0.9  # `Mismatch.p` in [0, 0.9]: some matched pairs must remain to learn from
+
+
+@dataclass(frozen=True)
+class Mismatch:
+    """Instruction-mismatch negatives: with probability `p` a sequence gets another task's
+    instruction and label 0; that task is drawn from the `near` tasks whose first frames are
+    closest (0: from every other task)."""
+
+    p: float = 0.0
+    near: int = 0
+
+    def others(self, first: np.ndarray) -> list[np.ndarray]:
+        """Per task (rows of `first`, its demonstrations' mean first latent, flattened) the
+        indices of the tasks its mismatched instruction is drawn from."""
+        n = len(first)
+        d = ((first[:, None] - first[None]) ** 2).sum(-1)
+        order = [np.array([j for j in np.argsort(d[i], kind="stable") if j != i]) for i in range(n)]
+        return [o[: self.near] if self.near else np.sort(o) for o in order]
+
+    def apply(
+        self, tasks: np.ndarray, labels: np.ndarray, others: list[np.ndarray], rng
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(n,) instruction (task) indices and (n,) labels after mismatching; `rng` is the
+        mismatch's own, so the sequences drawn do not depend on `p`."""
+        if self.p == 0:
+            return tasks, labels
+        hit = rng.random(len(tasks)) < self.p
+        picks = rng.random(len(tasks))
+        swapped = np.array(
+            [others[t][int(u * len(others[t]))] for t, u in zip(tasks, picks, strict=True)]
+        )
+        return np.where(hit, swapped, tasks), np.where(hit, 0.0, labels)
 
 
 def success_step(timestamps: np.ndarray, steps, fps: float) -> int | None:

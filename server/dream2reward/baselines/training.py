@@ -12,8 +12,10 @@ import torch
 from dream2reward.baselines.common import encoders_meta, save_baseline
 from dream2reward.baselines.progress import (
     LABELS,
+    MAX_MISMATCH_P,
     MAX_REWIND_COST,
     LabelRule,
+    Mismatch,
     ProgressNet,
     rewind_batch,
     success_step,
@@ -45,6 +47,7 @@ def train_baseline(
     threads: int = 1,
     label: str = "time",
     rewind_cost: float = 1.0,
+    mismatch: Mismatch = Mismatch(),
 ) -> Path:
     """Train a baseline; `net` overrides ProgressNet's width, depth, cond_dim (recorded in the
     checkpoint, which model.progress_head and ProgressRegression build from). Runs at
@@ -61,6 +64,11 @@ def train_baseline(
             f"rewind cost {rewind_cost} is out of range; give 0..{MAX_REWIND_COST:g} "
             "(1: a rewound frame keeps its own progress, ReWiND's)"
         )
+    if not 0 <= mismatch.p <= MAX_MISMATCH_P or mismatch.near < 0:
+        raise D2RError(
+            f"instruction mismatch p={mismatch.p}, near={mismatch.near} is out of range; give "
+            f"p in 0..{MAX_MISMATCH_P:g} (0: none) and near >= 0 (0: any other task)"
+        )
     with Numerics(threads).pinned():
         records, lat, norm, lenc, meta = _positives(
             kind, data, out, fps, vision, language, cache_dir, progress
@@ -73,8 +81,22 @@ def train_baseline(
         fit = ProgressNet(meta["latent_shape"], history, lenc.dim, **net_options)
         ends, fallback = (None, 0) if label == "time" else _success_ends(records, lat, fps)
         rule = LabelRule(ends, done=label == "done", rewind_cost=rewind_cost)
+        if mismatch.p and len(meta["tasks"]) < 2:
+            raise D2RError("instruction mismatch needs demonstrations of at least two tasks")
         _fit_progress(
-            fit, lat, records, lenc, steps, batch_size, lr, history, seed, rewind_p, progress, rule
+            fit,
+            lat,
+            records,
+            lenc,
+            steps,
+            batch_size,
+            lr,
+            history,
+            seed,
+            rewind_p,
+            progress,
+            rule,
+            mismatch,
         )
     meta = {
         **meta,
@@ -87,6 +109,7 @@ def train_baseline(
         "net": net_options,
         "label": label,
         **({"label_fallback_episodes": fallback} if label != "time" else {}),
+        **({"mismatch": {"p": mismatch.p, "near": mismatch.near}} if mismatch.p else {}),
     }
     return save_baseline(out, meta, norm, {f"net.{k}": v for k, v in fit.state_dict().items()})
 
@@ -143,25 +166,44 @@ def _success_ends(records, lat, fps: float) -> tuple[np.ndarray, int]:
 
 
 def _fit_progress(
-    net, lat, records, lenc, steps, batch_size, lr, history, seed, rewind_p, progress, rule
+    net,
+    lat,
+    records,
+    lenc,
+    steps,
+    batch_size,
+    lr,
+    history,
+    seed,
+    rewind_p,
+    progress,
+    rule,
+    mismatch=Mismatch(),
 ) -> None:
     """Rewind-augmented progress regression (baselines.progress.rewind_batch), cosine LR,
-    labelled by `rule` (baselines.progress.LabelRule)."""
+    labelled by `rule` (baselines.progress.LabelRule), with `mismatch`'s negatives."""
     from tqdm import tqdm
 
-    rng = np.random.default_rng(seed)
+    rng, mis_rng = np.random.default_rng(seed), np.random.default_rng([seed, 1])
     opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=0.01)
     flat = torch.cat(lat)
     lengths = np.array([len(z) for z in lat])
     starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
-    goal_of = {t: lenc.embed_one(t) for t in {r.task for _, r in records}}
-    goals = torch.stack([goal_of[r.task] for _, r in records])
+    tasks = sorted({r.task for _, r in records})
+    task_of = np.array([tasks.index(r.task) for _, r in records])
+    goals = torch.stack([lenc.embed_one(t) for t in tasks])
+    first = [
+        torch.stack([z[0] for z, e in zip(lat, task_of, strict=True) if e == i])
+        for i in range(len(tasks))
+    ]
+    others = mismatch.others(torch.stack([f.mean(0) for f in first]).flatten(1).numpy())
     net.train()
     for step in tqdm(range(steps), desc="train progress", unit="step", disable=not progress):
         for g in opt.param_groups:
             g["lr"] = lr * min(1.0, (step + 1) / 100) * 0.5 * (1 + np.cos(np.pi * step / steps))
         idx, eps, labels = rewind_batch(lengths, starts, history, batch_size, rewind_p, rng, rule)
-        logits = net(flat[torch.from_numpy(idx)], goals[torch.from_numpy(eps)])
+        said, labels = mismatch.apply(task_of[eps], labels, others, mis_rng)
+        logits = net(flat[torch.from_numpy(idx)], goals[torch.from_numpy(said)])
         loss = torch.nn.functional.binary_cross_entropy_with_logits(
             logits, torch.from_numpy(labels).float()
         )

@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from dream2reward.baselines.progress import LABELS, MAX_REWIND_COST
+from dream2reward.baselines.progress import LABELS, MAX_MISMATCH_P, MAX_REWIND_COST
 from dream2reward.cli.options import positive_int
 
 
@@ -56,6 +56,20 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "at 0; 1 keeps its own progress (ReWiND's), 2 makes undoing cost twice what it undid "
         f"(0..{MAX_REWIND_COST:g})",
     )
+    p.add_argument(
+        "--mismatch-p",
+        type=float,
+        default=0.0,
+        help="progress: the share of sequences paired with another task's instruction and "
+        f"labelled 0 (ReWiND's video-language mismatch; 0..{MAX_MISMATCH_P:g}, default 0)",
+    )
+    p.add_argument(
+        "--mismatch-near",
+        type=int,
+        default=0,
+        help="progress: draw a mismatched instruction from the K tasks whose demonstrations "
+        "start most alike (hard negatives); 0, the default, draws from every other task",
+    )
     p.add_argument("--width", type=positive_int, default=None, help="progress: network width (64)")
     p.add_argument("--depth", type=positive_int, default=None, help="progress: FiLM blocks (2)")
     p.add_argument("--cache-dir", default=None, help="latent cache (default: next to --out)")
@@ -63,16 +77,18 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from dream2reward.baselines.progress import Mismatch
     from dream2reward.baselines.training import train_baseline
     from dream2reward.data.dataset import Dataset
     from dream2reward.foundations.errors import DataError, InputError
     from dream2reward.model.config import ModelConfig
     from dream2reward.model.context import context_span
 
-    if args.kind != "progress" and (args.label != "time" or args.rewind_cost != 1.0):
+    labelling = (args.label != "time", args.rewind_cost != 1.0, args.mismatch_p, args.mismatch_near)
+    if args.kind != "progress" and any(labelling):
         raise InputError(
-            "--label and --rewind-cost choose a progress baseline's labels; leave them out "
-            "with --kind goal"
+            "--label, --rewind-cost and --mismatch-* choose a progress baseline's labels; leave "
+            "them out with --kind goal"
         )
     m = ModelConfig()
     vision, language, fps = m.vision, m.language, args.fps
@@ -107,6 +123,7 @@ def run(args: argparse.Namespace) -> int:
         threads=args.threads,
         label=args.label,
         rewind_cost=args.rewind_cost,
+        mismatch=Mismatch(args.mismatch_p, args.mismatch_near),
         net={k: v for k, v in (("width", args.width), ("depth", args.depth)) if v is not None},
     )
     print(f"{args.kind} baseline -> {path}")
