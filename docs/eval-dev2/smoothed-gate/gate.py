@@ -103,22 +103,24 @@ def families(d: dict) -> None:
         print(f"{f:14s} {len(idx):8d} {a.mean():+7.3f} {a.min():+9.3f} | " + "  ".join(quarter))
 
 
-def judge(d: dict, rows: dict, name: str, width: int) -> None:
-    """`name` against v6 (both in `rows`): intervals, the pooled difference at bootstrap seeds
-    0-5, and the families (the rules' step-1 report)."""
+def judge(d: dict, rows: dict, name: str, width: int, base: str = "v6") -> dict:
+    """`name` against `base` (both in `rows`): intervals, the pooled difference at bootstrap
+    seeds 0-5, and the families (the rules' step-1 report); returns the intervals and the
+    family breakdown."""
     sub = subsets(d)
     print(f"{len(d['success'])} episodes, {len(set(d['task']))} tasks")
-    res = auc_intervals(rows, d["success"], d["task"], sub, [(name, "v6")])
+    res = auc_intervals(rows, d["success"], d["task"], sub, [(name, base)])
     print("\n".join(interval_tables(res)))
-    print(f"\n{name} − v6 pooled, by bootstrap seed:")
+    print(f"\n{name} − {base} pooled, by bootstrap seed:")
     for seed in range(6):
-        r = auc_intervals(rows, d["success"], d["task"], sub, [(name, "v6")], seed=seed)
-        x = r["difference"]["pooled"][f"{name} − v6"]
+        r = auc_intervals(rows, d["success"], d["task"], sub, [(name, base)], seed=seed)
+        x = r["difference"]["pooled"][f"{name} − {base}"]
         print(f"  seed {seed}: {x['value']:+.4f} [{x['low']:+.5f}, {x['high']:+.4f}]")
     b = breakdown(rows, d["success"], d["meta"])
-    print(f"\n{'family':14s} {name:>{width}s}     v6")
+    print(f"\n{'family':14s} {name:>{width}s} {base:>6s}")
     for f, row in b["family"].items():
-        print(f"{f:14s} {row[name]:{width}.3f} {row['v6']:6.3f}")
+        print(f"{f:14s} {row[name]:{width}.3f} {row[base]:6.3f}")
+    return {"intervals": res, "breakdown": b}
 
 
 def main() -> None:

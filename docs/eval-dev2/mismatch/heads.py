@@ -1,0 +1,109 @@
+"""Session 22 (rule.md): progress heads trained with instruction-mismatch negatives, each put in
+place of v6's head at w = 1, from v6's `d2r eval` per-step streams (r = raw − p_v6). Each head's
+p_t is scored per on-grid frame as `BaselineScorer.score_episodes` scores it, from grid latents
+encoded once per episode for every head; the first head must be v6's, and its scores are
+checked against the served stream. Per-report head streams are cached in OUT/<report name>.npz.
+Usage, from the repository root:
+  heads.py OUT REPORT[,REPORT...] v6=DIR,S1r=DIR,M=DIR,...   every row; the rule's step 1"""
+
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "smoothed-gate"))
+from gate import judge, load, subsets  # v6's streams, as the gate read them
+
+from dream2reward.baselines import load_scorer
+from dream2reward.data.dataset import Dataset
+from dream2reward.evaluation.breakdown import breakdown
+from dream2reward.evaluation.interval import auc_intervals
+from dream2reward.model.grid import GridClock
+from dream2reward.training.latent_cache import grid_latents
+
+CONTROL, CANDIDATES = "S1r", ("M", "MN")  # rule.md: the control and the two candidates
+
+
+def head_streams(out: Path, report: str, heads: dict[str, str], d: dict, first: int) -> dict:
+    """Per head, per episode of `report` (d's episodes first..): p on the scored steps, and its
+    episode mean under d2r eval's mismatched instruction (the next task of the set's, sorted)."""
+    cache = out / f"{Path(report).name}.npz"
+    n = len(np.load(f"{report}/streams.npz")["episode/id"])
+    ids = d["id"][first : first + n]
+    if not cache.is_file():
+        import json
+
+        ds = Dataset(json.loads(Path(f"{report}/metrics.json").read_text())["dataset"])
+        recs = {r.id: r for r in ds}
+        tasks = sorted({r.task for r in ds})  # d2r eval's mismatched instruction: the next task
+        wrong_of = {t: tasks[(i + 1) % len(tasks)] for i, t in enumerate(tasks)}
+        scorers = {h: load_scorer(path) for h, path in heads.items()}
+        sc0 = next(iter(scorers.values()))  # every head reads the same encoder and grid
+        arrays = {}
+        for k, i in enumerate(ids):  # one episode in memory at a time (640x480 frames)
+            e = ds.load(recs[i])
+            clock = GridClock(sc0.fps)
+            steps = np.array(
+                [-1 if q.step is None else q.step for q in map(clock.place, e.timestamps)]
+            )
+            lat = grid_latents(sc0.vision, e.frames, e.timestamps, sc0.fps)  # encoded once
+            for h, sc in scorers.items():
+                z = sc.normalizer(lat)
+                arrays[f"{h}/{k}"] = sc.grid_scores(z, e.task)[steps[steps >= 0]]
+                arrays[f"{h}/wrong/{k}"] = sc.grid_scores(z, wrong_of[e.task])[steps[steps >= 0]]
+        np.savez(cache, **arrays)
+    with np.load(cache) as c:
+        span = [len(d["r"][first + k]) for k in range(n)]  # the steps v6 scored
+        own = {h: [c[f"{h}/{k}"][-span[k] :] for k in range(n)] for h in heads}
+        wrong = {h: [c[f"{h}/wrong/{k}"][-span[k] :].mean() for k in range(n)] for h in heads}
+    return own, wrong
+
+
+def main() -> None:
+    out, reports = Path(sys.argv[1]), sys.argv[2].split(",")
+    heads = dict(h.split("=") for h in sys.argv[3].split(","))
+    out.mkdir(parents=True, exist_ok=True)
+    d, served = load(reports), next(iter(heads))
+    P, W, first = {h: [] for h in heads}, {h: [] for h in heads}, 0
+    for rep in reports:
+        own, wrong = head_streams(out, rep, heads, d, first)
+        for h in heads:
+            P[h] += own[h]
+            W[h] += wrong[h]
+        first += len(own[served])
+    worst = max(float(np.abs(a - b).max()) for a, b in zip(P[served], d["p"], strict=True))
+    assert worst < 1e-5, f"{served} is not the head the run served ({worst})"
+    rows = {h: np.array([(r + p).mean() for r, p in zip(d["r"], P[h], strict=True)]) for h in P}
+    alone = {f"{h} alone": np.array([p.mean() for p in P[h]]) for h in P}
+    sub = subsets(d)
+    res = auc_intervals(rows | alone, d["success"], d["task"], sub)["auc"]
+    print(f"every row (r + 1·p, and each head alone); v6 head checked to {worst:.1e}")
+    for name in rows | alone:
+        print(f"  {name:10s} " + "  ".join(f"{s} {res[s][name]['value']:.4f}" for s in sub))
+    chosen = max(CANDIDATES, key=lambda c: res["pooled"][c]["value"])  # ties: the first, M
+    print(f"\nchosen (higher pooled of {', '.join(CANDIDATES)}): {chosen}\n")
+    j = judge(d, rows, chosen, width=6, base=CONTROL)
+    fam = breakdown(rows | alone, d["success"], d["meta"])["family"]
+    print(f"\n{'family':14s} " + " ".join(f"{h:>7s}" for h in rows | alone))
+    for f, row in fam.items():
+        print(f"{f:14s} " + " ".join(f"{row[h]:7.3f}" for h in rows | alone))
+    ok = np.flatnonzero(d["success"] & np.isin(np.arange(len(d["success"])), sub["pooled"]))
+    print(
+        f"\nsuccessful episodes ({len(ok)}): head-alone mean p, own instruction vs the next task's"
+    )
+    for h in P:
+        own, wrong = np.array([P[h][i].mean() for i in ok]), np.array([W[h][i] for i in ok])
+        tell = float((own > wrong).mean() + 0.5 * (own == wrong).mean())
+        print(f"  {h:4s} own {own.mean():.3f}  wrong {wrong.mean():.3f}  own > wrong in {tell:.3f}")
+    diff = {s: res[s][chosen]["value"] - res[s][CONTROL]["value"] for s in sub}
+    a, b = diff["pooled"] >= 0.003, min(diff["short"], diff["fixed"]) >= -0.005
+    c = j["breakdown"]["family"]["wrong_task"][chosen] >= fam["wrong_task"][CONTROL]
+    print(
+        f"\nstep 1 against {CONTROL}: (a) pooled {diff['pooled']:+.4f} >= +0.003: {a}; "
+        f"(b) short {diff['short']:+.4f}, fixed {diff['fixed']:+.4f} >= -0.005: {b}; "
+        f"(c) wrong_task not below: {c} -> {'met' if a and b and c else 'not met'}"
+    )
+
+
+if __name__ == "__main__":
+    main()
