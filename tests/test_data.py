@@ -214,6 +214,8 @@ def test_metaworld_generator_tiny_dataset(tmp_path):
     assert runs[0]["recipe"]["cameras"] == ["4:48x48"] and runs[0]["recipe"]["seed_start"] == 7
     assert runs[0]["versions"]["mujoco"] and runs[0]["versions"]["metaworld"]
     assert runs[0]["machine"] and isinstance(runs[0]["simd"], list)
+    gl = runs[0]["gl_driver"]  # the driver that rasterised the frames: Mesa and llvmpipe here
+    assert "Mesa" in gl["version"] and gl["renderer"]
 
 
 @pytest.mark.sim

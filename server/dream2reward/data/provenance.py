@@ -15,6 +15,8 @@ from __future__ import annotations
 import json
 import os
 import platform
+import subprocess
+import sys
 from datetime import datetime, timezone
 from importlib import metadata
 from pathlib import Path
@@ -25,6 +27,39 @@ from dream2reward.foundations.machine import cpu_model, simd_features
 PROVENANCE = "provenance.jsonl"
 # The packages whose versions can change a rendered frame or an env's success flag.
 PACKAGES = ("dream2reward", "metaworld", "mujoco", "gymnasium", "numpy", "PyOpenGL")
+# What the OpenGL driver says of itself, asked in a child process (a context in this one would
+# outlive the renders and its teardown at exit is noisy); os._exit skips that teardown.
+_GL_PROBE = (
+    "import os, mujoco; c = mujoco.GLContext(1, 1); c.make_current(); from OpenGL import GL; "
+    "print(GL.glGetString(GL.GL_VERSION).decode()); "
+    "print(GL.glGetString(GL.GL_RENDERER).decode()); c.free(); os._exit(0)"
+)
+
+
+def gl_driver(timeout_s: float = 60.0) -> dict | None:
+    """The OpenGL version and renderer MuJoCo's backend (MUJOCO_GL) gets, e.g. "4.5
+    (Compatibility Profile) Mesa 22.3.6" and "llvmpipe (LLVM 15.0.6, 256 bits)": the Mesa
+    release and the vector width llvmpipe rasterises at, which can change a frame's pixels.
+    None when no context can be made (no driver, or no mujoco)."""
+    gl = os.environ.get("MUJOCO_GL", "osmesa")  # the workers' default (data.metaworld)
+    env = os.environ | {
+        "MUJOCO_GL": gl,
+        "PYOPENGL_PLATFORM": os.environ.get("PYOPENGL_PLATFORM", gl),
+    }
+    try:
+        out = subprocess.run(
+            [sys.executable, "-c", _GL_PROBE],
+            capture_output=True,
+            text=True,
+            env=env,
+            timeout=timeout_s,
+        )
+    except (OSError, subprocess.TimeoutExpired):
+        return None
+    lines = out.stdout.splitlines()
+    if out.returncode != 0 or len(lines) < 2:
+        return None
+    return {"version": lines[-2], "renderer": lines[-1]}
 
 
 def stack() -> dict:
@@ -43,6 +78,7 @@ def stack() -> dict:
         "system": platform.system(),
         "simd": simd_features(),
         "gl": os.environ.get("MUJOCO_GL", "osmesa"),  # the workers' default (data.metaworld)
+        "gl_driver": gl_driver(),
     }
 
 

@@ -258,9 +258,11 @@ def _rendered_by(runs: list[dict]) -> list[str]:
     seen = []
     for r in runs:
         v = r.get("versions", {})
+        gl = r.get("gl_driver") or {}
         line = (
             f"metaworld {v.get('metaworld')}, mujoco {v.get('mujoco')}, numpy {v.get('numpy')} "
             f"on {r.get('machine')} ({', '.join(r.get('simd', [])) or 'no SIMD recorded'})"
+            + (f", OpenGL {gl['version']} / {gl['renderer']}" if gl else "")
         )
         if line not in seen:
             seen.append(line)
