@@ -60,6 +60,18 @@ def test_video_folder_import_skips_bad_files(tmp_path):
     # the records keep the rate (the video's; the npz's even timestamps), which `d2r train`
     # takes as the model grid: a folder import trains without --fps
     assert {r.id: r.fps for r in ds} == {"ep1": 15.0, "ep2": 10.0}
+    (run,) = provenance.read(tmp_path / "ds")  # where the episodes came from, and the decoders
+    assert run["recipe"] == {
+        "generator": "folder",
+        "src": str(src.resolve()),
+        "task": "push the square",
+        "fps": None,
+        "success": None,
+    }
+    assert run["episodes"] == 2 and run["versions"]["opencv-python-headless"]
+    assert "gl_driver" not in run  # nothing was rendered
+    assert import_video_folder(src, tmp_path / "ds", task="push the square").written == 0
+    assert len(provenance.read(tmp_path / "ds")) == 1  # a resume that writes nothing: no line
     empty = tmp_path / "empty"
     empty.mkdir()
     with pytest.raises(DataError, match="no video"):
@@ -96,6 +108,10 @@ def test_hdf5_import_libero_layout(tmp_path):
     assert ds.tasks == ["open the drawer"]
     ep = ds.load(ds.records[0])
     assert np.array_equal(ep.frames, moving_square(7)[:, ::-1])
+    (run,) = provenance.read(tmp_path / "ds")
+    assert run["recipe"]["generator"] == "hdf5" and run["recipe"]["flip"] is True
+    assert run["recipe"]["src"] == str(p.resolve()) and run["recipe"]["task"] == "open the drawer"
+    assert run["episodes"] == 2 and run["versions"]["h5py"]
 
 
 def test_hdf5_errors(tmp_path):

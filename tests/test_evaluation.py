@@ -82,7 +82,7 @@ def test_eval_quick_with_a_baseline_writes_every_breakdown(tmp_path, tiny_ckpt):
     progress = train_tiny_baseline(
         "progress", tmp_path / "demos", tmp_path / "p", vision, tmp_path / "cache", steps=2
     )
-    provenance.record(data, {"generator": "test"}, 16)  # as d2r data metaworld does
+    provenance.record(data, {"generator": "metaworld"}, 16)  # as d2r data metaworld does
     out = tmp_path / "report"
     args = ["eval", "--model", str(tiny_ckpt), "--data", str(data), "--out", str(out)]
     with pytest.raises(InputError, match="exactly one progress baseline"):
@@ -99,8 +99,8 @@ def test_eval_quick_with_a_baseline_writes_every_breakdown(tmp_path, tiny_ckpt):
         r, p = streams[f"Dream2Reward/{i}"], streams[f"progress-regression/{i}"]
         assert len(r) and np.array_equal(streams[f"{combined}/{i}"], r + 0.5 * p[len(p) - len(r) :])
     assert m["episodes"] == 16 and m["post_success_episodes"] == 2  # post-success never pooled
-    assert m["dataset_provenance"][0]["recipe"] == {"generator": "test"}  # what rendered it
-    assert "Rendered with metaworld" in (out / "report.md").read_text()
+    assert m["dataset_provenance"][0]["recipe"] == {"generator": "metaworld"}  # what rendered it
+    assert "Dataset rendered with metaworld" in (out / "report.md").read_text()
     assert m["inference"] == {"eps_num": 0.5}
     methods = {"Dream2Reward", "angle-only", "magnitude-only", "progress-regression"}
     assert methods <= set(m["methods"])
@@ -279,3 +279,21 @@ def test_eval_of_steps_without_env_rewards_has_no_reference_row(tmp_path, tiny_c
         assert main([*args, "--quick"]) == 0
         m = json.loads((out / "metrics.json").read_text(), parse_constant=_no_nan)
         assert "env reward (privileged)" not in m["methods"] and "Dream2Reward" in m["methods"]
+
+
+def test_report_names_what_made_the_dataset_render_or_import():
+    from dream2reward.evaluation.report import _rendered_by
+
+    render = {"recipe": {"generator": "metaworld"}, "versions": {"metaworld": "3.1.2"}}
+    render |= {"machine": "x86_64", "simd": ["AVX2"], "gl_driver": {"version": "Mesa 22.3.6"}}
+    render["gl_driver"]["renderer"] = "llvmpipe (LLVM 15.0.6, 256 bits)"
+    folder = {"recipe": {"generator": "folder", "src": "/videos"}}
+    folder["versions"] = {"dream2reward": "0.1.0", "opencv-python-headless": "5.1", "h5py": None}
+    _, line = _rendered_by([render, render, folder])  # one phrase per distinct source
+    assert line.startswith("Dataset rendered with metaworld 3.1.2") and line.count("; then ") == 1
+    assert "OpenGL Mesa 22.3.6 / llvmpipe (LLVM 15.0.6, 256 bits)" in line
+    assert line.endswith(
+        "imported from /videos by `d2r data folder` (dream2reward 0.1.0; "
+        "opencv-python-headless 5.1)."
+    )
+    assert _rendered_by([]) == []  # made before provenance was kept: no line

@@ -1,5 +1,6 @@
-"""Where a dataset was made: one JSON line per `d2r data metaworld` run that wrote episodes, in
-DIR/provenance.jsonl (imports of recorded files write none).
+"""Where a dataset was made: one JSON line per `d2r data` run that wrote episodes, in
+DIR/provenance.jsonl: a Meta-World render records the simulator's stack, an import of recorded
+files (`folder`, `hdf5`) its source and the decoders' versions.
 
 Rendering is deterministic for one software stack on one machine (the same seed gives the same
 frames and flags), but not promised across machines: in Session 21 the four dev sets,
@@ -27,6 +28,8 @@ from dream2reward.foundations.machine import cpu_model, simd_features
 PROVENANCE = "provenance.jsonl"
 # The packages whose versions can change a rendered frame or an env's success flag.
 PACKAGES = ("dream2reward", "metaworld", "mujoco", "gymnasium", "numpy", "PyOpenGL")
+# ... and an imported frame: the video and HDF5 decoders.
+IMPORT_PACKAGES = ("dream2reward", "numpy", "opencv-python-headless", "h5py")
 # What the OpenGL driver says of itself, asked in a child process (a context in this one would
 # outlive the renders and its teardown at exit is noisy); os._exit skips that teardown.
 _GL_PROBE = (
@@ -62,31 +65,37 @@ def gl_driver(timeout_s: float = 60.0) -> dict | None:
     return {"version": lines[-2], "renderer": lines[-1]}
 
 
-def stack() -> dict:
-    """Versions of PACKAGES (None if not installed), Python, and the machine."""
+def stack(packages: tuple[str, ...] = PACKAGES, render: bool = True) -> dict:
+    """Versions of `packages` (None if not installed), Python and the machine; for a render
+    also numpy's SIMD features and the OpenGL backend and driver."""
     versions = {}
-    for name in PACKAGES:
+    for name in packages:
         try:
             versions[name] = metadata.version(name)
         except metadata.PackageNotFoundError:
             versions[name] = None
-    return {
+    machine = {
         "versions": versions,
         "python": platform.python_version(),
         "machine": platform.machine(),
         "cpu": cpu_model(),
         "system": platform.system(),
+    }
+    if not render:
+        return machine
+    return machine | {
         "simd": simd_features(),
         "gl": os.environ.get("MUJOCO_GL", "osmesa"),  # the workers' default (data.metaworld)
         "gl_driver": gl_driver(),
     }
 
 
-def record(root: str | Path, recipe: dict, episodes: int) -> dict:
-    """Append this run's line (UTC time, `recipe`, episodes written, `stack()`) to
-    root/provenance.jsonl."""
+def record(root: str | Path, recipe: dict, episodes: int, render: bool = True) -> dict:
+    """Append this run's line (UTC time, `recipe`, episodes written, and `stack()` of a render
+    or of an import) to root/provenance.jsonl."""
     now = datetime.now(timezone.utc).isoformat(timespec="seconds")
-    line = {"created": now, "recipe": recipe, "episodes": episodes} | stack()
+    packages = PACKAGES if render else IMPORT_PACKAGES
+    line = {"created": now, "recipe": recipe, "episodes": episodes} | stack(packages, render)
     with (Path(root) / PROVENANCE).open("a") as f:
         f.write(json.dumps(line, sort_keys=True, default=str) + "\n")
     return line

@@ -5,18 +5,23 @@
   one episode per demo; the task comes from the file's `data` attributes
   (`problem_info` JSON with `language_instruction`, as LIBERO writes it) or `--task`.
 
+Each run that writes episodes appends its source and the decoders' versions to the dataset's
+provenance.jsonl (data.provenance), even if it stops part-way.
+
 Each bad input file or demo is reported with its name and problem and skipped, so one bad
 episode never silently poisons a run; the import fails only when nothing usable is left.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from dream2reward.data import provenance
 from dream2reward.data.dataset import DatasetWriter
 from dream2reward.data.episode import Episode, uniform_timestamps
 from dream2reward.data.steps import Steps
@@ -28,9 +33,10 @@ from dream2reward.foundations.errors import DataError
 class ImportReport:
     written: int = 0
     skipped: list[str] = field(default_factory=list)  # "path: problem"
+    present: int = 0  # already in the dataset (a resumed import)
 
     def check(self, source: object) -> ImportReport:
-        if self.written == 0:
+        if self.written + self.present == 0:
             raise DataError(
                 source,
                 "no usable episodes"
@@ -62,26 +68,39 @@ def import_video_folder(
         raise DataError(
             src, f"no video or npz files in this folder (looked for {(*VIDEO_SUFFIXES, '.npz')})"
         )
-    for p in files:
-        eid = p.stem
-        if eid in writer:
-            continue
-        try:
-            frames, ts, video_fps = read_frames(p)
-            rate = fps or video_fps
-            if ts is None:
-                if rate is None:
-                    raise DataError(p, "no frame rate in the file; pass --fps")
-                ts = uniform_timestamps(len(frames), rate)
-            else:
-                rate = rate or uniform_rate(ts)
-            # the record keeps the rate (None: irregular timestamps), the grid `d2r train` uses
-            ep = Episode(eid, task, frames, ts, success=success, source=str(p))
-            writer.add(ep, **({"fps": rate} if rate else {}))
-            rep.written += 1
-        except DataError as e:
-            rep.skipped.append(str(e))
+    recipe = {"generator": "folder", "src": str(src.resolve()), "task": task, "fps": fps}
+    with _recorded(out, recipe | {"success": success}, rep):
+        for p in files:
+            eid = p.stem
+            if eid in writer:
+                rep.present += 1
+                continue
+            try:
+                frames, ts, video_fps = read_frames(p)
+                rate = fps or video_fps
+                if ts is None:
+                    if rate is None:
+                        raise DataError(p, "no frame rate in the file; pass --fps")
+                    ts = uniform_timestamps(len(frames), rate)
+                else:
+                    rate = rate or uniform_rate(ts)
+                # the record keeps the rate (None: irregular timestamps), the grid `d2r train` uses
+                ep = Episode(eid, task, frames, ts, success=success, source=str(p))
+                writer.add(ep, **({"fps": rate} if rate else {}))
+                rep.written += 1
+            except DataError as e:
+                rep.skipped.append(str(e))
     return rep.check(src)
+
+
+@contextlib.contextmanager
+def _recorded(out, recipe: dict, rep: ImportReport):
+    """Record the import's provenance once it ends (even part-way), if it wrote episodes."""
+    try:
+        yield
+    finally:
+        if rep.written:
+            provenance.record(out, recipe, rep.written, render=False)
 
 
 def import_hdf5(
@@ -114,39 +133,43 @@ def import_hdf5(
             )
         text = task or _hdf5_task(f["data"], path)
         demos = sorted(f["data"].keys(), key=lambda k: (len(k), k))
-        for name in demos:
-            eid = f"{path.stem}-{name}"
-            if eid in writer:
-                continue
-            where = f"{path}:data/{name}/obs/{camera}"
-            try:
-                obs = f["data"][name].get("obs")
-                if obs is None or camera not in obs:
-                    cams = sorted(obs.keys()) if obs is not None else []
-                    raise DataError(where, f"missing; cameras present: {cams}")
-                frames = np.asarray(obs[camera])
-                if frames.ndim != 4 or frames.shape[-1] != 3 or frames.dtype != np.uint8:
-                    raise DataError(
-                        where, f"expected uint8 T×H×W×3, got {frames.dtype} {frames.shape}"
+        recipe = {"generator": "hdf5", "src": str(path.resolve()), "camera": camera, "task": text}
+        recipe |= {"fps": fps, "flip": flip, "success": success, "state_keys": state_keys}
+        with _recorded(out, recipe, rep):
+            for name in demos:
+                eid = f"{path.stem}-{name}"
+                if eid in writer:
+                    rep.present += 1
+                    continue
+                where = f"{path}:data/{name}/obs/{camera}"
+                try:
+                    obs = f["data"][name].get("obs")
+                    if obs is None or camera not in obs:
+                        cams = sorted(obs.keys()) if obs is not None else []
+                        raise DataError(where, f"missing; cameras present: {cams}")
+                    frames = np.asarray(obs[camera])
+                    if frames.ndim != 4 or frames.shape[-1] != 3 or frames.dtype != np.uint8:
+                        raise DataError(
+                            where, f"expected uint8 T×H×W×3, got {frames.dtype} {frames.shape}"
+                        )
+                    if flip:  # LIBERO renders upside down
+                        frames = np.ascontiguousarray(frames[:, ::-1])
+                    demo = f["data"][name]
+                    writer.add(
+                        Episode(
+                            eid,
+                            text,
+                            frames,
+                            uniform_timestamps(len(frames), fps),
+                            success=success,
+                            source=where,
+                            steps=_hdf5_steps(demo, state_keys, fps, f"{path}:data/{name}"),
+                        ),
+                        fps=fps,
                     )
-                if flip:  # LIBERO renders upside down
-                    frames = np.ascontiguousarray(frames[:, ::-1])
-                demo = f["data"][name]
-                writer.add(
-                    Episode(
-                        eid,
-                        text,
-                        frames,
-                        uniform_timestamps(len(frames), fps),
-                        success=success,
-                        source=where,
-                        steps=_hdf5_steps(demo, state_keys, fps, f"{path}:data/{name}"),
-                    ),
-                    fps=fps,
-                )
-                rep.written += 1
-            except DataError as e:
-                rep.skipped.append(str(e))
+                    rep.written += 1
+                except DataError as e:
+                    rep.skipped.append(str(e))
     return rep.check(path)
 
 

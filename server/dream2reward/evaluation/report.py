@@ -254,19 +254,27 @@ def _plt():
 
 
 def _rendered_by(runs: list[dict]) -> list[str]:
-    """One line per distinct stack that rendered the dataset (data.provenance), if recorded."""
+    """One phrase per distinct stack or source that made the dataset (data.provenance)."""
     seen = []
     for r in runs:
-        v = r.get("versions", {})
-        gl = r.get("gl_driver") or {}
-        line = (
-            f"metaworld {v.get('metaworld')}, mujoco {v.get('mujoco')}, numpy {v.get('numpy')} "
-            f"on {r.get('machine')} ({', '.join(r.get('simd', [])) or 'no SIMD recorded'})"
-            + (f", OpenGL {gl['version']} / {gl['renderer']}" if gl else "")
-        )
+        v, recipe = r.get("versions", {}), r.get("recipe", {})
+        if recipe.get("generator", "metaworld") == "metaworld":
+            gl = r.get("gl_driver") or {}
+            line = (
+                f"rendered with metaworld {v.get('metaworld')}, mujoco {v.get('mujoco')}, "
+                f"numpy {v.get('numpy')} on {r.get('machine')} "
+                f"({', '.join(r.get('simd', [])) or 'no SIMD recorded'})"
+                + (f", OpenGL {gl['version']} / {gl['renderer']}" if gl else "")
+            )
+        else:
+            decoders = ", ".join(f"{k} {x}" for k, x in v.items() if x and k != "dream2reward")
+            line = (
+                f"imported from {recipe.get('src')} by `d2r data {recipe['generator']}` "
+                f"(dream2reward {v.get('dream2reward')}; {decoders})"
+            )
         if line not in seen:
             seen.append(line)
-    return ["", "Rendered with " + "; then ".join(seen) + "."] if seen else []
+    return ["", "Dataset " + "; then ".join(seen) + "."] if seen else []
 
 
 def _roc(out: Path, streams: dict, success: np.ndarray) -> Path:
