@@ -165,6 +165,15 @@ def _success_ends(records, lat, fps: float) -> tuple[np.ndarray, int]:
     return np.array(ends), fallback
 
 
+def first_latents(lat: list[torch.Tensor], task_of: np.ndarray, n: int) -> np.ndarray:
+    """(n, C·h·w): per task, the mean first latent of its demonstrations (what
+    `Mismatch.others` ranks tasks by)."""
+    first = [
+        torch.stack([z[0] for z, e in zip(lat, task_of, strict=True) if e == i]) for i in range(n)
+    ]
+    return torch.stack([f.mean(0) for f in first]).flatten(1).numpy()
+
+
 def _fit_progress(
     net,
     lat,
@@ -192,11 +201,7 @@ def _fit_progress(
     tasks = sorted({r.task for _, r in records})
     task_of = np.array([tasks.index(r.task) for _, r in records])
     goals = torch.stack([lenc.embed_one(t) for t in tasks])
-    first = [
-        torch.stack([z[0] for z, e in zip(lat, task_of, strict=True) if e == i])
-        for i in range(len(tasks))
-    ]
-    others = mismatch.others(torch.stack([f.mean(0) for f in first]).flatten(1).numpy())
+    others = mismatch.others(first_latents(lat, task_of, len(tasks)))
     net.train()
     for step in tqdm(range(steps), desc="train progress", unit="step", disable=not progress):
         for g in opt.param_groups:
