@@ -319,11 +319,14 @@ def test_data_sample_writes_stand_ins_that_the_importers_read(tmp_path, capsys):
     libero = Dataset(out)
     first = libero.load(libero.records[0])
     assert first.task == task and np.array_equal(first.frames, frames)
+    said = capsys.readouterr().out
+    assert main(["data", "hdf5", str(tmp_path / "demos.hdf5"), "--flip", "--out", str(out)]) == 0
+    assert f"wrote 0 episodes to {out} ({len(libero)} already present)" in capsys.readouterr().out
 
     assert main(["data", "sample", str(tmp_path / "clip.mp4")]) == 0
     clip, _, clip_fps = read_frames(tmp_path / "clip.mp4")
     assert clip.shape == frames.shape and round(clip_fps, 2) == 26.67
-    assert "wrote 6 episodes (3 successful, 3 failed)" in capsys.readouterr().out
+    assert "wrote 6 episodes (3 successful, 3 failed)" in said + capsys.readouterr().out
 
 
 def test_cluster_workdir_is_absolute_whatever_the_cwd(tmp_path, monkeypatch):

@@ -70,7 +70,8 @@ def test_video_folder_import_skips_bad_files(tmp_path):
     }
     assert run["episodes"] == 2 and run["versions"]["opencv-python-headless"]
     assert "gl_driver" not in run  # nothing was rendered
-    assert import_video_folder(src, tmp_path / "ds", task="push the square").written == 0
+    again = import_video_folder(src, tmp_path / "ds", task="push the square")  # a resume
+    assert again.written == 0 and again.present == 2 and len(again.skipped) == 1
     assert len(provenance.read(tmp_path / "ds")) == 1  # a resume that writes nothing: no line
     empty = tmp_path / "empty"
     empty.mkdir()
@@ -123,6 +124,9 @@ def test_hdf5_errors(tmp_path):
         import_hdf5(tmp_path / "y.hdf5", tmp_path / "ds")
     rep = import_hdf5(tmp_path / "y.hdf5", tmp_path / "ds", task="given")
     assert rep.written == 1
+    again = import_hdf5(tmp_path / "y.hdf5", tmp_path / "ds", task="given")  # a resume
+    assert again.written == 0 and again.present == 1
+    assert len(provenance.read(tmp_path / "ds")) == 1  # it wrote nothing: no second line
 
 
 def test_label_command_is_resumable(tiny_ckpt, tmp_path):
@@ -368,6 +372,17 @@ def run_label(argv: list[str]) -> int:
 
     args = build_parser().parse_args(argv)
     return args.run(args)
+
+
+@osmesa
+def test_gl_driver_is_named_whatever_the_output_buffering(monkeypatch):
+    """The probe's child exits without teardown; its lines must still reach the pipe."""
+    pytest.importorskip("mujoco")
+    monkeypatch.delenv("PYTHONUNBUFFERED", raising=False)
+    monkeypatch.delenv("MUJOCO_GL", raising=False)  # the renders' default backend: osmesa
+    gl = provenance.gl_driver()
+    assert gl is not None and "Mesa" in gl["version"] and gl["renderer"]
+    assert provenance.gl_env()["MUJOCO_GL"] == "osmesa"
 
 
 def test_provenance_lines_read_back_and_a_bad_line_is_a_data_error(tmp_path):

@@ -293,7 +293,7 @@ def test_report_names_what_made_the_dataset_render_or_import():
     assert line.startswith("Dataset rendered with metaworld 3.1.2") and line.count("; then ") == 1
     assert "OpenGL Mesa 22.3.6 / llvmpipe (LLVM 15.0.6, 256 bits)" in line
     assert line.endswith(
-        "imported from /videos by `d2r data folder` (dream2reward 0.1.0; "
+        "imported from /videos by `d2r data folder` (dream2reward 0.1.0, "
         "opencv-python-headless 5.1)."
     )
     assert _rendered_by([]) == []  # made before provenance was kept: no line

@@ -457,9 +457,11 @@ def test_train_cli_refuses_a_history_stride_out_of_range(tmp_path, capsys):
 
 def test_instruction_mismatch_pairs_clips_with_other_tasks_at_label_zero():
     """Mismatch(p, near): a share p of the draws get another task's instruction and label 0,
-    from the `near` tasks whose first latents are closest (all others when 0); p = 0 is the
-    identity, so the default training is unchanged bit for bit."""
+    from the `near` tasks whose first latents are closest (all others when 0); p = 0 returns
+    the draws untouched (the training's bitwise equality with the code before mismatch was
+    checked once by hand, against a tiny run of the earlier commit); limits are refused."""
     from dream2reward.baselines.progress import Mismatch
+    from dream2reward.foundations.errors import D2RError
 
     first = np.array([[0.0], [1.0], [5.0], [1.5]])  # task 1's nearest: 3, then 0, then 2
     assert [o.tolist() for o in Mismatch(0.5, near=1).others(first)] == [[1], [3], [3], [1]]
@@ -472,10 +474,18 @@ def test_instruction_mismatch_pairs_clips_with_other_tasks_at_label_zero():
     hit = said != tasks
     assert 0.25 < hit.mean() < 0.35 and (y[hit] == 0).all()
     assert np.array_equal(y[~hit], labels[~hit])
-    said, _ = Mismatch(1.0, near=1).apply(
-        tasks, labels, Mismatch(near=1).others(first), np.random.default_rng(1)
-    )
-    assert np.array_equal(said, np.array([1, 3, 3, 1]).repeat(500))
+    near = Mismatch(0.9, near=1)
+    said, _ = near.apply(tasks, labels, near.others(first), np.random.default_rng(1))
+    hit = said != tasks
+    assert 0.85 < hit.mean() < 0.95  # each to its nearest task
+    assert np.array_equal(said[hit], np.array([1, 3, 3, 1])[tasks[hit]])
+    for bad in ({"p": 0.95}, {"p": float("nan")}, {"p": 0.2, "near": -1}, {"near": 2}):
+        with pytest.raises(D2RError, match="instruction mismatch"):
+            Mismatch(**bad)
+    Mismatch(0.2, near=3).check(4)
+    for tasks_, match in ((4, "hold 4 tasks; give 1..3"), (1, "at least two tasks")):
+        with pytest.raises(D2RError, match=match):
+            Mismatch(0.2, near=4).check(tasks_)
 
 
 def test_train_baseline_with_instruction_mismatch_records_it(tmp_path, capsys):
@@ -492,7 +502,8 @@ def test_train_baseline_with_instruction_mismatch_records_it(tmp_path, capsys):
     meta = json.loads((tmp_path / "p" / "baseline.json").read_text())
     assert meta["mismatch"] == {"p": 0.25, "near": 1}
     capsys.readouterr()
-    for bad in (["--mismatch-p", "0.95"], ["--mismatch-p", "nan"], ["--mismatch-near", "-1"]):
+    bads = (["--mismatch-p", "0.95"], ["--mismatch-p", "nan"], ["--mismatch-near", "-1"])
+    for bad in (*bads, ["--mismatch-near", "1"], [*mis[:2], "--mismatch-near", "2"]):
         assert main([*argv, *bad, "--data", str(tmp_path / "d"), *out]) == 2
         assert "instruction mismatch" in capsys.readouterr().err
     one = make_dataset(tmp_path / "one", n=2)  # a single task: no other instruction to pair

@@ -27,6 +27,7 @@ CONTROL, CANDIDATES = "S1r", ("M", "MN")  # rule.md: the control and the two can
 def head_streams(out: Path, report: str, heads: dict[str, str], d: dict, first: int) -> dict:
     """Per head, per episode of `report` (d's episodes first..): p on the scored steps, and its
     episode mean under d2r eval's mismatched instruction (the next task of the set's, sorted)."""
+    tag = ",".join(f"{h}={path}" for h, path in heads.items())  # what the cache was made of
     cache = out / f"{Path(report).name}.npz"
     n = len(np.load(f"{report}/streams.npz")["episode/id"])
     ids = d["id"][first : first + n]
@@ -39,6 +40,9 @@ def head_streams(out: Path, report: str, heads: dict[str, str], d: dict, first: 
         wrong_of = {t: tasks[(i + 1) % len(tasks)] for i, t in enumerate(tasks)}
         scorers = {h: load_scorer(path) for h, path in heads.items()}
         sc0 = next(iter(scorers.values()))  # every head reads the same encoder and grid
+        assert all(
+            sc.vision_spec == sc0.vision_spec and sc.fps == sc0.fps for sc in scorers.values()
+        )
         arrays = {}
         for k, i in enumerate(ids):  # one episode in memory at a time (640x480 frames)
             e = ds.load(recs[i])
@@ -51,11 +55,13 @@ def head_streams(out: Path, report: str, heads: dict[str, str], d: dict, first: 
                 z = sc.normalizer(lat)
                 arrays[f"{h}/{k}"] = sc.grid_scores(z, e.task)[steps[steps >= 0]]
                 arrays[f"{h}/wrong/{k}"] = sc.grid_scores(z, wrong_of[e.task])[steps[steps >= 0]]
-        np.savez(cache, **arrays)
+        np.savez(cache, heads=np.array(tag), **arrays)
     with np.load(cache) as c:
+        assert str(c["heads"]) == tag, f"{cache} holds other heads ({c['heads']}): delete it"
         span = [len(d["r"][first + k]) for k in range(n)]  # the steps v6 scored
-        own = {h: [c[f"{h}/{k}"][-span[k] :] for k in range(n)] for h in heads}
-        wrong = {h: [c[f"{h}/wrong/{k}"][-span[k] :].mean() for k in range(n)] for h in heads}
+        tail = {f: c[f][len(c[f]) - span[int(f.rsplit("/", 1)[1])] :] for f in c.files if "/" in f}
+        own = {h: [tail[f"{h}/{k}"] for k in range(n)] for h in heads}
+        wrong = {h: [tail[f"{h}/wrong/{k}"].mean() for k in range(n)] for h in heads}
     return own, wrong
 
 
@@ -82,12 +88,12 @@ def main() -> None:
         print(f"  {name:10s} " + "  ".join(f"{s} {res[s][name]['value']:.4f}" for s in sub))
     chosen = max(CANDIDATES, key=lambda c: res["pooled"][c]["value"])  # ties: the first, M
     print(f"\nchosen (higher pooled of {', '.join(CANDIDATES)}): {chosen}\n")
-    j = judge(d, rows, chosen, width=6, base=CONTROL)
+    judge(d, rows, chosen, width=6, base=CONTROL)
     fam = breakdown(rows | alone, d["success"], d["meta"])["family"]
     print(f"\n{'family':14s} " + " ".join(f"{h:>7s}" for h in rows | alone))
     for f, row in fam.items():
         print(f"{f:14s} " + " ".join(f"{row[h]:7.3f}" for h in rows | alone))
-    ok = np.flatnonzero(d["success"] & np.isin(np.arange(len(d["success"])), sub["pooled"]))
+    ok = np.flatnonzero(d["success"])  # the streams hold the pooled episodes only
     print(
         f"\nsuccessful episodes ({len(ok)}): head-alone mean p, own instruction vs the next task's"
     )
@@ -97,7 +103,7 @@ def main() -> None:
         print(f"  {h:4s} own {own.mean():.3f}  wrong {wrong.mean():.3f}  own > wrong in {tell:.3f}")
     diff = {s: res[s][chosen]["value"] - res[s][CONTROL]["value"] for s in sub}
     a, b = diff["pooled"] >= 0.003, min(diff["short"], diff["fixed"]) >= -0.005
-    c = j["breakdown"]["family"]["wrong_task"][chosen] >= fam["wrong_task"][CONTROL]
+    c = fam["wrong_task"][chosen] >= fam["wrong_task"][CONTROL]
     print(
         f"\nstep 1 against {CONTROL}: (a) pooled {diff['pooled']:+.4f} >= +0.003: {a}; "
         f"(b) short {diff['short']:+.4f}, fixed {diff['fixed']:+.4f} >= -0.005: {b}; "

@@ -18,7 +18,8 @@ recent frames show it being reached backwards, and the regressor must read the d
 motion from its history.
 Instruction mismatch (`Mismatch`, ReWiND's video-language mismatch): with probability p a drawn
 sequence is paired with another task's instruction and labelled 0, since the clip makes no
-progress on a task it does not do; `near` K draws that task from the K whose demonstrations
+progress on a task it does not do (only approximately so when tasks share steps: a push
+demonstration also reaches the puck); `near` K draws that task from the K whose demonstrations
 start most alike (hard negatives: Meta-World's reach, push and pick-place share one scene), so
 the head cannot answer from the scene alone and must read what the instruction asks of it.
 The native reward is the predicted progress p_t ∈ [0, 1].
@@ -33,6 +34,7 @@ import numpy as np
 import torch
 
 from dream2reward.baselines.common import BaselineScorer
+from dream2reward.foundations.errors import D2RError
 from dream2reward.model.progress_head import ProgressNet
 
 
@@ -70,6 +72,28 @@ class Mismatch:
 
     p: float = 0.0
     near: int = 0
+
+    def __post_init__(self):
+        if not 0 <= self.p <= MAX_MISMATCH_P or self.near < 0:
+            raise D2RError(
+                f"instruction mismatch p={self.p}, near={self.near} is out of range; give p in "
+                f"0..{MAX_MISMATCH_P:g} (0: none) and near >= 0 (0: any other task)"
+            )
+        if self.near and not self.p:
+            raise D2RError("instruction mismatch near > 0 needs p > 0 (the share to mismatch)")
+
+    def check(self, tasks: int) -> None:
+        """Refuse a mismatch the demonstrations' `tasks` distinct tasks cannot supply."""
+        if self.p and tasks < 2:
+            raise D2RError(
+                "instruction mismatch needs demonstrations of at least two tasks; add another "
+                "task's demonstrations (a second --data) or leave out --mismatch-p"
+            )
+        if self.near >= tasks > 1:
+            raise D2RError(
+                f"instruction mismatch near={self.near}: the demonstrations hold {tasks} tasks; "
+                f"give 1..{tasks - 1} nearest, or 0 for every other task"
+            )
 
     def others(self, first: np.ndarray) -> list[np.ndarray]:
         """Per task (rows of `first`, its demonstrations' mean first latent, flattened) the

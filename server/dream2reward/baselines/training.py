@@ -12,7 +12,6 @@ import torch
 from dream2reward.baselines.common import encoders_meta, save_baseline
 from dream2reward.baselines.progress import (
     LABELS,
-    MAX_MISMATCH_P,
     MAX_REWIND_COST,
     LabelRule,
     Mismatch,
@@ -64,11 +63,8 @@ def train_baseline(
             f"rewind cost {rewind_cost} is out of range; give 0..{MAX_REWIND_COST:g} "
             "(1: a rewound frame keeps its own progress, ReWiND's)"
         )
-    if not 0 <= mismatch.p <= MAX_MISMATCH_P or mismatch.near < 0:
-        raise D2RError(
-            f"instruction mismatch p={mismatch.p}, near={mismatch.near} is out of range; give "
-            f"p in 0..{MAX_MISMATCH_P:g} (0: none) and near >= 0 (0: any other task)"
-        )
+    if kind == "progress":  # before the encoders run: the demonstrations' tasks
+        mismatch.check(len({r.task for _, r in positive_episodes(data)}))
     with Numerics(threads).pinned():
         records, lat, norm, lenc, meta = _positives(
             kind, data, out, fps, vision, language, cache_dir, progress
@@ -81,8 +77,6 @@ def train_baseline(
         fit = ProgressNet(meta["latent_shape"], history, lenc.dim, **net_options)
         ends, fallback = (None, 0) if label == "time" else _success_ends(records, lat, fps)
         rule = LabelRule(ends, done=label == "done", rewind_cost=rewind_cost)
-        if mismatch.p and len(meta["tasks"]) < 2:
-            raise D2RError("instruction mismatch needs demonstrations of at least two tasks")
         _fit_progress(
             fit,
             lat,

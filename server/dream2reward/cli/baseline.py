@@ -90,6 +90,7 @@ def run(args: argparse.Namespace) -> int:
             "--label, --rewind-cost and --mismatch-* choose a progress baseline's labels; leave "
             "them out with --kind goal"
         )
+    mismatch = Mismatch(args.mismatch_p, args.mismatch_near)  # its limits, before any work
     m = ModelConfig()
     vision, language, fps = m.vision, m.language, args.fps
     if args.like is not None:
@@ -123,7 +124,7 @@ def run(args: argparse.Namespace) -> int:
         threads=args.threads,
         label=args.label,
         rewind_cost=args.rewind_cost,
-        mismatch=Mismatch(args.mismatch_p, args.mismatch_near),
+        mismatch=mismatch,
         net={k: v for k, v in (("width", args.width), ("depth", args.depth)) if v is not None},
     )
     print(f"{args.kind} baseline -> {path}")

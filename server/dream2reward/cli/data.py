@@ -167,10 +167,9 @@ def _csv(text: str) -> tuple[str, ...]:
 def _report(rep, out) -> int:
     for problem in rep.skipped:
         print(f"skipped: {problem}")
-    print(
-        f"wrote {rep.written} episodes to {out}"
-        + (f" ({len(rep.skipped)} skipped)" if rep.skipped else "")
-    )
+    notes = [f"{len(rep.skipped)} skipped"] * bool(rep.skipped)
+    notes += [f"{rep.present} already present"] * bool(rep.present)
+    print(f"wrote {rep.written} episodes to {out}" + (f" ({', '.join(notes)})" if notes else ""))
     return 0
 
 
@@ -192,4 +191,5 @@ def run_hdf5(args: argparse.Namespace) -> int:
         )
         total.written += rep.written
         total.skipped += rep.skipped
+        total.present += rep.present
     return _report(total, args.out)

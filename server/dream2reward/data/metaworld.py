@@ -225,8 +225,7 @@ def _rollouts(cfg: GeneratorConfig, task: str, seed: int, sim: _Sim) -> list[tup
 
 class _Sim:
     def __init__(self, task: str, seed: int, cfg: GeneratorConfig):
-        os.environ.setdefault("MUJOCO_GL", "osmesa")
-        os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
+        os.environ.update(provenance.gl_env())  # the backend provenance records
         import warnings
 
         warnings.filterwarnings("ignore")

@@ -30,8 +30,11 @@ PROVENANCE = "provenance.jsonl"
 PACKAGES = ("dream2reward", "metaworld", "mujoco", "gymnasium", "numpy", "PyOpenGL")
 # ... and an imported frame: the video and HDF5 decoders.
 IMPORT_PACKAGES = ("dream2reward", "numpy", "opencv-python-headless", "h5py")
+# The OpenGL backend a render uses unless the environment names one (data.metaworld's workers).
+GL_DEFAULTS = {"MUJOCO_GL": "osmesa", "PYOPENGL_PLATFORM": "osmesa"}
 # What the OpenGL driver says of itself, asked in a child process (a context in this one would
-# outlive the renders and its teardown at exit is noisy); os._exit skips that teardown.
+# outlive the renders and its teardown at exit is noisy); os._exit skips that teardown, so the
+# child runs unbuffered (-u) or its lines would be lost in a pipe.
 _GL_PROBE = (
     "import os, mujoco; c = mujoco.GLContext(1, 1); c.make_current(); from OpenGL import GL; "
     "print(GL.glGetString(GL.GL_VERSION).decode()); "
@@ -39,22 +42,22 @@ _GL_PROBE = (
 )
 
 
-def gl_driver(timeout_s: float = 60.0) -> dict | None:
+def gl_env() -> dict[str, str]:
+    """The backend variables a render runs with: the environment's, else GL_DEFAULTS."""
+    return {k: os.environ.get(k, v) for k, v in GL_DEFAULTS.items()}
+
+
+def gl_driver(timeout_s: float = 30.0) -> dict | None:
     """The OpenGL version and renderer MuJoCo's backend (MUJOCO_GL) gets, e.g. "4.5
     (Compatibility Profile) Mesa 22.3.6" and "llvmpipe (LLVM 15.0.6, 256 bits)": the Mesa
     release and the vector width llvmpipe rasterises at, which can change a frame's pixels.
     None when no context can be made (no driver, or no mujoco)."""
-    gl = os.environ.get("MUJOCO_GL", "osmesa")  # the workers' default (data.metaworld)
-    env = os.environ | {
-        "MUJOCO_GL": gl,
-        "PYOPENGL_PLATFORM": os.environ.get("PYOPENGL_PLATFORM", gl),
-    }
     try:
         out = subprocess.run(
-            [sys.executable, "-c", _GL_PROBE],
+            [sys.executable, "-u", "-c", _GL_PROBE],
             capture_output=True,
             text=True,
-            env=env,
+            env=os.environ | gl_env(),
             timeout=timeout_s,
         )
     except (OSError, subprocess.TimeoutExpired):
@@ -65,11 +68,11 @@ def gl_driver(timeout_s: float = 60.0) -> dict | None:
     return {"version": lines[-2], "renderer": lines[-1]}
 
 
-def stack(packages: tuple[str, ...] = PACKAGES, render: bool = True) -> dict:
-    """Versions of `packages` (None if not installed), Python and the machine; for a render
-    also numpy's SIMD features and the OpenGL backend and driver."""
+def stack(render: bool = True) -> dict:
+    """Versions of PACKAGES for a render, else IMPORT_PACKAGES (None if not installed), Python
+    and the machine; for a render also numpy's SIMD features and the OpenGL backend and driver."""
     versions = {}
-    for name in packages:
+    for name in PACKAGES if render else IMPORT_PACKAGES:
         try:
             versions[name] = metadata.version(name)
         except metadata.PackageNotFoundError:
@@ -85,7 +88,7 @@ def stack(packages: tuple[str, ...] = PACKAGES, render: bool = True) -> dict:
         return machine
     return machine | {
         "simd": simd_features(),
-        "gl": os.environ.get("MUJOCO_GL", "osmesa"),  # the workers' default (data.metaworld)
+        "gl": gl_env()["MUJOCO_GL"],
         "gl_driver": gl_driver(),
     }
 
@@ -94,8 +97,7 @@ def record(root: str | Path, recipe: dict, episodes: int, render: bool = True) -
     """Append this run's line (UTC time, `recipe`, episodes written, and `stack()` of a render
     or of an import) to root/provenance.jsonl."""
     now = datetime.now(timezone.utc).isoformat(timespec="seconds")
-    packages = PACKAGES if render else IMPORT_PACKAGES
-    line = {"created": now, "recipe": recipe, "episodes": episodes} | stack(packages, render)
+    line = {"created": now, "recipe": recipe, "episodes": episodes} | stack(render)
     with (Path(root) / PROVENANCE).open("a") as f:
         f.write(json.dumps(line, sort_keys=True, default=str) + "\n")
     return line

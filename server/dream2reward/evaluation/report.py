@@ -267,11 +267,9 @@ def _rendered_by(runs: list[dict]) -> list[str]:
                 + (f", OpenGL {gl['version']} / {gl['renderer']}" if gl else "")
             )
         else:
-            decoders = ", ".join(f"{k} {x}" for k, x in v.items() if x and k != "dream2reward")
-            line = (
-                f"imported from {recipe.get('src')} by `d2r data {recipe['generator']}` "
-                f"(dream2reward {v.get('dream2reward')}; {decoders})"
-            )
+            used = [f"{k} {x}" for k, x in v.items() if x]
+            line = f"imported from {recipe.get('src')} by `d2r data {recipe['generator']}`"
+            line += f" ({', '.join(used)})" if used else ""
         if line not in seen:
             seen.append(line)
     return ["", "Dataset " + "; then ".join(seen) + "."] if seen else []
