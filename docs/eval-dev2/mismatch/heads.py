@@ -3,8 +3,10 @@ place of v6's head at w = 1, from v6's `d2r eval` per-step streams (r = raw − 
 p_t is scored per on-grid frame as `BaselineScorer.score_episodes` scores it, from grid latents
 encoded once per episode for every head; the first head must be v6's, and its scores are
 checked against the served stream. Per-report head streams are cached in OUT/<report name>.npz.
-Usage, from the repository root:
-  heads.py OUT REPORT[,REPORT...] v6=DIR,S1r=DIR,M=DIR,...   every row; the rule's step 1"""
+Usage, from the repository root (HEADS: v6=DIR,S1r=DIR,M=DIR,..., v6's head first):
+  heads.py OUT REPORT[,REPORT...] HEADS                  every row; the rule's step 1
+  heads.py OUT REPORT[,REPORT...] HEADS weights          amendment 2: M and S1r at each w
+  heads.py OUT REPORT[,REPORT...] HEADS judge WM WS      step 1b: M at w = WM against S1r at WS"""
 
 import sys
 from pathlib import Path
@@ -22,6 +24,7 @@ from dream2reward.model.grid import GridClock
 from dream2reward.training.latent_cache import grid_latents
 
 CONTROL, CANDIDATES = "S1r", ("M", "MN")  # rule.md: the control and the two candidates
+WEIGHTS = (0.5, 1.0, 1.5, 2.0, 3.0)  # amendment 2
 
 
 def head_streams(out: Path, report: str, heads: dict[str, str], d: dict, first: int) -> dict:
@@ -65,9 +68,8 @@ def head_streams(out: Path, report: str, heads: dict[str, str], d: dict, first: 
     return own, wrong
 
 
-def main() -> None:
-    out, reports = Path(sys.argv[1]), sys.argv[2].split(",")
-    heads = dict(h.split("=") for h in sys.argv[3].split(","))
+def streams(out: Path, reports: list[str], heads: dict[str, str]) -> tuple[dict, dict, dict]:
+    """v6's streams (gate.load), and per head p per episode and its wrong-instruction mean."""
     out.mkdir(parents=True, exist_ok=True)
     d, served = load(reports), next(iter(heads))
     P, W, first = {h: [] for h in heads}, {h: [] for h in heads}, 0
@@ -79,11 +81,70 @@ def main() -> None:
         first += len(own[served])
     worst = max(float(np.abs(a - b).max()) for a, b in zip(P[served], d["p"], strict=True))
     assert worst < 1e-5, f"{served} is not the head the run served ({worst})"
-    rows = {h: np.array([(r + p).mean() for r, p in zip(d["r"], P[h], strict=True)]) for h in P}
+    print(f"v6 head checked to {worst:.1e}")
+    return d, P, W
+
+
+def summed(d: dict, p: list, w: float = 1.0) -> np.ndarray:
+    """Episode means of r + w · p."""
+    return np.array([(r + w * q).mean() for r, q in zip(d["r"], p, strict=True)])
+
+
+def weights(d: dict, P: dict) -> None:
+    """Amendment 2: M and S1r at each w; M's best against S1r's best."""
+    sub = subsets(d)
+    rows = {f"{h}@{w:g}": summed(d, P[h], w) for h in ("M", CONTROL) for w in WEIGHTS}
+    res = auc_intervals(rows, d["success"], d["task"], sub)["auc"]
+    for name in rows:
+        print(f"  {name:8s} " + "  ".join(f"{s} {res[s][name]['value']:.4f}" for s in sub))
+    best = {  # ties: the smaller w (max keeps the first)
+        h: max((f"{h}@{w:g}" for w in WEIGHTS), key=lambda n: res["pooled"][n]["value"])
+        for h in ("M", CONTROL)
+    }
+    diff = {s: res[s][best["M"]]["value"] - res[s][best[CONTROL]]["value"] for s in sub}
+    ok = diff["pooled"] >= 0.003 and min(diff["short"], diff["fixed"]) >= -0.005
+    print(
+        f"\nchosen {best['M']} against {best[CONTROL]}: pooled {diff['pooled']:+.4f}, short "
+        f"{diff['short']:+.4f}, fixed {diff['fixed']:+.4f} -> {'goes on' if ok else 'dropped'}"
+    )
+
+
+def judge_weights(d: dict, P: dict, wm: float, ws: float) -> None:
+    """Step 1b: M at wm against S1r at ws, with v6 as served beside them."""
+    m, c = f"M@{wm:g}", f"{CONTROL}@{ws:g}"
+    rows = {m: summed(d, P["M"], wm), c: summed(d, P[CONTROL], ws), "v6": summed(d, d["p"])}
+    j = judge(d, rows, m, width=6, base=c)
+    res = j["intervals"]
+    worst = min(
+        auc_intervals(rows, d["success"], d["task"], subsets(d), [(m, c)], seed=seed)["difference"][
+            "pooled"
+        ][f"{m} − {c}"]["low"]
+        for seed in range(6)
+    )
+    diff = {s: res["difference"][s][f"{m} − {c}"]["value"] for s in ("short", "fixed")}
+    i, ii = worst > 0, min(diff.values()) >= -0.01
+    v6 = {s: res["auc"][s]["v6"]["value"] for s in ("pooled", "short", "fixed")}
+    print("\nv6 as served: " + ", ".join(f"{s} {x:.4f}" for s, x in v6.items()))
+    print(
+        f"step 1b: (i) lowest lower bound over seeds 0-5 {worst:+.4f} > 0: {i}; (ii) short "
+        f"{diff['short']:+.4f}, fixed {diff['fixed']:+.4f} >= -0.01: {ii} -> "
+        f"{'met' if i and ii else 'not met'}"
+    )
+
+
+def main() -> None:
+    out, reports = Path(sys.argv[1]), sys.argv[2].split(",")
+    heads = dict(h.split("=") for h in sys.argv[3].split(","))
+    d, P, W = streams(out, reports, heads)
+    if sys.argv[4:5] == ["weights"]:
+        return weights(d, P)
+    if sys.argv[4:5] == ["judge"]:
+        return judge_weights(d, P, float(sys.argv[5]), float(sys.argv[6]))
+    rows = {h: summed(d, P[h]) for h in P}
     alone = {f"{h} alone": np.array([p.mean() for p in P[h]]) for h in P}
     sub = subsets(d)
     res = auc_intervals(rows | alone, d["success"], d["task"], sub)["auc"]
-    print(f"every row (r + 1·p, and each head alone); v6 head checked to {worst:.1e}")
+    print("every row (r + 1·p, and each head alone)")
     for name in rows | alone:
         print(f"  {name:10s} " + "  ".join(f"{s} {res[s][name]['value']:.4f}" for s in sub))
     chosen = max(CANDIDATES, key=lambda c: res["pooled"][c]["value"])  # ties: the first, M
