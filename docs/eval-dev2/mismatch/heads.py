@@ -6,7 +6,9 @@ checked against the served stream. Per-report head streams are cached in OUT/<re
 Usage, from the repository root (HEADS: v6=DIR,S1r=DIR,M=DIR,..., v6's head first):
   heads.py OUT REPORT[,REPORT...] HEADS                  every row; the rule's step 1
   heads.py OUT REPORT[,REPORT...] HEADS weights          amendment 2: M and S1r at each w
-  heads.py OUT REPORT[,REPORT...] HEADS judge WM WS      step 1b: M at w = WM against S1r at WS"""
+  heads.py OUT REPORT[,REPORT...] HEADS judge WM WS      step 1b: M at w = WM against S1r at WS
+  heads.py OUT REPORT[,REPORT...] HEADS third [W]        amendment 3: r + p_v6 + w p_M against
+                                                         v6 (every w; with W, step 1b at W)"""
 
 import sys
 from pathlib import Path
@@ -25,6 +27,7 @@ from dream2reward.training.latent_cache import grid_latents
 
 CONTROL, CANDIDATES = "S1r", ("M", "MN")  # rule.md: the control and the two candidates
 WEIGHTS = (0.5, 1.0, 1.5, 2.0, 3.0)  # amendment 2
+THIRD = (0.25, 0.5, 1.0)  # amendment 3
 
 
 def head_streams(out: Path, report: str, heads: dict[str, str], d: dict, first: int) -> dict:
@@ -113,6 +116,33 @@ def judge_weights(d: dict, P: dict, wm: float, ws: float) -> None:
     """Step 1b: M at wm against S1r at ws, with v6 as served beside them."""
     m, c = f"M@{wm:g}", f"{CONTROL}@{ws:g}"
     rows = {m: summed(d, P["M"], wm), c: summed(d, P[CONTROL], ws), "v6": summed(d, d["p"])}
+    confirm(d, rows, m, c)
+
+
+def third(d: dict, P: dict, w: float | None) -> None:
+    """Amendment 3: r + p_v6 + w p_M against v6 as served; step 1b at w when given."""
+    v6 = summed(d, d["p"])
+    rows = {"v6": v6} | {
+        f"v6+{x:g}M": v6 + np.array([q.mean() for q in P["M"]]) * x
+        for x in ([w] if w is not None else THIRD)
+    }
+    if w is not None:
+        return confirm(d, rows, f"v6+{w:g}M", "v6")
+    sub = subsets(d)
+    res = auc_intervals(rows, d["success"], d["task"], sub)["auc"]
+    for name in rows:
+        print(f"  {name:8s} " + "  ".join(f"{s} {res[s][name]['value']:.4f}" for s in sub))
+    best = max(list(rows)[1:], key=lambda n: res["pooled"][n]["value"])  # ties: smaller w
+    diff = {s: res[s][best]["value"] - res[s]["v6"]["value"] for s in sub}
+    ok = diff["pooled"] >= 0.003 and min(diff["short"], diff["fixed"]) >= -0.005
+    print(
+        f"\nchosen {best}: pooled {diff['pooled']:+.4f}, short {diff['short']:+.4f}, fixed "
+        f"{diff['fixed']:+.4f} against v6 -> {'goes on' if ok else 'dropped'}"
+    )
+
+
+def confirm(d: dict, rows: dict, m: str, c: str) -> None:
+    """Step 1b's report and conditions: `m` against `c` (every row of `rows` printed)."""
     j = judge(d, rows, m, width=6, base=c)
     res = j["intervals"]
     worst = min(
@@ -123,8 +153,9 @@ def judge_weights(d: dict, P: dict, wm: float, ws: float) -> None:
     )
     diff = {s: res["difference"][s][f"{m} − {c}"]["value"] for s in ("short", "fixed")}
     i, ii = worst > 0, min(diff.values()) >= -0.01
-    v6 = {s: res["auc"][s]["v6"]["value"] for s in ("pooled", "short", "fixed")}
-    print("\nv6 as served: " + ", ".join(f"{s} {x:.4f}" for s, x in v6.items()))
+    for name in rows:
+        auc = {s: res["auc"][s][name]["value"] for s in ("pooled", "short", "fixed")}
+        print(f"{name}: " + ", ".join(f"{s} {x:.4f}" for s, x in auc.items()))
     print(
         f"step 1b: (i) lowest lower bound over seeds 0-5 {worst:+.4f} > 0: {i}; (ii) short "
         f"{diff['short']:+.4f}, fixed {diff['fixed']:+.4f} >= -0.01: {ii} -> "
@@ -140,6 +171,8 @@ def main() -> None:
         return weights(d, P)
     if sys.argv[4:5] == ["judge"]:
         return judge_weights(d, P, float(sys.argv[5]), float(sys.argv[6]))
+    if sys.argv[4:5] == ["third"]:
+        return third(d, P, float(sys.argv[5]) if len(sys.argv) > 5 else None)
     rows = {h: summed(d, P[h]) for h in P}
     alone = {f"{h} alone": np.array([p.mean() for p in P[h]]) for h in P}
     sub = subsets(d)
