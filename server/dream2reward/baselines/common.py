@@ -63,6 +63,12 @@ class BaselineScorer:
             tensors = load_file(str(path / WEIGHTS_FILE))
         except (OSError, ValueError) as e:
             raise CheckpointError(f"{path}: unreadable baseline checkpoint ({e})") from None
+        if "members" in meta:
+            raise CheckpointError(
+                f"{path}: a mixture of progress heads (`d2r mix-heads`) is served as a model "
+                "checkpoint's progress/, not scored alone; evaluate the model that carries it, "
+                "or score its members"
+            )
         kinds = {c.kind: c for c in (ProgressRegression, GoalSimilarity)}
         if meta.get("kind") not in kinds:
             raise CheckpointError(f"{path}: unknown baseline kind {meta.get('kind')!r}")

@@ -74,6 +74,20 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--depth", type=positive_int, default=None, help="progress: FiLM blocks (2)")
     p.add_argument("--cache-dir", default=None, help="latent cache (default: next to --out)")
     p.set_defaults(run=run)
+    m = sub.add_parser(
+        "mix-heads",
+        help="one progress head from several: p = sum of w_i p_i / sum of w (for a checkpoint's "
+        "progress/)",
+    )
+    m.add_argument(
+        "--head",
+        action="append",
+        required=True,
+        metavar="DIR=W",
+        help="a `d2r train-baseline --kind progress` head and its weight w (repeatable, 2-8)",
+    )
+    m.add_argument("--out", type=Path, required=True, help="the mixture's directory")
+    m.set_defaults(run=run_mix)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -138,4 +152,26 @@ def run(args: argparse.Namespace) -> int:
                 f"warning: {n} of {total} demonstrations recorded no success flag (or no frame "
                 "after it); their labels reach 1 at their last frame, as with --label time"
             )
+    return 0
+
+
+def run_mix(args: argparse.Namespace) -> int:
+    from dream2reward.baselines.mixture import mix_heads
+    from dream2reward.foundations.errors import InputError
+
+    heads = []
+    for spec in args.head:
+        path, sep, w = spec.rpartition("=")
+        try:
+            heads.append((Path(path), float(w)))
+        except ValueError:
+            sep = ""
+        if not sep or not path:
+            raise InputError(f"--head {spec!r}: give DIR=W, a head's directory and its weight")
+    total = mix_heads(heads, args.out)
+    print(
+        f"mixture of {len(heads)} progress heads -> {args.out}; as a checkpoint's progress/, serve "
+        f"it at progress_weight {total:g} for r + "
+        + " + ".join(f"{w:g}·p_{i}" for i, (_, w) in enumerate(heads))
+    )
     return 0

@@ -56,21 +56,40 @@ class ProgressNet(nn.Module):
 
 
 class ProgressHead(nn.Module):
-    """p_t = σ(net(n_p(n_f^{-1}(y)), g)) for the H_p newest normalised latents y of step t."""
+    """p_t = σ(net(n_p(n_f^{-1}(y)), g)) for the H_p newest normalised latents y of step t.
+
+    A mixture (`baselines.mixture`, meta "members") is p_t = Σ_i v_i σ(net_i(n_i(n_f^{-1}(y_i)),
+    g)), each member reading its own H_i newest latents y_i, weights v_i summing to 1, so p_t
+    stays in [0, 1]; a single head is the one member at v = 1 (bit for bit the head alone)."""
 
     def __init__(self, meta: dict, tensors: dict[str, torch.Tensor], field_norm: LatentNormalizer):
         super().__init__()
         self.meta = meta
-        self.history = int(meta["history"])
         self.field_norm = field_norm
-        self.own_norm = LatentNormalizer(int(meta["channels"]))
-        self.own_norm.load_state_dict(
-            {"mean": tensors["normalizer.mean"], "std": tensors["normalizer.std"]}
-        )
-        self.net = ProgressNet(
-            tuple(meta["latent_shape"]), self.history, int(meta["text_dim"]), **meta.get("net", {})
-        )
-        self.net.load_state_dict({k[4:]: v for k, v in tensors.items() if k.startswith("net.")})
+        if "members" in meta:
+            parts = [
+                (m, {k[len(f"m{i}.") :]: v for k, v in tensors.items() if k.startswith(f"m{i}.")})
+                for i, m in enumerate(meta["members"])
+            ]
+        else:
+            parts = [({**meta, "weight": 1.0}, tensors)]
+        self.weights = [float(m["weight"]) for m, _ in parts]
+        self.histories = [int(m["history"]) for m, _ in parts]
+        self.history = max(self.histories)
+        self.own_norms = nn.ModuleList()
+        self.nets = nn.ModuleList()
+        for m, t in parts:
+            norm = LatentNormalizer(int(meta["channels"]))
+            norm.load_state_dict({"mean": t["normalizer.mean"], "std": t["normalizer.std"]})
+            net = ProgressNet(
+                tuple(meta["latent_shape"]),
+                int(m["history"]),
+                int(meta["text_dim"]),
+                **m.get("net", {}),
+            )
+            net.load_state_dict({k[4:]: v for k, v in t.items() if k.startswith("net.")})
+            self.own_norms.append(norm)
+            self.nets.append(net)
         self.eval()
         for p in self.parameters():
             p.requires_grad_(False)
@@ -78,9 +97,15 @@ class ProgressHead(nn.Module):
     @torch.no_grad()
     def forward(self, recent: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
         """recent (N, H_p, C, h, w) engine latents, oldest first; goal (N, D_g) -> p (N,)."""
-        n, k = recent.shape[:2]
-        z = self.own_norm(self.field_norm.inverse(recent.flatten(0, 1)))
-        return torch.sigmoid(self.net(z.unflatten(0, (n, k)), goal))
+        n = recent.shape[0]
+        p = None
+        for v, k, norm, net in zip(
+            self.weights, self.histories, self.own_norms, self.nets, strict=True
+        ):
+            z = norm(self.field_norm.inverse(recent[:, self.history - k :].flatten(0, 1)))
+            q = v * torch.sigmoid(net(z.unflatten(0, (n, k)), goal))
+            p = q if p is None else p + q
+        return p
 
 
 def load_progress_head(path: Path, config, field_norm: LatentNormalizer) -> ProgressHead | None:
