@@ -44,8 +44,8 @@ def test_the_mixture_is_the_weighted_sum_of_its_members(parts, capsys):
     a, b, mixed = parts
     pa, pb = (RewardModel.load(m).score_episode(FRAMES, TASK) for m in (a, b))
     s = RewardModel.load(mixed).score_episode(FRAMES, TASK)
-    v = s.valid & pa.valid & pb.valid  # the longer history decides the first scored step
-    assert np.array_equal(s.valid, pa.valid) and v.sum() > 8
+    v = s.valid  # the horizon decides which steps are scored, not the heads
+    assert np.array_equal(v, pa.valid) and np.array_equal(v, pb.valid) and v.sum() > 8
     expect = (pa.progress[v] + 0.25 * pb.progress[v]) / 1.25
     assert np.allclose(s.progress[v], expect, atol=1e-6) and np.ptp(s.progress[v]) > 0
     assert np.all((s.progress[v] >= 0) & (s.progress[v] <= 1))
@@ -53,6 +53,22 @@ def test_the_mixture_is_the_weighted_sum_of_its_members(parts, capsys):
     assert same(s.raw[v], with_progress(paper.raw[v], s.progress[v], 1.25))  # r + 1.25 p
     meta = json.loads((mixed / "progress" / "baseline.json").read_text())
     assert [m["weight"] for m in meta["members"]] == [0.8, 0.2] and meta["history"] == 4
+    assert meta["progress_weight"] == 1.25  # what the mixture is meant to be served at
+
+
+def test_a_hand_edited_mixture_is_refused_at_load(parts, tmp_path):
+    bad = shutil.copytree(parts[2], tmp_path / "bad")
+    path = bad / "progress" / "baseline.json"
+    meta = json.loads(path.read_text())
+    for change, message in (
+        ({"weight": 0.9}, "weights must sum to 1"),
+        ({"weight": float("nan")}, "weight must be in"),
+        ({"history": 99}, "history must be 1.."),
+    ):
+        edited = {**meta, "members": [{**meta["members"][0], **change}, meta["members"][1]]}
+        path.write_text(json.dumps(edited))
+        with pytest.raises(CheckpointError, match=message):
+            RewardModel.load(bad)
 
 
 def test_streamed_equals_offline_with_a_mixture(parts):
@@ -79,10 +95,16 @@ def test_mix_heads_refuses_what_it_cannot_mix(parts, tmp_path, capsys):
         "sum to 12": ["--head", f"{ha}=6", "--head", f"{hb}=6"],
         "not a single progress head": ["--head", f"{ha}=1", "--head", f"{mixed / 'progress'}=1"],
         "unreadable progress head": ["--head", f"{ha}=1", "--head", f"{tmp_path}=1"],
+        "a head is given twice": ["--head", f"{ha}=1", "--head", f"{ha}=0.5"],
     }
     for message, heads in cases.items():
         assert main(["mix-heads", *heads, *out]) == 2, message
         assert message in capsys.readouterr().err
+    for taken in (mixed / "progress", a / "progress"):  # a head already there; an input
+        assert (
+            main(["mix-heads", "--head", f"{ha}=1", "--head", f"{hb}=1", "--out", str(taken)]) == 2
+        )
+        assert "is not empty (or is one of the heads)" in capsys.readouterr().err
     other = add_progress_head(write_tiny_checkpoint(tmp_path / "o"), 1.0, fps=5.0)
     assert main(["mix-heads", "--head", f"{ha}=1", "--head", f"{other / 'progress'}=1", *out]) == 2
     assert "its fps differ" in capsys.readouterr().err

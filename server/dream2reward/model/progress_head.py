@@ -97,15 +97,14 @@ class ProgressHead(nn.Module):
     @torch.no_grad()
     def forward(self, recent: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
         """recent (N, H_p, C, h, w) engine latents, oldest first; goal (N, D_g) -> p (N,)."""
-        n = recent.shape[0]
-        p = None
-        for v, k, norm, net in zip(
-            self.weights, self.histories, self.own_norms, self.nets, strict=True
-        ):
+        n, terms = recent.shape[0], []
+        for k, norm, net in zip(self.histories, self.own_norms, self.nets, strict=True):
             z = norm(self.field_norm.inverse(recent[:, self.history - k :].flatten(0, 1)))
-            q = v * torch.sigmoid(net(z.unflatten(0, (n, k)), goal))
-            p = q if p is None else p + q
-        return p
+            terms.append(torch.sigmoid(net(z.unflatten(0, (n, k)), goal)))
+        if len(terms) == 1:  # a single head: its own sigmoid, bit for bit
+            return terms[0]
+        p = sum(v * q.double() for v, q in zip(self.weights, terms, strict=True))
+        return p.clamp(0.0, 1.0)  # Σ v_i = 1 up to rounding
 
 
 def load_progress_head(path: Path, config, field_norm: LatentNormalizer) -> ProgressHead | None:
@@ -148,6 +147,8 @@ def load_progress_head(path: Path, config, field_norm: LatentNormalizer) -> Prog
             f"{(config.vision.options, config.language.options)}); it has {theirs}, {options}"
         )
     span = context_span(config.history, config.history_stride, config.horizon)
+    if "members" in meta:
+        _check_members(d, meta, span)
     history = meta.get("history")
     if isinstance(history, bool) or not isinstance(history, int) or not 1 <= history <= span:
         raise CheckpointError(
@@ -160,3 +161,27 @@ def load_progress_head(path: Path, config, field_norm: LatentNormalizer) -> Prog
         raise CheckpointError(
             f"{d}: progress head weights do not match its baseline.json ({e})"
         ) from None
+
+
+def _check_members(d: Path, meta: dict, span: int) -> None:
+    """A mixture's members (baselines.mixture): 1..8 entries, weights finite, positive and
+    summing to 1, histories 1..span with the mixture's history their maximum."""
+    members = meta["members"]
+    if not isinstance(members, list) or not 1 <= len(members) <= 8:
+        raise CheckpointError(f"{d}: a mixture head's members must be a list of 1..8 heads")
+    weights, histories = [], []
+    for m in members:
+        w, h = (m.get("weight"), m.get("history")) if isinstance(m, dict) else (None, None)
+        if isinstance(w, bool) or not isinstance(w, (int, float)) or not 0 < w <= 1:
+            raise CheckpointError(f"{d}: a mixture member's weight must be in (0, 1]; got {w!r}")
+        if isinstance(h, bool) or not isinstance(h, int) or not 1 <= h <= span:
+            raise CheckpointError(
+                f"{d}: a mixture member's history must be 1..{span} grid latents; got {h!r}"
+            )
+        weights.append(float(w))
+        histories.append(h)
+    if abs(sum(weights) - 1.0) > 1e-9 or meta.get("history") != max(histories):
+        raise CheckpointError(
+            f"{d}: a mixture's weights must sum to 1 and its history be its members' largest; "
+            "rebuild it with `d2r mix-heads`"
+        )
