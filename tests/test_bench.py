@@ -47,13 +47,17 @@ def test_bench_smoke(tiny_ckpt, tmp_path):
     assert (tmp_path / "bench.png").read_bytes()[:4] == b"\x89PNG"
 
 
-def test_model_cost_reports_both_networks(tiny_ckpt, capsys):
+def test_model_cost_reports_both_networks(tiny_ckpt, tmp_path, capsys):
     import json
 
+    from conftest import add_progress_head, write_tiny_checkpoint
     from dream2reward.benchmarks.model_cost import main
 
-    assert main([str(tiny_ckpt), "--frames", "6", "--rounds", "1"]) == 0
-    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    cost = out[str(tiny_ckpt)]
-    assert cost["encoder_ms_per_frame"] > 0 and cost["field_ms_per_prediction"] > 0
-    assert cost["readout_ms_per_frame"] > 0
+    # and a head reading more latents (6) than the field's history (4), padded as served
+    longer = add_progress_head(write_tiny_checkpoint(tmp_path / "long"), 0.5, reads=6)
+    for ckpt in (tiny_ckpt, longer):
+        assert main([str(ckpt), "--frames", "6", "--rounds", "1"]) == 0
+        out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+        cost = out[str(ckpt)]
+        assert cost["encoder_ms_per_frame"] > 0 and cost["field_ms_per_prediction"] > 0
+        assert cost["readout_ms_per_frame"] > 0

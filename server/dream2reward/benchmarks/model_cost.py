@@ -29,7 +29,10 @@ def cost(model: RewardModel, frames: list[np.ndarray], reps: int) -> tuple[float
     history = torch.stack([z[i : i + h] for i in range(len(frames) - h)])
     goal = e.goal("press the button").expand(len(history), -1)
     k = e.progress_history
-    recent = torch.stack([z[i + h - k : i + h] for i in range(len(history))])
+    # the k newest latents up to step i + h - 1, the first repeated where k > h (as the engine pads)
+    recent = torch.stack(
+        [z[torch.arange(i + h - k, i + h).clamp(min=0)] for i in range(len(history))]
+    )
     t0 = time.perf_counter()
     for _ in range(reps):
         e.encode(frames)
