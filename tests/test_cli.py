@@ -207,7 +207,7 @@ def test_calibrate_then_normalized_rewards(tmp_path):
         )
         == 0
     )
-    cal = json.loads((ckpt / "calibration.json").read_text())
+    cal = json.loads((ckpt / "calibration.json").read_text())["stats"]
     assert set(cal) == {"push", "*"} and cal["push"]["sigma"] > 0
     model = RewardModel.load(ckpt)
     s = model.score_episode(moving_square(10, seed=0), "push")

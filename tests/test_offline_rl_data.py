@@ -109,6 +109,19 @@ def _result(index: int, raw: float, ready: bool) -> FrameResult:
     )
 
 
+def test_label_refuses_a_stale_calibration_before_the_model_loads(tiny_ckpt, tmp_path, capsys):
+    from dream2reward.model.calibration import Calibration
+
+    ckpt = shutil.copytree(tiny_ckpt, tmp_path / "m")  # calibrated on another raw reward
+    Calibration({"*": (0.1, 0.5)}, model="000000000000").save(ckpt / "calibration.json")
+    DatasetWriter(tmp_path / "d").add(episode_with_steps("ep0"))
+    args = ["label", "--model", str(ckpt), "--data", str(tmp_path / "d")]
+    assert main([*args, "--out", str(tmp_path / "o")]) != 0
+    err = capsys.readouterr().err
+    assert "estimated on another raw reward" in err and "--step-reward raw" in err
+    assert not (tmp_path / "o").exists()
+
+
 def test_label_writes_step_rewards_and_a_minari_dataset(tiny_ckpt, tmp_path, monkeypatch, capsys):
     minari = pytest.importorskip("minari")
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))

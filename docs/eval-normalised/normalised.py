@@ -4,14 +4,13 @@ mean normalised reward is (mean raw − μ) / σ. v5's raw means come from S1 ru
 w = 1 as all_dev.py does where the run served w = 0.5).
 Usage: normalised.py dev | test   (from the repository root, reports under reports/)"""
 
-import json
 import sys
-from pathlib import Path
 
 import numpy as np
 
 from dream2reward.evaluation.comparison import read_streams
 from dream2reward.evaluation.interval import auc_intervals, interval_tables
+from dream2reward.model.calibration import Calibration
 
 CAL = "server/dream2reward/assets/default_model/calibration.json"
 SETS = {
@@ -39,7 +38,7 @@ def union(parts: list[dict]) -> dict:
 
 which = sys.argv[1]
 ep = union([v5(f"reports/{r}", w) for r, w in SETS[which]])
-cal = {k: (v["mu"], v["sigma"]) for k, v in json.loads(Path(CAL).read_text()).items()}
+cal = Calibration.load(CAL).stats
 mu = np.array([cal[t][0] for t in ep["task"]])
 sigma = np.array([cal[t][1] for t in ep["task"]])
 means = {

@@ -61,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
     from dream2reward import EpisodeInput, RewardModel
     from dream2reward.data.dataset import Dataset
     from dream2reward.model.calibration import POOLED, Calibration
-    from dream2reward.model.checkpoint import CALIBRATION
+    from dream2reward.model.checkpoint import CALIBRATION, reward_fingerprint
 
     if args.horizon is not None:
         _set_horizon(args.model, args.horizon, keep_eps=args.eps_num is None)
@@ -92,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
                 0
             ]
             by_task.setdefault(ep.task, []).append(s.raw[s.valid])
-    cal = Calibration.estimate(by_task)
+    cal = Calibration.estimate(by_task, model=reward_fingerprint(args.model))
     cal.save(Path(args.model) / CALIBRATION)
     mu, sigma = cal.stats[POOLED]
     print(

@@ -3,6 +3,11 @@
 `normalized = (raw - μ_task) / σ_task` (Eq. rl_reward). A task text without its own entry
 uses the pooled statistics over every calibrated task (key POOLED). An uncalibrated model
 returns NaN for `normalized`, never a made-up number; `raw` is always available.
+
+calibration.json is {"format": 2, "model": <reward fingerprint>, "stats": {task: {"mu",
+"sigma"}}}; the fingerprint (model.checkpoint.reward_fingerprint) names the raw reward the
+statistics were estimated on. A file of the first format is the bare stats mapping, with no
+fingerprint.
 """
 
 from __future__ import annotations
@@ -14,12 +19,15 @@ from pathlib import Path
 import numpy as np
 
 POOLED = "*"
+FORMAT = 2  # 2: records the reward fingerprint it was estimated on
 
 
 @dataclass(frozen=True)
 class Calibration:
     # task text -> (μ, σ) of the raw reward; POOLED holds the statistics over all tasks.
     stats: dict[str, tuple[float, float]] = field(default_factory=dict)
+    # the reward fingerprint of the checkpoint it was estimated on (None: not recorded)
+    model: str | None = None
 
     def lookup(self, task: str) -> tuple[float, float] | None:
         return self.stats.get(task) or self.stats.get(POOLED)
@@ -32,8 +40,11 @@ class Calibration:
         return (raw - ms[0]) / ms[1]
 
     @classmethod
-    def estimate(cls, raw_by_task: dict[str, list[np.ndarray]]) -> Calibration:
-        """μ, σ per task from valid raw rewards; σ floored at 1e-6."""
+    def estimate(
+        cls, raw_by_task: dict[str, list[np.ndarray]], model: str | None = None
+    ) -> Calibration:
+        """μ, σ per task from valid raw rewards of the checkpoint whose reward fingerprint is
+        `model`; σ floored at 1e-6."""
         stats: dict[str, tuple[float, float]] = {}
         pooled = []
         for task, streams in raw_by_task.items():
@@ -45,14 +56,14 @@ class Calibration:
         if pooled:
             x = np.concatenate(pooled)
             stats[POOLED] = (float(x.mean()), max(float(x.std()), 1e-6))
-        return cls(stats)
+        return cls(stats, model)
 
     def save(self, path: str | Path) -> None:
-        Path(path).write_text(
-            json.dumps(
-                {k: {"mu": m, "sigma": s} for k, (m, s) in sorted(self.stats.items())}, indent=1
-            )
+        stats = {k: {"mu": m, "sigma": s} for k, (m, s) in sorted(self.stats.items())}
+        doc = (
+            stats if self.model is None else {"format": FORMAT, "model": self.model, "stats": stats}
         )
+        Path(path).write_text(json.dumps(doc, indent=1))
 
     @classmethod
     def load(cls, path: str | Path) -> Calibration:
@@ -60,4 +71,8 @@ class Calibration:
         if not p.is_file():
             return cls()
         d = json.loads(p.read_text())
-        return cls({k: (float(v["mu"]), float(v["sigma"])) for k, v in d.items()})
+        # the first format is the bare mapping: a task called "format" there holds a dict
+        model = None
+        if isinstance(d.get("format"), int):
+            model, d = d.get("model"), d["stats"]
+        return cls({k: (float(v["mu"]), float(v["sigma"])) for k, v in d.items()}, model)

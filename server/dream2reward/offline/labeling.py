@@ -29,7 +29,7 @@ from dream2reward.data.episode import Episode
 from dream2reward.foundations.errors import InputError
 from dream2reward.model.reward_model import EpisodeInput, RewardModel
 from dream2reward.model.scores import EpisodeScores
-from dream2reward.offline.labeller import claim, labeller, overridden, planned
+from dream2reward.offline.labeller import claim, labeller, overridden, planned, stale
 from dream2reward.offline.step_rewards import step_rewards
 from dream2reward_client.step_reward import RewardSettings
 
@@ -82,6 +82,9 @@ def pending_before_load(
                 "undefined: pass --step-reward raw, or write the settings into a copy's "
                 "config.json and run d2r calibrate on it"
             )
+        problem = stale(model)
+        if problem:
+            raise InputError(f"{problem}; or pass --step-reward raw")
     return pending(ds, out, planned(model, inference, settings, threads))
 
 

@@ -79,6 +79,17 @@ def overridden(model: str | Path | None, inference: dict) -> list[str]:
     return saved.changed_settings(inference_config(saved, inference))
 
 
+def stale(model: str | Path | None) -> str | None:
+    """Why the calibration of the checkpoint at `model` does not hold for its own raw reward
+    (model.checkpoint.stale_calibration), read from its files; None where it holds or for a
+    baseline, which has none."""
+    from dream2reward.baselines import is_baseline
+    from dream2reward.model.checkpoint import stale_calibration
+
+    path = _checkpoint(model)
+    return None if is_baseline(path) else stale_calibration(path)
+
+
 def _checkpoint(model: str | Path | None) -> Path:
     from dream2reward.model.reward_model import default_model_path
 
