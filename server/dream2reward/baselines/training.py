@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -77,21 +78,8 @@ def train_baseline(
         fit = ProgressNet(meta["latent_shape"], history, lenc.dim, **net_options)
         ends, fallback = (None, 0) if label == "time" else _success_ends(records, lat, fps)
         rule = LabelRule(ends, done=label == "done", rewind_cost=rewind_cost)
-        _fit_progress(
-            fit,
-            lat,
-            records,
-            lenc,
-            steps,
-            batch_size,
-            lr,
-            history,
-            seed,
-            rewind_p,
-            progress,
-            rule,
-            mismatch,
-        )
+        plan = FitPlan(steps, batch_size, lr, history, seed, rewind_p, rule, mismatch)
+        _fit_progress(fit, lat, records, lenc, plan, progress)
     meta = {
         **meta,
         "name": "progress-regression",
@@ -168,40 +156,45 @@ def first_latents(lat: list[torch.Tensor], task_of: np.ndarray, n: int) -> np.nd
     return torch.stack([f.mean(0) for f in first]).flatten(1).numpy()
 
 
-def _fit_progress(
-    net,
-    lat,
-    records,
-    lenc,
-    steps,
-    batch_size,
-    lr,
-    history,
-    seed,
-    rewind_p,
-    progress,
-    rule,
-    mismatch=Mismatch(),
-) -> None:
+@dataclass(frozen=True)
+class FitPlan:
+    """How a progress head is fitted: train_baseline's arguments of the same names."""
+
+    steps: int
+    batch_size: int
+    lr: float
+    history: int
+    seed: int
+    rewind_p: float
+    rule: LabelRule
+    mismatch: Mismatch
+
+
+def _fit_progress(net, lat, records, lenc, plan: FitPlan, progress: bool) -> None:
     """Rewind-augmented progress regression (baselines.progress.rewind_batch), cosine LR,
-    labelled by `rule` (baselines.progress.LabelRule), with `mismatch`'s negatives."""
+    labelled by `plan.rule` (baselines.progress.LabelRule), with `plan.mismatch`'s
+    negatives."""
     from tqdm import tqdm
 
-    rng, mis_rng = np.random.default_rng(seed), np.random.default_rng([seed, 1])
-    opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=0.01)
+    rng, mis_rng = np.random.default_rng(plan.seed), np.random.default_rng([plan.seed, 1])
+    opt = torch.optim.AdamW(net.parameters(), lr=plan.lr, weight_decay=0.01)
     flat = torch.cat(lat)
     lengths = np.array([len(z) for z in lat])
     starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
     tasks = sorted({r.task for _, r in records})
     task_of = np.array([tasks.index(r.task) for _, r in records])
     goals = torch.stack([lenc.embed_one(t) for t in tasks])
-    others = mismatch.others(first_latents(lat, task_of, len(tasks)))
+    others = plan.mismatch.others(first_latents(lat, task_of, len(tasks)))
     net.train()
-    for step in tqdm(range(steps), desc="train progress", unit="step", disable=not progress):
+    for step in tqdm(range(plan.steps), desc="train progress", unit="step", disable=not progress):
         for g in opt.param_groups:
-            g["lr"] = lr * min(1.0, (step + 1) / 100) * 0.5 * (1 + np.cos(np.pi * step / steps))
-        idx, eps, labels = rewind_batch(lengths, starts, history, batch_size, rewind_p, rng, rule)
-        said, labels = mismatch.apply(task_of[eps], labels, others, mis_rng)
+            g["lr"] = (
+                plan.lr * min(1.0, (step + 1) / 100) * 0.5 * (1 + np.cos(np.pi * step / plan.steps))
+            )
+        idx, eps, labels = rewind_batch(
+            lengths, starts, plan.history, plan.batch_size, plan.rewind_p, rng, plan.rule
+        )
+        said, labels = plan.mismatch.apply(task_of[eps], labels, others, mis_rng)
         logits = net(flat[torch.from_numpy(idx)], goals[torch.from_numpy(said)])
         loss = torch.nn.functional.binary_cross_entropy_with_logits(
             logits, torch.from_numpy(labels).float()
