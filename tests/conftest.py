@@ -32,6 +32,11 @@ def tiny_config(**changes) -> ModelConfig:
     return cfg.replace(**changes) if changes else cfg
 
 
+def same(a, b) -> bool:
+    """Bitwise equal as float64, NaN where NaN (streamed against offline rewards)."""
+    return np.array_equal(np.asarray(a, float), np.asarray(b, float), equal_nan=True)
+
+
 def moving_square(n: int = 16, size: int = 64, seed: int = 0, speed: float = 2.0) -> np.ndarray:
     """(n, size, size, 3) uint8: a coloured square sliding over a textured background."""
     rng = np.random.default_rng(seed)

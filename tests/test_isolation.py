@@ -20,6 +20,7 @@ from conftest import (
     moving_square,
     new_session,
     running_server,
+    same,
     scrape,
     with_engine,
 )
@@ -30,10 +31,6 @@ from dream2reward_client.image import encode_png
 from dream2reward_client.proto import pb, pb_grpc
 
 MARK = (1, 2, 3)  # a pixel value that makes the patched encoder fail
-
-
-def same(a, b) -> bool:
-    return np.array_equal(np.asarray(a, float), np.asarray(b, float), equal_nan=True)
 
 
 def marked(frame: np.ndarray) -> np.ndarray:

@@ -10,7 +10,7 @@ import grpc
 import numpy as np
 import pytest
 
-from conftest import EngineWrapper, moving_square, running_server
+from conftest import EngineWrapper, moving_square, running_server, same
 from dream2reward_client import Episode, RewardClient, RewardServerError
 from dream2reward_client.image import encode_png
 from dream2reward_client.proto import pb, pb_grpc
@@ -28,10 +28,6 @@ LIMITS = dict(
     max_pixels=64 * 64,
     start_timeout_s=1.0,
 )
-
-
-def same(a, b) -> bool:
-    return np.array_equal(np.asarray(a, float), np.asarray(b, float), equal_nan=True)
 
 
 @pytest.fixture(scope="module")

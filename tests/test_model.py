@@ -6,14 +6,10 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import moving_square
+from conftest import moving_square, same
 from dream2reward import EpisodeInput
 from dream2reward.foundations.errors import InputError
 from dream2reward.model.episode_state import EpisodeState
-
-
-def same(a, b) -> bool:
-    return np.array_equal(a, b, equal_nan=True)
 
 
 def test_first_h_steps_are_invalid_not_zero(tiny_model, clip):

@@ -13,6 +13,7 @@ from conftest import (
     add_progress_head,
     moving_square,
     running_server,
+    same,
     tiny_config,
     write_tiny_checkpoint,
 )
@@ -24,10 +25,6 @@ from dream2reward_client import Episode, RewardClient
 
 FRAMES = moving_square(16)
 TASK = "push the square"
-
-
-def same(a, b) -> bool:
-    return np.array_equal(np.asarray(a, float), np.asarray(b, float), equal_nan=True)
 
 
 @pytest.fixture(scope="module")

@@ -10,7 +10,7 @@ import shutil
 import numpy as np
 import pytest
 
-from conftest import add_progress_head, moving_square, running_server, write_tiny_checkpoint
+from conftest import add_progress_head, moving_square, running_server, same, write_tiny_checkpoint
 from dream2reward import RewardModel
 from dream2reward.baselines import load_scorer
 from dream2reward.cli.main import main
@@ -20,10 +20,6 @@ from dream2reward_client import Episode, RewardClient
 
 FRAMES = moving_square(16)
 TASK = "push the square"
-
-
-def same(a, b) -> bool:
-    return np.array_equal(np.asarray(a, float), np.asarray(b, float), equal_nan=True)
 
 
 @pytest.fixture(scope="module")
