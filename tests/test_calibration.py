@@ -1,7 +1,8 @@
 """A checkpoint's calibration holds only for the raw reward it was estimated on: `d2r calibrate`
-records that reward's fingerprint, and a checkpoint whose weights, progress head or saved
-inference settings changed since drops it at load (normalized NaN), with a warning saying
-what to run. A calibration of the first format (no fingerprint) is taken as it is."""
+records what that reward was made of (model.reward_identity: the weights, the progress head,
+the config), and a checkpoint changed since drops it at load (normalized NaN, GetModelInfo
+calibrated false), with a warning naming what changed and what to run. A calibration of the
+first format (no record) is taken as it is."""
 
 from __future__ import annotations
 
@@ -12,12 +13,15 @@ import shutil
 import numpy as np
 import pytest
 
-from conftest import add_progress_head, moving_square, write_tiny_checkpoint
+from conftest import add_progress_head, moving_square, running_server, write_tiny_checkpoint
 from dream2reward import RewardModel
 from dream2reward.cli.main import main
 from dream2reward.data import DatasetWriter, Episode, uniform_timestamps
+from dream2reward.foundations.errors import CheckpointError
 from dream2reward.model.calibration import Calibration
-from dream2reward.model.checkpoint import reward_fingerprint, stale_calibration
+from dream2reward.model.checkpoint import read_config
+from dream2reward.model.reward_identity import measured, stale
+from dream2reward_client import RewardClient
 
 TASK = "push"
 
@@ -35,56 +39,103 @@ def calibrated(tmp_path_factory):
     return ckpt
 
 
+def why(ckpt) -> str | None:
+    return stale(ckpt, Calibration.load(ckpt / "calibration.json"), read_config(ckpt)[0])
+
+
 def normalized(ckpt) -> np.ndarray:
     s = RewardModel.load(ckpt).score_episode(moving_square(10, seed=0), TASK)
     return s.normalized[s.valid]
 
 
-def test_calibrate_records_the_fingerprint_of_the_reward_it_measured(calibrated):
+def edit_config(ckpt, change) -> None:
+    doc = json.loads((ckpt / "config.json").read_text())
+    change(doc["config"])
+    (ckpt / "config.json").write_text(json.dumps(doc))
+
+
+def test_calibrate_records_what_the_reward_it_measured_was_made_of(calibrated):
     doc = json.loads((calibrated / "calibration.json").read_text())
-    assert doc["format"] == 2 and doc["model"] == reward_fingerprint(calibrated)
-    assert set(doc["stats"]) == {TASK, "*"}
-    assert Calibration.load(calibrated / "calibration.json").model == doc["model"]
-    assert stale_calibration(calibrated) is None
-    assert np.isfinite(normalized(calibrated)).all()
+    assert doc["format"] == 2 and doc["measured"] == measured(calibrated)
+    assert doc["measured"]["progress"] is None and set(doc["stats"]) == {TASK, "*"}
+    assert why(calibrated) is None and np.isfinite(normalized(calibrated)).all()
 
 
-def test_the_fingerprint_is_the_raw_reward_not_the_name_or_the_calibration(calibrated, tmp_path):
-    copy = shutil.copytree(calibrated, tmp_path / "copy")
-    doc = json.loads((copy / "config.json").read_text())
-    doc["meta"]["name"] = "renamed"
-    (copy / "config.json").write_text(json.dumps(doc))
-    (copy / "calibration.json").unlink()
-    assert reward_fingerprint(copy) == reward_fingerprint(calibrated)
+def test_what_does_not_decide_the_reward_changes_nothing(calibrated, tmp_path):
+    ckpt = shutil.copytree(calibrated, tmp_path / "m")
+    doc = json.loads((ckpt / "config.json").read_text())
+    doc["meta"]["name"] = "renamed"  # the name, and where a plug-in encoder was read from
+    doc["config"]["vision"]["path"] = str(tmp_path / "elsewhere")
+    (ckpt / "config.json").write_text(json.dumps(doc))
+    assert why(ckpt) is None
+    # a setting an older release did not record is read with its default: not a change
+    cal = json.loads((ckpt / "calibration.json").read_text())
+    del cal["measured"]["config"]["reward"]["eps_rest"]
+    (ckpt / "calibration.json").write_text(json.dumps(cal))
+    assert why(ckpt) is None
 
 
-@pytest.mark.parametrize("change", ["progress head", "weights", "setting"])
+@pytest.mark.parametrize("change", ["progress head", "weights", "setting", "fps"])
 def test_a_changed_reward_drops_the_calibration_at_load(calibrated, tmp_path, caplog, change):
     ckpt = shutil.copytree(calibrated, tmp_path / "m")
     if change == "progress head":  # e.g. a `d2r mix-heads` head copied in
         add_progress_head(ckpt, weight=0.5)
+        named = "its progress head and config.json's progress_weight"
     elif change == "weights":
         write_tiny_checkpoint(tmp_path / "other", seed=1)
         shutil.copy(tmp_path / "other" / "model.safetensors", ckpt / "model.safetensors")
-    else:  # an inference setting written into config.json by hand
-        doc = json.loads((ckpt / "config.json").read_text())
-        doc["config"]["reward"]["eps_num"] = 0.5
-        (ckpt / "config.json").write_text(json.dumps(doc))
-    why = stale_calibration(ckpt)
-    assert why and "d2r calibrate" in why and reward_fingerprint(ckpt) in why
+        named = "its weights"
+    elif change == "setting":  # an inference setting written into config.json by hand
+        edit_config(ckpt, lambda c: c["reward"].update(eps_num=0.5))
+        named = "config.json's reward.eps_num"
+    else:  # not an inference setting, and it still changes the reward
+        edit_config(ckpt, lambda c: c.update(fps=c["fps"] * 2))
+        named = "config.json's fps"
+    text = why(ckpt)
+    assert text and f"({named} changed since `d2r calibrate`)" in text and "d2r calibrate" in text
     with caplog.at_level(logging.WARNING):
         assert np.isnan(normalized(ckpt)).all()
-    assert "estimated on another raw reward" in caplog.text
+    assert named in caplog.text
     # recalibrating makes it hold again
     assert main(["calibrate", "--model", str(ckpt), "--data", str(calibrated.parent / "d")]) == 0
-    assert stale_calibration(ckpt) is None and np.isfinite(normalized(ckpt)).all()
+    assert why(ckpt) is None and np.isfinite(normalized(ckpt)).all()
 
 
-def test_a_calibration_without_a_fingerprint_is_taken_as_it_is(calibrated, tmp_path):
+def test_calibrate_with_new_settings_records_them(calibrated, tmp_path, caplog):
+    ckpt = shutil.copytree(calibrated, tmp_path / "m")
+    data = ["--data", str(calibrated.parent / "d")]
+    with caplog.at_level(logging.WARNING):
+        assert main(["calibrate", "--model", str(ckpt), *data, "--ode-steps", "3"]) == 0
+    assert "estimated on another raw reward" not in caplog.text  # no warning to itself
+    assert read_config(ckpt)[0].ode_steps == 3 and why(ckpt) is None
+
+
+def test_the_server_reports_a_stale_checkpoint_uncalibrated(calibrated, tmp_path):
+    ckpt = shutil.copytree(calibrated, tmp_path / "m")
+    with running_server(RewardModel.load(ckpt)) as srv, RewardClient(f"localhost:{srv.port}") as c:
+        assert c.info().calibrated
+    edit_config(ckpt, lambda c: c["reward"].update(tau_m=0.5))
+    with running_server(RewardModel.load(ckpt)) as srv, RewardClient(f"localhost:{srv.port}") as c:
+        assert not c.info().calibrated
+
+
+def test_a_calibration_without_a_record_is_taken_as_it_is(calibrated, tmp_path):
     ckpt = shutil.copytree(calibrated, tmp_path / "m")
     stats = json.loads((ckpt / "calibration.json").read_text())["stats"]
     (ckpt / "calibration.json").write_text(json.dumps(stats))  # the first format
     add_progress_head(ckpt, weight=0.5)  # cannot be told apart: held
-    assert Calibration.load(ckpt / "calibration.json").model is None
-    assert stale_calibration(ckpt) is None
-    assert np.isfinite(normalized(ckpt)).all()
+    assert Calibration.load(ckpt / "calibration.json").measured is None
+    assert why(ckpt) is None and np.isfinite(normalized(ckpt)).all()
+
+
+def test_calibration_files_are_read_by_their_format(tmp_path):
+    f = tmp_path / "calibration.json"
+    f.write_text(json.dumps({"format": {"mu": 0.5, "sigma": 2.0}}))  # a first-format task
+    assert Calibration.load(f).stats == {"format": (0.5, 2.0)}
+    f.write_text(json.dumps({"format": 3, "measured": {}, "stats": {}}))
+    with pytest.raises(CheckpointError, match=r"calibration format 3 is newer.*upgrade"):
+        Calibration.load(f)
+    for bad in ('{"format": 2}', "{not json", '{"*": {"mu": 1}}'):
+        f.write_text(bad)
+        with pytest.raises(CheckpointError, match=r"unreadable calibration.*d2r calibrate"):
+            Calibration.load(f)

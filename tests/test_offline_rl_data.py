@@ -113,7 +113,8 @@ def test_label_refuses_a_stale_calibration_before_the_model_loads(tiny_ckpt, tmp
     from dream2reward.model.calibration import Calibration
 
     ckpt = shutil.copytree(tiny_ckpt, tmp_path / "m")  # calibrated on another raw reward
-    Calibration({"*": (0.1, 0.5)}, model="000000000000").save(ckpt / "calibration.json")
+    measured = {"weights": "000000000000", "progress": None, "config": {}}
+    Calibration({"*": (0.1, 0.5)}, measured).save(ckpt / "calibration.json")
     DatasetWriter(tmp_path / "d").add(episode_with_steps("ep0"))
     args = ["label", "--model", str(ckpt), "--data", str(tmp_path / "d")]
     assert main([*args, "--out", str(tmp_path / "o")]) != 0

@@ -15,7 +15,7 @@ import pytest
 import torch
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
-from conftest import free_port, moving_square, running_server, scrape
+from conftest import free_port, moving_square, running_server, same, scrape
 from dream2reward.model.checkpoint import motion_floor
 from dream2reward_client import (
     AsyncRewardClient,
@@ -30,10 +30,6 @@ from dream2reward_client.image import encode_png
 from dream2reward_client.proto import pb, pb_grpc
 
 FRAMES = moving_square(14)
-
-
-def same(a, b) -> bool:
-    return np.array_equal(np.asarray(a, float), np.asarray(b, float), equal_nan=True)
 
 
 @pytest.fixture(scope="module")

@@ -77,8 +77,16 @@ def train_baseline(
         torch.manual_seed(seed)  # before the network's initialisation
         fit = ProgressNet(meta["latent_shape"], history, lenc.dim, **net_options)
         ends, fallback = (None, 0) if label == "time" else _success_ends(records, lat, fps)
-        rule = LabelRule(ends, done=label == "done", rewind_cost=rewind_cost)
-        plan = FitPlan(steps, batch_size, lr, history, seed, rewind_p, rule, mismatch)
+        plan = FitPlan(
+            steps=steps,
+            batch_size=batch_size,
+            lr=lr,
+            history=history,
+            seed=seed,
+            rewind_p=rewind_p,
+            rule=LabelRule(ends, done=label == "done", rewind_cost=rewind_cost),
+            mismatch=mismatch,
+        )
         _fit_progress(fit, lat, records, lenc, plan, progress)
     meta = {
         **meta,
@@ -158,15 +166,23 @@ def first_latents(lat: list[torch.Tensor], task_of: np.ndarray, n: int) -> np.nd
 
 @dataclass(frozen=True)
 class FitPlan:
-    """How a progress head is fitted: train_baseline's arguments of the same names."""
+    """How a progress head is fitted (train_baseline's arguments, the label rule built)."""
 
+    # optimiser steps, each of one batch of clips
     steps: int
+    # clips a step
     batch_size: int
+    # AdamW's peak learning rate (a linear warm-up over 100 steps, times a cosine to 0)
     lr: float
+    # H_p: the grid latents a clip holds
     history: int
+    # seeds the clip draws (the mismatch draws use their own stream, [seed, 1])
     seed: int
+    # the share of clips rewound (baselines.progress.rewind_batch)
     rewind_p: float
+    # the labels, from --label and --rewind-cost
     rule: LabelRule
+    # the instruction-mismatch negatives
     mismatch: Mismatch
 
 

@@ -61,7 +61,8 @@ def run(args: argparse.Namespace) -> int:
     from dream2reward import EpisodeInput, RewardModel
     from dream2reward.data.dataset import Dataset
     from dream2reward.model.calibration import POOLED, Calibration
-    from dream2reward.model.checkpoint import CALIBRATION, reward_fingerprint
+    from dream2reward.model.checkpoint import CALIBRATION
+    from dream2reward.model.reward_identity import measured
 
     if args.horizon is not None:
         _set_horizon(args.model, args.horizon, keep_eps=args.eps_num is None)
@@ -76,6 +77,9 @@ def run(args: argparse.Namespace) -> int:
             f"ode_steps = {args.ode_steps}",
             ode_steps=args.ode_steps,
         )
+    changed = (args.horizon, args.eps_num, args.eps_rest, args.ode_steps) != (None,) * 4
+    if changed:  # the old statistics were of another raw reward: the model is uncalibrated
+        (Path(args.model) / CALIBRATION).unlink(missing_ok=True)
     model = RewardModel.load(args.model)
     by_task: dict[str, list] = {}
     for d in args.data:
@@ -92,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
                 0
             ]
             by_task.setdefault(ep.task, []).append(s.raw[s.valid])
-    cal = Calibration.estimate(by_task, model=reward_fingerprint(args.model))
+    cal = Calibration.estimate(by_task, measured=measured(args.model))
     cal.save(Path(args.model) / CALIBRATION)
     mu, sigma = cal.stats[POOLED]
     print(

@@ -5,8 +5,8 @@
     model.safetensors    EMA field weights (`field.*`), normaliser (`normalizer.*`), the
                          frozen initial noise (`noise.x0`), the flow target's displacement
                          scales (`target.scale`; absent in endpoint-space checkpoints)
-    calibration.json     per-task (μ, σ) of the raw reward and the reward fingerprint it was
-                         estimated on (optional; dropped at load when stale)
+    calibration.json     per-task (μ, σ) of the raw reward and what it was estimated on
+                         (optional; model.reward_identity drops a stale one at load)
     progress/            a progress head (optional; model.progress_head): the served reward
                          adds progress_weight · p_t
 
@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import logging
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -37,8 +36,6 @@ from dream2reward.model.target import FlowTarget
 
 CONFIG, WEIGHTS, CALIBRATION = "config.json", "model.safetensors", "calibration.json"
 FILES = (WEIGHTS, CONFIG, CALIBRATION)  # what a checkpoint is (its identity: `digest`)
-
-log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -75,51 +72,18 @@ def digest(path: str | Path, files: tuple[str, ...] | None = None) -> str:
     checkpoint and one recalibrated or set to other inference settings is another. A missing
     file hashes as empty. Baselines pass theirs."""
     if files is None:
-        files = FILES + _head_files(path)
+        files = FILES + head_files(path)
     h = hashlib.sha256()
-    _hash_files(h, Path(path), files)
+    hash_files(h, Path(path), files)
     return h.hexdigest()[:12]
 
 
-def reward_fingerprint(path: str | Path, config: ModelConfig | None = None) -> str:
-    """12 hex digits of what decides a checkpoint's raw reward: its weights, its progress
-    head's files and its saved inference settings (`config`, default: read from config.json),
-    not its calibration or its name. `d2r calibrate` records it in calibration.json, so a
-    calibration estimated before the weights, the head or the settings changed is known
-    stale (`stale_calibration`)."""
-    path = Path(path)
-    config = config if config is not None else read_config(path)[0]
-    h = hashlib.sha256()
-    _hash_files(h, path, (WEIGHTS, *_head_files(path)))
-    h.update(json.dumps(config.inference_settings(), sort_keys=True).encode())
-    return h.hexdigest()[:12]
-
-
-def stale_calibration(path: str | Path, config: ModelConfig | None = None) -> str | None:
-    """Why the checkpoint's calibration.json does not hold for it (a sentence saying what to
-    run), or None where it holds or none is recorded: a calibration that records the
-    `reward_fingerprint` of another raw reward (its weights, progress head or inference
-    settings changed since `d2r calibrate`). A calibration written before fingerprints were
-    recorded cannot be checked and is taken as it is."""
-    cal = Calibration.load(Path(path) / CALIBRATION)
-    if cal.model is None or not cal.stats:
-        return None
-    now = reward_fingerprint(path, config)
-    if cal.model == now:
-        return None
-    return (
-        f"{Path(path) / CALIBRATION} was estimated on another raw reward (fingerprint "
-        f"{cal.model}, this checkpoint's is {now}: its weights, progress head or inference "
-        f"settings changed since), so normalized rewards are undefined; run "
-        f"`d2r calibrate --model {path} --data ...` on it"
-    )
-
-
-def _head_files(path: str | Path) -> tuple[str, ...]:
+def head_files(path: str | Path) -> tuple[str, ...]:
+    """The progress head's files of the checkpoint at `path` (none where it has no head)."""
     return progress_head.FILES if (Path(path) / progress_head.DIR).is_dir() else ()
 
 
-def _hash_files(h, root: Path, files: tuple[str, ...]) -> None:
+def hash_files(h, root: Path, files: tuple[str, ...]) -> None:
     """Feed each of `files` (under `root`) into `h`, name first; a missing file as empty."""
     for name in files:
         f = root / name
@@ -261,17 +225,12 @@ def load_weights(path: str | Path) -> ModelWeights:
             f"checkpoint has no {progress_head.DIR}/ head; copy the head back, or set "
             '"progress_weight": 0 in its config.json'
         )
-    calibration = Calibration.load(path / CALIBRATION)
-    stale = stale_calibration(path, config)
-    if stale:
-        log.warning(stale)
-        calibration = Calibration()
     return ModelWeights(
         config,
         field,
         normalizer,
         noise,
-        calibration,
+        Calibration.load(path / CALIBRATION),
         meta,
         target,
         head,

@@ -25,6 +25,7 @@ import torch
 from dream2reward.data.episode import check_frames, uniform_timestamps
 from dream2reward.encoders import EncoderSpec, build_language, build_visual
 from dream2reward.foundations.errors import EncoderMismatchError, InputError
+from dream2reward.model import reward_identity
 from dream2reward.model.calibration import Calibration
 from dream2reward.model.checkpoint import inference_config, load_weights
 from dream2reward.model.config import ModelConfig
@@ -108,7 +109,7 @@ class RewardModel:
         path = Path(path) if path is not None else default_model_path()
         w = load_weights(path)
         cfg = inference_config(w.config, inference)
-        calibration = _calibration_for(w.calibration, w.config, cfg)
+        calibration = _calibration_for(path, w.calibration, w.config, cfg)
         span = context_span(cfg.history, cfg.history_stride, cfg.horizon)
         if w.progress is not None and w.progress.history > span:  # `--set horizon=` shrank it
             raise InputError(
@@ -278,10 +279,18 @@ def _resolve(stored: EncoderSpec, given: EncoderSpec | None, kind: str) -> Encod
     return EncoderSpec(stored.id, given.path or stored.path, stored.options)
 
 
-def _calibration_for(cal: Calibration, saved: ModelConfig, cfg: ModelConfig) -> Calibration:
-    """A checkpoint's calibration was estimated under its own inference settings (`d2r
-    calibrate` writes them to config.json first): under any other it does not hold, so the
-    model is uncalibrated there (`normalized` NaN, GetModelInfo calibrated false)."""
+def _calibration_for(
+    path: Path, cal: Calibration, saved: ModelConfig, cfg: ModelConfig
+) -> Calibration:
+    """A checkpoint's calibration was estimated on the raw reward of its weights, head and
+    saved config (`d2r calibrate` writes the settings to config.json first): where the
+    checkpoint changed since (model.reward_identity) or `cfg` overrides an inference setting,
+    it does not hold, so the model is uncalibrated there (`normalized` NaN, GetModelInfo
+    calibrated false)."""
+    why = reward_identity.stale(path, cal, saved)
+    if why:
+        log.warning(why)
+        return Calibration()
     changed = saved.changed_settings(cfg)
     if cal.stats and changed:
         log.warning(

@@ -152,7 +152,8 @@ def episode_step_arrays(ep: Episode, s: EpisodeScores, settings: RewardSettings)
     if settings.use == "normalized" and s.valid.any() and np.isnan(values[s.valid]).all():
         raise InputError(
             f"episode {ep.id!r}: the model has no calibration for task {ep.task!r} (or was "
-            "loaded with inference overrides its calibration was not made under), so the "
+            "loaded with inference overrides its calibration was not made under, or the "
+            "checkpoint changed since `d2r calibrate`: see the warning above), so the "
             "normalized reward is undefined; label with --step-reward raw, or write the "
             "settings into a copy's config.json and calibrate it first (d2r calibrate)"
         )

@@ -81,13 +81,17 @@ def overridden(model: str | Path | None, inference: dict) -> list[str]:
 
 def stale(model: str | Path | None) -> str | None:
     """Why the calibration of the checkpoint at `model` does not hold for its own raw reward
-    (model.checkpoint.stale_calibration), read from its files; None where it holds or for a
+    (model.reward_identity.stale), read from its files; None where it holds or for a
     baseline, which has none."""
     from dream2reward.baselines import is_baseline
-    from dream2reward.model.checkpoint import stale_calibration
+    from dream2reward.model import reward_identity
+    from dream2reward.model.calibration import Calibration
+    from dream2reward.model.checkpoint import CALIBRATION, read_config
 
     path = _checkpoint(model)
-    return None if is_baseline(path) else stale_calibration(path)
+    if is_baseline(path):
+        return None
+    return reward_identity.stale(path, Calibration.load(path / CALIBRATION), read_config(path)[0])
 
 
 def _checkpoint(model: str | Path | None) -> Path:
