@@ -139,3 +139,12 @@ def test_calibration_files_are_read_by_their_format(tmp_path):
         f.write_text(bad)
         with pytest.raises(CheckpointError, match=r"unreadable calibration.*d2r calibrate"):
             Calibration.load(f)
+
+
+def test_the_default_model_records_what_its_calibration_measured():
+    """So a copy of it given another progress/ (the MODEL_CARD's candidate recipe) is stale."""
+    from dream2reward.model.reward_model import default_model_path
+
+    path = default_model_path()
+    assert Calibration.load(path / "calibration.json").measured is not None
+    assert why(path) is None
