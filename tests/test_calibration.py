@@ -13,15 +13,22 @@ import shutil
 import numpy as np
 import pytest
 
-from conftest import add_progress_head, moving_square, running_server, write_tiny_checkpoint
+from conftest import (
+    add_progress_head,
+    moving_square,
+    running_server,
+    scrape,
+    write_tiny_checkpoint,
+)
 from dream2reward import RewardModel
 from dream2reward.cli.main import main
-from dream2reward.data import DatasetWriter, Episode, uniform_timestamps
+from dream2reward.data import DatasetWriter, uniform_timestamps
+from dream2reward.data import Episode as Demo
 from dream2reward.foundations.errors import CheckpointError
 from dream2reward.model.calibration import Calibration
 from dream2reward.model.checkpoint import read_config
 from dream2reward.model.reward_identity import measured, stale
-from dream2reward_client import RewardClient
+from dream2reward_client import Episode, RewardClient
 
 TASK = "push"
 
@@ -34,7 +41,7 @@ def calibrated(tmp_path_factory):
     w = DatasetWriter(root / "d")
     for i in range(3):
         frames = moving_square(10, seed=i)
-        w.add(Episode(f"e{i}", TASK, frames, uniform_timestamps(10, 10)), fps=10.0)
+        w.add(Demo(f"e{i}", TASK, frames, uniform_timestamps(10, 10)), fps=10.0)
     assert main(["calibrate", "--model", str(ckpt), "--data", str(root / "d")]) == 0
     return ckpt
 
@@ -115,8 +122,16 @@ def test_the_server_reports_a_stale_checkpoint_uncalibrated(calibrated, tmp_path
     with running_server(RewardModel.load(ckpt)) as srv, RewardClient(f"localhost:{srv.port}") as c:
         assert c.info().calibrated
     edit_config(ckpt, lambda c: c["reward"].update(tau_m=0.5))
+    doc = json.loads((ckpt / "config.json").read_text())
+    doc["meta"]["tasks"] = [TASK]  # as `d2r train` records them
+    (ckpt / "config.json").write_text(json.dumps(doc))
     with running_server(RewardModel.load(ckpt)) as srv, RewardClient(f"localhost:{srv.port}") as c:
         assert not c.info().calibrated
+        with c.stream(Episode(task=TASK)) as s:
+            [s.score(f) for f in moving_square(6)]
+        metrics = scrape(srv.metrics_port)
+    # a trained task keeps its own text as its metric label without its calibration
+    assert ("d2r_raw_reward_count", frozenset({("task", TASK)})) in metrics
 
 
 def test_a_calibration_without_a_record_is_taken_as_it_is(calibrated, tmp_path):

@@ -120,8 +120,10 @@ class RewardServer:
                 await self._release()  # a checkpoint that will not load
                 raise
         engine = self.model.engine
-        # calibrated tasks are registered names too: their text may appear as a label
-        self.metrics.register_tasks(t for t in engine.calibration.stats if t != "*")
+        # the model's trained and calibrated tasks are registered names too: their text may
+        # appear as a label (the trained ones also where a calibration was dropped)
+        trained = self.model.meta.get("tasks", [])
+        self.metrics.register_tasks([*trained, *(t for t in engine.calibration.stats if t != "*")])
         # reported in ModelInfo: rewards are bitwise reproducible for a given thread count
         engine.threads = s.torch_threads
         torch.set_num_threads(s.torch_threads)

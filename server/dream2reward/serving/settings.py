@@ -120,7 +120,7 @@ class ServerSettings(BaseSettings):
     metric_task_names: Annotated[list[str], NoDecode] = Field(
         default_factory=list,
         description="task texts shown verbatim as the reward histogram's task label (besides "
-        "the model's calibrated tasks); any other task shows as a short hash",
+        "the model's trained and calibrated tasks); any other task shows as a short hash",
     )
     health_stall_s: float = Field(
         30.0,
