@@ -173,5 +173,6 @@ def run_mix(args: argparse.Namespace) -> int:
         f"mixture of {len(heads)} progress heads -> {args.out}; as a checkpoint's progress/, serve "
         f"it at progress_weight {total:g} for r + "
         + " + ".join(f"{w:g}·p_{i}" for i, (_, w) in enumerate(heads))
+        + ", then d2r calibrate that checkpoint (its old calibration no longer holds)"
     )
     return 0
