@@ -150,7 +150,13 @@ def test_calibration_files_are_read_by_their_format(tmp_path):
     f.write_text(json.dumps({"format": 3, "measured": {}, "stats": {}}))
     with pytest.raises(CheckpointError, match=r"calibration format 3 is newer.*upgrade"):
         Calibration.load(f)
-    for bad in ('{"format": 2}', "{not json", '{"*": {"mu": 1}}'):
+    bads = (
+        '{"format": 2}',
+        "{not json",
+        '{"*": {"mu": 1}}',
+        '{"format": 2, "measured": 3, "stats": {}}',
+    )
+    for bad in bads:
         f.write_text(bad)
         with pytest.raises(CheckpointError, match=r"unreadable calibration.*d2r calibrate"):
             Calibration.load(f)

@@ -82,6 +82,8 @@ class Calibration:
                         f"({FORMAT}); upgrade dream2reward, or run d2r calibrate again"
                     )
                 measured, d = d["measured"], d["stats"]
+                if not isinstance(measured, dict):
+                    raise TypeError(f"'measured' is {type(measured).__name__}, not a mapping")
             return cls({k: (float(v["mu"]), float(v["sigma"])) for k, v in d.items()}, measured)
         except CheckpointError:
             raise
