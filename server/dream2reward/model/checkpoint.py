@@ -74,24 +74,19 @@ def digest(path: str | Path, files: tuple[str, ...] | None = None) -> str:
     if files is None:
         files = FILES + head_files(path)
     h = hashlib.sha256()
-    hash_files(h, Path(path), files)
+    for name in files:
+        f = Path(path) / name
+        h.update(name.encode() + b"\0")
+        if f.is_file():
+            with f.open("rb") as fh:
+                while chunk := fh.read(1 << 20):
+                    h.update(chunk)
     return h.hexdigest()[:12]
 
 
 def head_files(path: str | Path) -> tuple[str, ...]:
     """The progress head's files of the checkpoint at `path` (none where it has no head)."""
     return progress_head.FILES if (Path(path) / progress_head.DIR).is_dir() else ()
-
-
-def hash_files(h, root: Path, files: tuple[str, ...]) -> None:
-    """Feed each of `files` (under `root`) into `h`, name first; a missing file as empty."""
-    for name in files:
-        f = root / name
-        h.update(name.encode() + b"\0")
-        if f.is_file():
-            with f.open("rb") as fh:
-                while chunk := fh.read(1 << 20):
-                    h.update(chunk)
 
 
 def read_config(path: str | Path) -> tuple[ModelConfig, dict]:

@@ -12,18 +12,11 @@ ModelConfig.from_dict, so a setting added since with its default changes nothing
 
 from __future__ import annotations
 
-import hashlib
 from pathlib import Path
 from typing import Any
 
 from dream2reward.model.calibration import Calibration
-from dream2reward.model.checkpoint import (
-    CALIBRATION,
-    WEIGHTS,
-    hash_files,
-    head_files,
-    read_config,
-)
+from dream2reward.model.checkpoint import CALIBRATION, WEIGHTS, digest, head_files, read_config
 from dream2reward.model.config import ModelConfig
 
 # config entries that do not decide the reward: where a plug-in encoder was read from, and
@@ -38,8 +31,8 @@ def measured(path: str | Path, config: ModelConfig | None = None) -> dict[str, A
     config = config if config is not None else read_config(path)[0]
     head = head_files(path)
     return {
-        "weights": _sha(path, (WEIGHTS,)),
-        "progress": _sha(path, head) if head else None,
+        "weights": digest(path, (WEIGHTS,)),
+        "progress": digest(path, head) if head else None,
         "config": config.to_dict(),
     }
 
@@ -64,12 +57,6 @@ def stale(path: str | Path, cal: Calibration, config: ModelConfig) -> str | None
         "changed since `d2r calibrate`), so normalized rewards are undefined; run "
         f"`d2r calibrate --model {path} --data ...` on it"
     )
-
-
-def _sha(root: Path, files: tuple[str, ...]) -> str:
-    h = hashlib.sha256()
-    hash_files(h, root, files)
-    return h.hexdigest()[:12]
 
 
 def _changed_config(was: Any, config: ModelConfig) -> list[str]:
