@@ -170,6 +170,7 @@ class Walk:
         self.exported: dict[str, str] = {}  # what the README's `export` lines set
         # run right after a server starts: what the README says was done before its output
         self.after_start: dict[str, Callable[[int, dict], None]] = {}
+        self.seconds: list[tuple[float, int, str]] = []  # (time, README line, command) per step
 
     def sub(self, text: str) -> str:
         return re.sub(r"\b(50051|9464|6000)\b", lambda m: str(self.ports[int(m[0])]), text)
@@ -183,6 +184,11 @@ class Walk:
         return re.sub(r"\{(tiny|free|port:\d+)\}", value, extra)
 
     def step(self, cmd: rb.Command) -> None:
+        t0 = time.perf_counter()
+        self._step(cmd)
+        self.seconds.append((time.perf_counter() - t0, cmd.line, cmd.text[:70]))
+
+    def _step(self, cmd: rb.Command) -> None:
         step = self.plan(cmd)
         if step.needs and self.missing.get(step.needs):
             warnings.warn(f"README line {cmd.line} not run: needs {step.needs}", stacklevel=1)
@@ -209,8 +215,12 @@ class Walk:
                 stack.close()
 
     def close(self) -> None:
+        t0 = time.perf_counter()
         while self.background:
             self.background.pop()[1].close()
+        self.seconds.append((time.perf_counter() - t0, 0, "(servers left running, stopped)"))
+        with open(self.logs / "walk-seconds.tsv", "w") as f:  # where the walkthrough's time goes
+            f.writelines(f"{s:.1f}\t{line}\t{text}\n" for s, line, text in sorted(self.seconds))
 
     def shell(self, text: str) -> str:
         out = subprocess.run(

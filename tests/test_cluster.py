@@ -210,12 +210,18 @@ def test_d2r_cluster_up_serves_until_sigterm(tiny_ckpt, tmp_path):
             s.bind(("127.0.0.1", p))
 
 
-def test_bench_through_the_proxy_with_one_and_two_replicas(tiny_ckpt, tmp_path):
-    from dream2reward.benchmarks.scale_out import run_scale_out, table
+def test_bench_through_the_proxy_with_one_and_two_replicas(tiny_ckpt, tmp_path, capsys):
+    """README's `d2r bench --replicas` through the CLI (the walkthrough leaves it to this test:
+    the same command, smaller)."""
+    import json
 
-    res = run_scale_out(tiny_ckpt, tmp_path, (1, 2), streams=4, frames_per_stream=8, pairs=1)
-    assert set(res["replicas"]) == {1, 2}
+    from dream2reward.cli.main import main
+
+    argv = ["bench", "--model", str(tiny_ckpt), "--out", str(tmp_path), "--replicas", "1,2"]
+    argv += ["--compare-at", "4", "--frames-per-stream", "8", "--ratio-pairs", "1"]
+    assert main(argv) == 0
+    res = json.loads((tmp_path / "scale_out.json").read_text())
+    assert set(res["replicas"]) == {"1", "2"}
     assert all(r["errors"] == 0 and r["throughput_fps"] > 0 for r in res["replicas"].values())
     assert res["proxy_vs_direct"]["throughput_ratio"] > 0
-    assert "through proxy / direct" in table(res)
-    assert (tmp_path / "scale_out.json").exists()
+    assert "through proxy / direct" in capsys.readouterr().out

@@ -47,7 +47,6 @@ INIT = "--batch-size 8 --warmup-steps 1 --ckpt-every 2 --val-every 2 --steps 2" 
 RAY = "Ray starts in ~45 s here; tests/test_ray_labeling.py runs this path (same bytes, resumes)"
 CLUSTER = "--replicas 1 --model {tiny} --port {port:50051} --first-replica-port {free} "
 CLUSTER += "--first-metrics-port {free}"
-SCALE = "--replicas 1 --ratio-pairs 1 --compare-at 2 --frames-per-stream 8 --model {tiny}"
 MW = "--tasks door-open-v3 --modes expert,stall --failures-per-seed 1 --cameras 3:64 "
 MW += "--protocols short"
 RL_DATA = "--tasks drawer-open-v3 --seeds-per-task 1 --modes expert,random --episode-steps 30 "
@@ -118,7 +117,8 @@ PLAN: dict[str, Step] = {
                            until="d2r bench --target", needs="nginx"),
     "d2r bench --target": Step("tiny", "~30 s", "--concurrency 2 --frames-per-stream 8",
                                needs="nginx"),
-    "d2r bench --replicas": Step("tiny", "~7 min", SCALE, needs="nginx"),
+    "d2r bench --replicas": Step("skip", "~7 min: tests/test_cluster.py runs it smaller "
+                                 "(test_bench_through_the_proxy_with_one_and_two_replicas)"),
     "mkdir -p runs/v2.2 && git archive": Step("run", needs="history"),
     "d2r serve --model runs/v2.2": Step("serve", "v2.2 out of git history", "--port {port:50051} "
                                         "--metrics-port {free}", needs="history"),
