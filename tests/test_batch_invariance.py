@@ -12,6 +12,7 @@ from conftest import moving_square
 from dream2reward.foundations.batch_invariance import (
     CHUNK,
     RowSizes,
+    ShapeGraphs,
     fixed_chunks,
     probe_row_sizes,
     split_rows,
@@ -107,3 +108,36 @@ def test_one_encode_path(tiny_model):
     assert torch.equal(eng.normalizer(z), eng.encode(list(frames)))
     fresh = build_visual(eng.vision.spec)  # as the trainer builds it
     assert torch.equal(encode_frames(fresh, frames), z)
+
+
+class _ByRowCount(torch.nn.Module):
+    """Rows doubled in calls of more than two rows: a branch a trace records only one side of."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x * 2 if x.shape[0] > 2 else x + 0
+
+
+class _Flattened(torch.nn.Module):
+    """A row count written into the trace as a constant (a Python int from the shape)."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return (x + 1).reshape(int(x.shape[0]), -1)
+
+
+def test_a_trace_is_reused_at_another_row_count_only_where_it_gives_eager_bits():
+    """ShapeGraphs traces a network once and keeps that trace for other row counts where it
+    matches eager bitwise on random rows; a trace that takes a branch on the row count, or holds
+    it as a constant, is traced again at the new count. The numbers are eager's either way."""
+    linear = torch.nn.Linear(6, 3)
+    graphs = ShapeGraphs(linear, "forward")
+    xs = [torch.randn(n, 6, generator=torch.Generator().manual_seed(n)) for n in (1, 2, 5, 8)]
+    with torch.no_grad():
+        for x in xs:
+            assert torch.equal(graphs(x), linear(x))
+    assert len(graphs.traced_shapes) == 4 and len({id(g) for g in graphs._graphs.values()}) == 1
+    for module in (_ByRowCount(), _Flattened()):
+        graphs = ShapeGraphs(module, "forward")
+        for x in (torch.randn(1, 6), torch.randn(4, 2, 3)):  # the 2nd: another trailing shape
+            assert torch.equal(graphs(x), module(x))
+        x = torch.randn(4, 6)
+        assert torch.equal(graphs(x), module(x)) and len(set(graphs._graphs.values())) == 3

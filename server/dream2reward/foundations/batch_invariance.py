@@ -21,7 +21,8 @@ Two ways to make a row depend only on its own input:
 
 The thread count is part of the numerics, so every call of a network runs at its
 `Numerics.threads` (`Numerics.pinned`). Networks without data-dependent control flow run as
-TorchScript traces, one per input shape (`ShapeGraphs`): the same aten kernels as eager,
+TorchScript traces, one per input shape (`ShapeGraphs`; a trace made at one row count serves
+another where it gives eager's bits there): the same aten kernels as eager,
 bitwise (tested), but without Python taking the GIL between ops, so model threads running
 side by side do not stall each other.
 
@@ -154,7 +155,8 @@ class Numerics:
 
 
 class ShapeGraphs:
-    """A pure tensor method run as TorchScript traces, one per input shape, built on first use.
+    """A pure tensor method run as TorchScript traces, one per input shape, built on first use
+    (or an earlier trace at another row count, checked against eager: `_reuse`).
 
     A trace records the same aten kernels as eager (tests check bitwise equality) and runs the
     whole network without taking the GIL between ops. `torch.jit.trace` is deprecated in torch
@@ -183,6 +185,10 @@ class ShapeGraphs:
         return graph(*xs)
 
     def _trace(self, key: tuple, xs: tuple[torch.Tensor, ...]) -> Callable[..., torch.Tensor]:
+        reused = self._reuse(key, xs)
+        if reused is not None:
+            self._graphs[key] = reused
+            return reused
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")  # the deprecation notice and tracer hints
@@ -195,6 +201,33 @@ class ShapeGraphs:
             return self.fn
         self._graphs[key] = graph
         return graph
+
+    def _reuse(
+        self, key: tuple, xs: tuple[torch.Tensor, ...]
+    ) -> Callable[..., torch.Tensor] | None:
+        """A trace made at another row count, kept for this one if it gives eager's bits here
+        on random rows. A trace is a fixed sequence of aten ops: one that runs at this row count
+        and matches eager is the trace this row count would record (a row count baked into it,
+        or a branch taken on it, changes the shape or the numbers). The check is one eager and
+        one traced call; a new trace builds a TorchScript module per submodule (~0.7 s for
+        EfficientNet-Lite0 here), so a server's warm-up traces each network about once."""
+        rest = tuple((shape[1:], dtype) for shape, dtype in key)
+        graph = next(
+            (g for k, g in self._graphs.items() if tuple((s[1:], d) for s, d in k) == rest), None
+        )
+        if graph is None:
+            return None
+        g = torch.Generator().manual_seed(0)
+        rows = tuple(
+            torch.randn(x.shape, generator=g, dtype=x.dtype) if x.is_floating_point() else x
+            for x in xs
+        )
+        want = self.fn(*rows)
+        try:
+            got = graph(*rows)
+        except Exception:  # a row count baked into the trace
+            return None
+        return graph if got.shape == want.shape and torch.equal(got, want) else None
 
 
 class InvariantNetwork:
