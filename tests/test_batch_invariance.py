@@ -13,6 +13,7 @@ from dream2reward.foundations.batch_invariance import (
     CHUNK,
     RowSizes,
     ShapeGraphs,
+    bitwise_equal,
     fixed_chunks,
     probe_row_sizes,
     split_rows,
@@ -121,23 +122,48 @@ class _Flattened(torch.nn.Module):
     """A row count written into the trace as a constant (a Python int from the shape)."""
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return (x + 1).reshape(int(x.shape[0]), -1)
+        return (x + 1).reshape(1, -1) if x.shape[0] == 1 else x + 1
+
+
+class _Reshaped(torch.nn.Module):
+    """A row count baked into a reshape: the trace refuses other counts."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return (x + 1).reshape(int(x.shape[0]), 6)
+
+
+class _Clamped(torch.nn.Module):
+    """A branch on the row count whose sides agree on N(0, 1) rows, not on the data: the real
+    rows are checked too."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x.clamp(-20, 20) if x.shape[0] > 2 else x * 1
 
 
 def test_a_trace_is_reused_at_another_row_count_only_where_it_gives_eager_bits():
     """ShapeGraphs traces a network once and keeps that trace for other row counts where it
-    matches eager bitwise on random rows; a trace that takes a branch on the row count, or holds
-    it as a constant, is traced again at the new count. The numbers are eager's either way."""
-    linear = torch.nn.Linear(6, 3)
+    gives eager's bits there (on random rows and on the call's own); a trace that takes a branch
+    on the row count, or holds it as a constant, is traced again. Eager's bits either way, on
+    every later call too."""
+    linear = torch.nn.Linear(6, 3).requires_grad_(False)
     graphs = ShapeGraphs(linear, "forward")
     xs = [torch.randn(n, 6, generator=torch.Generator().manual_seed(n)) for n in (1, 2, 5, 8)]
-    with torch.no_grad():
-        for x in xs:
-            assert torch.equal(graphs(x), linear(x))
+    for _ in range(4):  # the JIT profiles the first calls and optimises later ones
+        assert all(bitwise_equal(graphs(x), linear(x)) for x in xs)
     assert len(graphs.traced_shapes) == 4 and len({id(g) for g in graphs._graphs.values()}) == 1
-    for module in (_ByRowCount(), _Flattened()):
+    big = torch.randn(4, 6) * 100
+    for module, x in ((_ByRowCount(), None), (_Flattened(), None), (_Reshaped(), None),
+                      (_Clamped(), big)):  # fmt: skip
         graphs = ShapeGraphs(module, "forward")
-        for x in (torch.randn(1, 6), torch.randn(4, 2, 3)):  # the 2nd: another trailing shape
-            assert torch.equal(graphs(x), module(x))
-        x = torch.randn(4, 6)
-        assert torch.equal(graphs(x), module(x)) and len(set(graphs._graphs.values())) == 3
+        x = torch.randn(4, 6) if x is None else x
+        for _ in range(3):
+            for y in (torch.randn(1, 6), torch.randn(4, 2, 3), x):  # the 2nd: other trailing
+                assert bitwise_equal(graphs(y), module(y)), type(module).__name__
+        assert len({id(g) for g in graphs._graphs.values()}) == 3, type(module).__name__
+
+
+def test_bitwise_equal_tells_signed_zeros_apart():
+    z = torch.zeros(3)
+    assert bitwise_equal(z, z.clone()) and not bitwise_equal(z, -z)
+    assert bitwise_equal(torch.tensor([float("nan")]), torch.tensor([float("nan")]))
+    assert not bitwise_equal(z, z.double()) and not bitwise_equal((z,), (z,))

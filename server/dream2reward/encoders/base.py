@@ -59,8 +59,9 @@ class VisualEncoder(FrozenModule):
     spec: EncoderSpec
     # (C, h, w) of one latent.
     latent_shape: tuple[int, int, int]
-    # `features` may run as a TorchScript trace (no data-dependent control flow; checked
-    # bitwise against eager in the tests). Plug-ins stay eager unless they say so.
+    # `features` may run as a TorchScript trace (no control flow on its data or on its row
+    # count: one trace serves every row count, checked against eager at each; tested bitwise
+    # against eager). Plug-ins stay eager unless they say so.
     traceable: bool = False
     # Cheap enough to probe for batch-invariant call sizes at load; otherwise frames are
     # encoded in fixed pairs (dream2reward.foundations.batch_invariance).

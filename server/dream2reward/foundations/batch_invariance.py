@@ -171,7 +171,8 @@ class ShapeGraphs:
 
     @property
     def traced_shapes(self) -> list[tuple]:
-        """The input shapes traced so far: ((shape, dtype) of each input, ...) per trace."""
+        """The input shapes with a trace so far (made there or reused): ((shape, dtype) of
+        each input, ...) per shape."""
         return list(self._graphs)
 
     def __call__(self, *xs: torch.Tensor) -> torch.Tensor:
@@ -205,29 +206,45 @@ class ShapeGraphs:
     def _reuse(
         self, key: tuple, xs: tuple[torch.Tensor, ...]
     ) -> Callable[..., torch.Tensor] | None:
-        """A trace made at another row count, kept for this one if it gives eager's bits here
-        on random rows. A trace is a fixed sequence of aten ops: one that runs at this row count
-        and matches eager is the trace this row count would record (a row count baked into it,
-        or a branch taken on it, changes the shape or the numbers). The check is one eager and
-        one traced call; a new trace builds a TorchScript module per submodule (~0.7 s for
-        EfficientNet-Lite0 here), so a server's warm-up traces each network about once."""
-        rest = tuple((shape[1:], dtype) for shape, dtype in key)
-        graph = next(
-            (g for k, g in self._graphs.items() if tuple((s[1:], d) for s, d in k) == rest), None
-        )
-        if graph is None:
-            return None
+        """A trace made at another row count, kept for this one if it gives eager's bits here,
+        on seeded random rows and on `xs`. A trace is a fixed sequence of aten ops, so one that
+        runs at this row count is the trace this count would record unless the network's code
+        branches on its row count: a baked-in count or a branch whose sides differ on these
+        rows shows as another shape or other bits, and is traced again. Evidence, not proof: a
+        traced network must not branch on its row count (as it must not branch on its data).
+        The check is two eager and two traced calls; a new trace builds a TorchScript module
+        per submodule (~0.7 s for EfficientNet-Lite0 here), so warm-up traces about once."""
+        rest = _trailing(key)
+        graphs = {id(g): g for k, g in self._graphs.items() if _trailing(k) == rest}
         g = torch.Generator().manual_seed(0)
         rows = tuple(
             torch.randn(x.shape, generator=g, dtype=x.dtype) if x.is_floating_point() else x
             for x in xs
         )
-        want = self.fn(*rows)
-        try:
-            got = graph(*rows)
-        except Exception:  # a row count baked into the trace
-            return None
-        return graph if got.shape == want.shape and torch.equal(got, want) else None
+        for graph in reversed(graphs.values()):  # the newest first
+            try:
+                if all(bitwise_equal(graph(*ins), self.fn(*ins)) for ins in (rows, xs)):
+                    return graph
+            except Exception:  # a row count baked into the trace, or eager refusing the rows
+                continue
+        return None
+
+
+def _trailing(key: tuple) -> tuple:
+    return tuple((shape[1:], dtype) for shape, dtype in key)
+
+
+def bitwise_equal(a: object, b: object) -> bool:
+    """Two tensors with the same shape, dtype and bits (+0 and -0 differ; NaN equals the same
+    NaN); False for anything else."""
+    if not (isinstance(a, torch.Tensor) and isinstance(b, torch.Tensor)):
+        return False
+    if a.shape != b.shape or a.dtype != b.dtype:
+        return False
+    if a.is_floating_point():
+        bits = {2: torch.int16, 4: torch.int32, 8: torch.int64}[a.element_size()]
+        return torch.equal(a.contiguous().view(bits), b.contiguous().view(bits))
+    return torch.equal(a, b)
 
 
 class InvariantNetwork:
@@ -290,7 +307,7 @@ class FrameSource(Protocol):
     """What encoding needs of a visual encoder (dream2reward.encoders.VisualEncoder)."""
 
     latent_shape: tuple[int, int, int]
-    traceable: bool  # `features` may run as a trace
+    traceable: bool  # `features` may run as a trace (no branch on its data or row count)
     probe_sizes: bool  # cheap enough to probe for verified call sizes; else fixed pairs
 
     def preprocess(self, frames: Sequence[np.ndarray]) -> torch.Tensor: ...
