@@ -185,8 +185,10 @@ class Walk:
 
     def step(self, cmd: rb.Command) -> None:
         t0 = time.perf_counter()
-        self._step(cmd)
-        self.seconds.append((time.perf_counter() - t0, cmd.line, cmd.text[:70]))
+        try:
+            self._step(cmd)
+        finally:  # a step that fails is timed too
+            self.seconds.append((time.perf_counter() - t0, cmd.line, cmd.text[:70]))
 
     def _step(self, cmd: rb.Command) -> None:
         step = self.plan(cmd)
@@ -216,11 +218,13 @@ class Walk:
 
     def close(self) -> None:
         t0 = time.perf_counter()
-        while self.background:
-            self.background.pop()[1].close()
-        self.seconds.append((time.perf_counter() - t0, 0, "(servers left running, stopped)"))
-        with open(self.logs / "walk-seconds.tsv", "w") as f:  # where the walkthrough's time goes
-            f.writelines(f"{s:.1f}\t{line}\t{text}\n" for s, line, text in sorted(self.seconds))
+        try:
+            while self.background:
+                self.background.pop()[1].close()
+        finally:
+            self.seconds.append((time.perf_counter() - t0, 0, "(servers left running, stopped)"))
+            with open(self.logs / "walk-seconds.tsv", "w") as f:  # where the time went
+                f.writelines(f"{t:.1f}\t{n}\t{text}\n" for t, n, text in sorted(self.seconds))
 
     def shell(self, text: str) -> str:
         out = subprocess.run(
