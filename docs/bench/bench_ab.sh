@@ -3,7 +3,10 @@
 # another in the order given (ABBA: list them A, B, B, A). Each RUN is NAME=MODEL_DIR; NAME's
 # bench.json is copied to OUT/NAME.json. From the repository root, on an idle machine:
 #   docs/bench/bench_ab.sh docs/bench/v6 v6-2=server/dream2reward/assets/default_model v5-2=runs/default-v5/model
+# BENCH_FLAGS replaces the d2r bench flags (they must include --concurrency 32), e.g. a shorter
+# run: BENCH_FLAGS="--quick --concurrency 32 --compare-at 32" (about 4x shorter).
 set -eu
+flags=${BENCH_FLAGS:---concurrency 32 --frames-per-stream 48 --ratio-pairs 3}
 cd "$(dirname "$0")/../.."
 out=$1
 shift
@@ -11,8 +14,9 @@ mkdir -p "$out"
 for run in "$@"; do
   name=${run%%=*}
   model=${run#*=}
-  HF_HUB_OFFLINE=1 .venv/bin/d2r bench --model "$model" --concurrency 32 --frames-per-stream 48 \
-    --ratio-pairs 3 --out "/tmp/bench-$name" > "/tmp/bench-$name.log" 2>&1
+  # shellcheck disable=SC2086  # the flags are words
+  HF_HUB_OFFLINE=1 .venv/bin/d2r bench --model "$model" $flags --out "/tmp/bench-$name" \
+    > "/tmp/bench-$name.log" 2>&1
   cp "/tmp/bench-$name/bench.json" "$out/$name.json"
   .venv/bin/python -c "
 import json, sys
