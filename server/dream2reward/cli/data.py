@@ -28,7 +28,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="comma-separated rollout modes (see dream2reward.data.rollout_modes): expert, "
         "noise, stall, wrong_task, random, undo, reverse, missed_grasp, drop, overshoot, slow, "
         "wrong_target, drift, idle, oscillate, late_stall, smooth_random, disturb_after, "
-        "undo_after; or 'all'",
+        "undo_after, wrong_skill; or 'all' (every one but wrong_skill, as before it existed)",
     )
     m.add_argument("--resolution", type=int, default=224, help="square frame size, pixels")
     m.add_argument(
@@ -39,6 +39,22 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         default=None,
         help="comma-separated INTERVAL:SIZE or INTERVAL:WxH (e.g. 3:224,5:160,8:640x480), one "
         "chosen per task, seed and protocol (overrides --resolution/--frame-interval)",
+    )
+    m.add_argument(
+        "--viewpoints",
+        default="corner",
+        help="comma-separated camera placements, one chosen per task, seed and protocol: a "
+        "Meta-World camera (corner, corner2, corner3, corner4, topview, behindGripper, "
+        "gripperPOV), a distribution one pose is drawn from per episode (orbit: what "
+        "viewpoint-robust models train on; orbit-far, orbit-high, orbit-low: outside its "
+        "ranges), or orbit:AZIMUTH,ELEVATION,DISTANCE (see dream2reward.data.viewpoint)",
+    )
+    m.add_argument(
+        "--wordings",
+        default="canonical",
+        choices=["canonical", "train", "held-out"],
+        help="instruction wordings, one drawn per episode: canonical (one per task), train "
+        "(canonical + two paraphrases), held-out (two paraphrases no model trains on)",
     )
     m.add_argument(
         "--protocols", default="short", help="comma-separated: short (ends after success), fixed"
@@ -125,7 +141,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run_metaworld(args: argparse.Namespace) -> int:
     from dream2reward.data.metaworld import Camera, GeneratorConfig, generate
     from dream2reward.data.metaworld_tasks import ALL_TASKS
-    from dream2reward.data.rollout_modes import MODES
+    from dream2reward.data.rollout_modes import ALL_FLAG_MODES
+    from dream2reward.data.viewpoint import ViewSpec
 
     tasks = ALL_TASKS if args.tasks == "all" else _csv(args.tasks)
     cameras = (
@@ -137,8 +154,10 @@ def run_metaworld(args: argparse.Namespace) -> int:
         tasks=tasks,
         seeds_per_task=args.seeds_per_task,
         seed_start=args.seed_start,
-        modes=MODES if args.modes == "all" else _csv(args.modes),
+        modes=ALL_FLAG_MODES if args.modes == "all" else _csv(args.modes),
         cameras=cameras,
+        viewpoints=tuple(ViewSpec.parse(v) for v in _csv(args.viewpoints)),
+        wordings=args.wordings,
         protocols=_csv(args.protocols),
         tail_steps=args.tail_steps,
         tail_steps_max=args.tail_steps_max,
@@ -149,7 +168,8 @@ def run_metaworld(args: argparse.Namespace) -> int:
         workers=args.workers,
     )
     n = generate(cfg, args.out)
-    print(f"wrote {n} episodes to {args.out} (cameras {', '.join(map(str, cameras))})")
+    views = "" if args.viewpoints == "corner" else f"; viewpoints {args.viewpoints}"
+    print(f"wrote {n} episodes to {args.out} (cameras {', '.join(map(str, cameras))}{views})")
     return 0
 
 

@@ -39,6 +39,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="W",
         help="also report r^raw + W x progress per step (needs one progress --baseline)",
     )
+    p.add_argument(
+        "--instructions",
+        choices=["canonical", "train", "held-out"],
+        default=None,
+        help="score each Meta-World episode under one of its task's wordings of this split "
+        "(data/wordings.py) instead of its recorded text: held-out against canonical measures "
+        "what rewording costs, on the same frames (default: the recorded text)",
+    )
     add_inference_option(p)
     p.set_defaults(run=run)
 
@@ -56,6 +64,7 @@ def run(args: argparse.Namespace) -> int:
         quick=args.quick,
         inference=inference_settings(args),
         progress_weight=args.progress_weight,
+        instructions=args.instructions,
     )
     print(f"{r['episodes']} episodes ({r['failures']} failed), {r['tasks']} tasks")
     iv = r["intervals"]["auc"]["pooled"]  # task-bootstrap interval of the pooled AUC

@@ -18,7 +18,11 @@ seed records the expert in every protocol, each failure mode in one protocol (ch
 of task, seed and mode, so every mode appears in every protocol across a dataset) and the
 post-success modes in `fixed` only; otherwise every mode in every protocol.
 `failures_per_seed` keeps a window of the failure modes per seed, rotating with task and seed.
-The camera of a (task, seed, protocol) is one of `cameras`, chosen by a hash of the three.
+The camera of a (task, seed, protocol) is one of `cameras`, chosen by a hash of the three, and
+so is its viewpoint: one of `viewpoints` (`dream2reward.data.viewpoint`: a named camera, an orbit
+pose, or a distribution one pose is drawn from); every mode of a seed and protocol shares it.
+The instruction of each episode is one of the wordings of `wordings` (`dream2reward.data.
+wordings`), drawn the same way; `canonical` is `metaworld_tasks.INSTRUCTIONS`.
 
 Every episode also records its env steps (observations, the clipped actions, the env's reward
 and success flag per step: `data.steps`), so a dataset serves offline RL too.
@@ -49,6 +53,8 @@ from dream2reward.data.episode import Episode
 from dream2reward.data.metaworld_tasks import ALL_TASKS, INSTRUCTIONS
 from dream2reward.data.rollout_modes import MODES, POST_SUCCESS_MODES, RolloutContext, actor
 from dream2reward.data.steps import Steps
+from dream2reward.data.viewpoint import Viewpoint, ViewSpec
+from dream2reward.data.wordings import SPLITS, wordings
 from dream2reward.foundations.errors import D2RError
 
 SECONDS_PER_STEP = 5 * 0.0025
@@ -92,6 +98,10 @@ class GeneratorConfig:
     modes: tuple[str, ...] = ("expert",)
     # Cameras (one is chosen per task, seed and protocol); default one 224 px at 26.7 fps.
     cameras: tuple[Camera, ...] = (Camera(),)
+    # Viewpoints (one spec chosen per task, seed and protocol; see module docstring).
+    viewpoints: tuple[ViewSpec, ...] = (ViewSpec("corner", Viewpoint("corner")),)
+    # Instruction wordings each episode's text is drawn from (`wordings.SPLITS`).
+    wordings: str = "canonical"
     # Episode protocols to record (see module docstring).
     protocols: tuple[str, ...] = ("short",)
     # Env steps recorded after the expert's first success (short protocol) ...
@@ -126,6 +136,10 @@ class GeneratorConfig:
             )
         if self.tail_steps_max is not None and self.tail_steps_max < self.tail_steps:
             raise D2RError("tail_steps_max must be at least tail_steps")
+        if self.wordings not in SPLITS:
+            raise D2RError(f"wordings must be one of {list(SPLITS)}, got {self.wordings!r}")
+        if not self.viewpoints:
+            raise D2RError("viewpoints: give at least one (e.g. corner)")
 
     def plan(self, task: str, seed: int) -> list[tuple[str, str]]:
         """The (mode, protocol) pairs recorded for one seed."""
@@ -153,6 +167,15 @@ class GeneratorConfig:
     def camera(self, task: str, seed: int, protocol: str) -> Camera:
         return self.cameras[zlib.crc32(f"{task}/{seed}/{protocol}".encode()) % len(self.cameras)]
 
+    def viewpoint(self, task: str, seed: int, protocol: str) -> tuple[ViewSpec, Viewpoint]:
+        h = zlib.crc32(f"{task}/{seed}/{protocol}/viewpoint".encode())
+        spec = self.viewpoints[h % len(self.viewpoints)]
+        return spec, spec.choose(task, seed, protocol)
+
+    def instruction(self, task: str, seed: int, protocol: str) -> str:
+        texts = wordings(task, self.wordings)
+        return texts[zlib.crc32(f"{task}/{seed}/{protocol}/wording".encode()) % len(texts)]
+
 
 def generate(cfg: GeneratorConfig, out: str | Path, progress: bool = True) -> int:
     """Write episodes into dataset `out` (resuming: ids already present are skipped)."""
@@ -179,6 +202,7 @@ def generate(cfg: GeneratorConfig, out: str | Path, progress: bool = True) -> in
         bar.close()
         if written:
             recipe = asdict(cfg) | {"cameras": [str(c) for c in cfg.cameras]}
+            recipe["viewpoints"] = [str(v) for v in cfg.viewpoints]
             provenance.record(out, {"generator": "metaworld", **recipe}, written)
     return written
 
@@ -216,8 +240,14 @@ def _rollouts(cfg: GeneratorConfig, task: str, seed: int, sim: _Sim) -> list[tup
     out = []
     for mode, protocol in cfg.plan(task, seed):
         cam = cfg.camera(task, seed, protocol)
-        ep = sim.rollout(mode, protocol, lengths[protocol], cam, ctx)
+        spec, view = cfg.viewpoint(task, seed, protocol)
+        text = cfg.instruction(task, seed, protocol)
+        ep = sim.rollout(mode, protocol, lengths[protocol], cam, view, text, ctx)
         extra = {"fps": cam.fps, "mode": mode, "protocol": protocol, "camera": str(cam)}
+        if cfg.viewpoints != GeneratorConfig.viewpoints:  # earlier datasets' records unchanged
+            extra |= {"viewpoint": str(view), "viewpoint_kind": spec.kind}
+        if cfg.wordings != "canonical":
+            extra |= {"wordings": cfg.wordings}
         extra |= {"env": task, "seed": seed}  # the configuration, see `configuration`
         out.append((ep, extra))
     return out
@@ -235,21 +265,41 @@ class _Sim:
         self.task, self.seed, self.cfg = task, seed, cfg
         mt1_seed, index = configuration(seed)
         self.mt_task = metaworld.MT1(task, seed=mt1_seed).train_tasks[index]
-        self.envs: dict[tuple[int, int], object] = {}
+        self.envs: dict[tuple[int, int, str], object] = {}
+        self.corner: dict[int, tuple] = {}  # env id -> the corner camera's own pos, quat, fovy
         self.policies = ENV_POLICY_MAP
         self.expert = ENV_POLICY_MAP[task]()
 
-    def env(self, cam: Camera):
-        key = (cam.width, cam.height)
+    def env(self, cam: Camera, view: Viewpoint = Viewpoint("corner")):
+        """The env rendering `cam` from `view`: an orbit pose is the `corner` camera moved."""
+        name = view.name or "corner"
+        key = (cam.width, cam.height, name)
         if key not in self.envs:
             from metaworld.env_dict import ALL_V3_ENVIRONMENTS
 
             env = ALL_V3_ENVIRONMENTS[self.task](
-                render_mode="rgb_array", camera_name="corner", width=cam.width, height=cam.height
+                render_mode="rgb_array", camera_name=name, width=cam.width, height=cam.height
             )
             env.set_task(self.mt_task)
             self.envs[key] = env
-        return self.envs[key]
+            if name == "corner":
+                m, i = env.unwrapped.model, self._corner_id(env)
+                self.corner[id(env)] = (m.cam_pos[i].copy(), m.cam_quat[i].copy(), m.cam_fovy[i])
+        env = self.envs[key]
+        if name == "corner":  # set (or restore) the corner camera's pose for this rollout
+            m, i = env.unwrapped.model, self._corner_id(env)
+            pos, quat, fovy = self.corner[id(env)]
+            if view.name is None:
+                pos, quat = view.pose()
+                fovy = view.fovy
+            m.cam_pos[i], m.cam_quat[i], m.cam_fovy[i] = pos, quat, fovy
+        return env
+
+    @staticmethod
+    def _corner_id(env) -> int:
+        import mujoco
+
+        return mujoco.mj_name2id(env.unwrapped.model, mujoco.mjtObj.mjOBJ_CAMERA, "corner")
 
     def close(self) -> None:
         for env in self.envs.values():
@@ -267,9 +317,16 @@ class _Sim:
         return None
 
     def rollout(
-        self, mode: str, protocol: str, length: int, cam: Camera, ctx: RolloutContext
+        self,
+        mode: str,
+        protocol: str,
+        length: int,
+        cam: Camera,
+        view: Viewpoint,
+        text: str,
+        ctx: RolloutContext,
     ) -> Episode:
-        env = self.env(cam)
+        env = self.env(cam, view)
         act = actor(mode, ctx)
         low, high = env.action_space.low, env.action_space.high
         obs, _ = env.reset()
@@ -291,7 +348,7 @@ class _Sim:
         truncations[-1] = True  # the protocol's horizon is a time limit, not a terminal state
         return Episode(
             id=episode_id(self.task, mode, self.seed, protocol),
-            task=INSTRUCTIONS[self.task],
+            task=text,
             frames=np.stack(frames),
             timestamps=np.array(frame_steps) * SECONDS_PER_STEP,
             success=success_step is not None,

@@ -26,6 +26,8 @@ Families (the first four are the original generator's; `mw-train` uses only `exp
     oscillate     expert for 20-60 %, then a back-and-forth sweep with no progress
     late_stall    expert for 75-95 % of its success time, then holds still (stops just short)
     smooth_random Ornstein-Uhlenbeck random actions (a random policy with inertia)
+    wrong_skill   the scripted policy of this task's sibling (`metaworld_tasks.SIBLINGS`: the same
+                  scene's other skill, e.g. closing the drawer it was asked to open)
 Post-success modes (labelled successful by the any-step convention; scored against the expert
 of the same seed, never pooled as failures):
     disturb_after expert until success, then uniform random actions
@@ -40,7 +42,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dream2reward.data.metaworld_tasks import ALL_TASKS
+from dream2reward.data.metaworld_tasks import ALL_TASKS, SIBLINGS
 from dream2reward.foundations.errors import D2RError
 
 Actor = Callable[[int, np.ndarray, "int | None"], np.ndarray]
@@ -61,7 +63,11 @@ NEW_FAILURE_MODES = (
     "smooth_random",
 )
 POST_SUCCESS_MODES = ("disturb_after", "undo_after")
-MODES = ORIGINAL_MODES + NEW_FAILURE_MODES + POST_SUCCESS_MODES
+# What `--modes all` means: fixed, so that the recipes of datasets made with it still reproduce.
+ALL_FLAG_MODES = ORIGINAL_MODES + NEW_FAILURE_MODES + POST_SUCCESS_MODES
+# Families added since (named explicitly in a recipe): the generalisation sets' wrong skill.
+SKILL_MODES = ("wrong_skill",)
+MODES = ALL_FLAG_MODES + SKILL_MODES
 
 
 @dataclass(frozen=True)
@@ -170,6 +176,11 @@ def _build_wrong_task(ctx, rng):
     others = [t for t in ALL_TASKS if t != ctx.task]
     wrong = ctx.policies[others[int(rng.integers(len(others)))]]()
     return lambda step, obs, s: wrong.get_action(obs)
+
+
+def _build_wrong_skill(ctx, rng):
+    sibling = ctx.policies[SIBLINGS[ctx.task]]()
+    return lambda step, obs, s: sibling.get_action(obs)
 
 
 def _build_random(ctx, rng):
@@ -301,6 +312,7 @@ _BUILDERS: dict[str, Callable[[RolloutContext, np.random.Generator], Actor]] = {
     "noise": _build_noise,
     "stall": _stall_at(0.2, 0.6),
     "wrong_task": _build_wrong_task,
+    "wrong_skill": _build_wrong_skill,
     "random": _build_random,
     "undo": _build_undo,
     "reverse": _build_reverse,

@@ -6,8 +6,10 @@ method) and the episodes' records:
 - AUC (success vs failure, labels from the environment's flag) pooled, and broken down by
   protocol (`short`: ends after success; `fixed`: a fixed horizon), by failure family (the
   family's episodes against every expert episode of the same protocols), by task and by
-  camera (frame rate and size). Post-success modes are never pooled: the any-step success
-  convention labels them successful although their end is wrong.
+  camera (frame rate and size), by viewpoint (the recipe's `viewpoint_kind`: a named camera or
+  an orbit distribution, `data.viewpoint`) and by the instruction wordings scored. Post-success
+  modes are never pooled: the any-step success convention labels them successful although
+  their end is wrong.
 - post-success: expert vs post-success rollouts of the same seed (fraction of seeds where the
   expert scores higher, and the pooled AUC) — does undoing a finished task cost reward?
 - hold: mean reward of a fixed-horizon expert (finishes, then mostly holds) against a robot
@@ -24,6 +26,7 @@ import numpy as np
 from sklearn.metrics import roc_auc_score
 
 from dream2reward.data.rollout_modes import POST_SUCCESS_MODES
+from dream2reward.data.viewpoint import recorded_kind
 
 FREEZE_MODES = ("stall", "late_stall", "idle")
 # the simulator's own dense reward, a privileged reference row (`runner.evaluate`)
@@ -31,14 +34,19 @@ ENV_REWARD = "env reward (privileged)"
 
 
 def episode_meta(rec) -> dict:
-    """mode / protocol / camera of a dataset record (older datasets: from `source`)."""
+    """mode / protocol / camera / viewpoint of a dataset record (older datasets: from `source`;
+    Meta-World datasets from before viewpoints were all rendered from `corner`)."""
     extra = rec.model_extra or {}
     mode = extra.get("mode") or (rec.source.rsplit("/", 1)[-1] if rec.source else "unknown")
+    metaworld = (rec.source or "").startswith("metaworld/")
     return {
         "mode": mode,
         "protocol": extra.get("protocol", "short"),
         "camera": extra.get("camera", "dataset"),
+        "viewpoint": recorded_kind(extra, rec.source),
+        "wording": extra.get("wordings", "canonical" if metaworld else "dataset"),
         "task": rec.task,
+        "env": extra.get("env"),
         "seed": rec.id.rsplit("-s", 1)[-1],
     }
 
@@ -60,8 +68,9 @@ def _groups(meta: list[dict], key: str, idx: np.ndarray) -> dict[str, np.ndarray
 def breakdown(means: dict[str, np.ndarray], success: np.ndarray, meta: list[dict]) -> dict:
     """AUC per protocol, family, task and camera for every method (see module docstring)."""
     pooled = np.array([i for i, m in enumerate(meta) if m["mode"] not in POST_SUCCESS_MODES])
-    out: dict = {"protocol": {}, "family": {}, "task": {}, "camera": {}}
-    for key in ("protocol", "task", "camera"):
+    out: dict = {"protocol": {}, "family": {}, "task": {}, "camera": {}, "viewpoint": {}}
+    out["wording"] = {}
+    for key in ("protocol", "task", "camera", "viewpoint", "wording"):
         for name, idx in _groups(meta, key, pooled).items():
             out[key][name] = {
                 "episodes": len(idx),

@@ -177,9 +177,13 @@ def breakdown_tables(results: dict) -> list[str]:
         ("protocol", "AUC by episode protocol"),
         ("family", "AUC by failure family (the family against the experts of its protocols)"),
         ("camera", "AUC by camera (INTERVAL:WxH; 3 env steps = 26.7 fps)"),
+        ("viewpoint", "AUC by viewpoint (the recipe's camera placement, `data/viewpoint.py`)"),
+        ("wording", "AUC by instruction wordings (`data/wordings.py`)"),
         ("task", "AUC by task"),
     ):
-        rows = results["breakdown"][key]
+        rows = results["breakdown"].get(key, {})
+        if key in ("viewpoint", "wording") and len(rows) < 2:
+            continue  # one viewpoint or one kind of wording: the pooled figure says it all
         md += [
             f"## {title}",
             "",
@@ -203,6 +207,17 @@ def breakdown_tables(results: dict) -> list[str]:
             for m, r in d.items()
         ]
         md.append("")
+        views = results.get("direction_by_viewpoint", {})
+        if len(views) > 1:
+            md += ["| viewpoint | method | clips | AUC | mean forward | mean reversed |"]
+            md.append("|---|---|---|---|---|---|")
+            md += [
+                f"| {v} | {m} | {r['episodes']} | {r['auc']:.3f} | {r['mean_forward']:+.3f} "
+                f"| {r['mean_reversed']:+.3f} |"
+                for v, by in views.items()
+                for m, r in by.items()
+            ]
+            md.append("")
     ps = results.get("post_success", {})
     if ps:
         md += ["## After success: expert vs the same seed disturbed or undone (fixed protocol)", ""]

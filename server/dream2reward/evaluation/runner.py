@@ -9,6 +9,8 @@ Methods (all from the same frozen encoders):
                         Dream2Reward row is r_t + w·p_t)
     angle-only + w·progress  a_t + w·p_t of the same run: the angle-only ablation of such a
                         model (its angle-only row is a_t alone)
+    paper's reward (w=0)  r_t alone, the alignment reward without the progress term, of a
+                        model with a progress head (its Dream2Reward row is r_t + w·p_t)
     no-language         r^raw of a model trained with --no-language (if given)
     denoising-energy    the same field, reward = -flow-matching loss (control)
     <baselines>         progress regression / goal similarity (if given)
@@ -31,6 +33,7 @@ from dream2reward.baselines import load_scorer
 from dream2reward.data import provenance
 from dream2reward.data.dataset import Dataset
 from dream2reward.data.rollout_modes import POST_SUCCESS_MODES
+from dream2reward.data.viewpoint import trained_viewpoints
 from dream2reward.evaluation import metrics as M
 from dream2reward.evaluation.breakdown import (
     ENV_REWARD,
@@ -42,12 +45,14 @@ from dream2reward.evaluation.breakdown import (
 )
 from dream2reward.evaluation.diagnostics import log_ratio_stats, mechanism, pick_examples
 from dream2reward.evaluation.energy import denoising_energy
+from dream2reward.evaluation.instructions import Instructions
 from dream2reward.evaluation.interval import auc_intervals
 from dream2reward.foundations.errors import DataError, InputError
 from dream2reward.model.reward import with_progress
 from dream2reward.model.reward_model import EpisodeInput, RewardModel
 
 ANGLE_PROGRESS = "angle-only + w·progress"
+PAPER = "paper's reward (w=0)"
 
 
 def evaluate(
@@ -61,11 +66,14 @@ def evaluate(
     quick: bool = False,
     inference: dict | None = None,
     progress_weight: float | None = None,
+    instructions: str | None = None,
 ) -> dict:
     """Score every episode of `data` and write the report to `out`. `quick` skips the
     denoising-energy control and the wrong-language pass (baselines given still run);
     `inference` overrides inference-only settings of the checkpoint (RewardModel.load);
-    `progress_weight` w adds the row r^raw + w·p of the one progress baseline given."""
+    `progress_weight` w adds the row r^raw + w·p of the one progress baseline given;
+    `instructions` (a split of `data.wordings`) scores each Meta-World episode under one of its
+    task's wordings of that split instead of the text it was recorded with (`Instructions`)."""
     from tqdm import tqdm
 
     ds, out = Dataset(data), Path(out)
@@ -81,6 +89,9 @@ def evaluate(
         )
     recs = list(ds)
     meta = [episode_meta(r) for r in recs]
+    if instructions is not None:
+        recs = Instructions(instructions).apply(recs, meta)
+        meta = [episode_meta(r) for r in recs]
     success = np.array([bool(r.success) for r in recs])
     pooled = np.array([m["mode"] not in POST_SUCCESS_MODES for m in meta])
     if success[pooled].all() or not success[pooled].any():
@@ -116,7 +127,7 @@ def evaluate(
         "Dream2Reward",
         "angle-only",
         "magnitude-only",
-        *(("progress head", ANGLE_PROGRESS) if model.engine.progress_history else ()),
+        *(("progress head", ANGLE_PROGRESS, PAPER) if model.engine.progress_history else ()),
         *(() if quick else ("denoising-energy",)),
         *extra,
         *((combined[0],) if combined else ()),
@@ -134,6 +145,7 @@ def evaluate(
     wrong = {"raw": [], "angular": [], "abs_log_ratio": []}
     log_ratio: dict[str, list[np.ndarray]] = {"short": [], "fixed": []}
     fwd: dict[str, list[float]] = {"Dream2Reward": [], "angle-only": []}
+    fwd_view: list[str] = []  # the viewpoint of each forward clip
     rev: dict[str, list[float]] = {"Dream2Reward": [], "angle-only": []}
     examples: dict[str, dict] = {}
     bar = tqdm(total=len(recs), desc="eval", unit="ep", disable=not progress)
@@ -150,6 +162,7 @@ def evaluate(
                 keep_valid("progress head", s, s.progress)
                 w = model.config.progress_weight
                 keep_valid(ANGLE_PROGRESS, s, with_progress(s.angular, s.progress, w))
+                keep_valid(PAPER, s, s.raw - w * s.progress)
             comp["raw"].append(s.raw[v].mean())
             comp["angular"].append(s.angular[v].mean())
             comp["abs_log_ratio"].append(np.abs(s.log_ratio[v]).mean())
@@ -163,6 +176,7 @@ def evaluate(
         if backwards:  # the same expert clips played backwards
             back = model.score_episodes([_reversed(inputs[i]) for i in backwards])
             for i, s in zip(backwards, back, strict=True):
+                fwd_view.append(meta[b + i]["viewpoint"])
                 fwd["Dream2Reward"].append(comp["raw"][b + i])
                 fwd["angle-only"].append(comp["angular"][b + i])
                 rev["Dream2Reward"].append(s.raw[s.valid].mean())
@@ -230,12 +244,19 @@ def evaluate(
             **M.credit_statistics(st, ps, pt),
         }
     results["breakdown"] = breakdown(means, success, meta)
-    results["intervals"] = _intervals(means, success, meta, keep, combined)
+    trained = trained_viewpoints(model.meta)
+    results["intervals"] = _intervals(means, success, meta, keep, combined, trained)
     results["post_success"] = post_success(means, meta)
     results["hold"] = hold(means["Dream2Reward"], success, meta)
     if combined:
         results["hold_combined"] = {combined[0]: hold(means[combined[0]], success, meta)}
     results["direction"] = direction(fwd, rev)
+    results["direction_by_viewpoint"] = {
+        v: direction(*({k: [x[i] for i in ix] for k, x in d.items()} for d in (fwd, rev)))
+        for v in sorted(set(fwd_view))
+        for ix in [[i for i, w in enumerate(fwd_view) if w == v]]
+    }
+    results["trained_viewpoints"] = trained_viewpoints(model.meta)
     results["log_ratio"] = log_ratio_stats(log_ratio)
     comp_kept = {k: np.array(v)[keep].tolist() for k, v in comp.items()}
     wrong_kept = _reindex(wrong, keep)
@@ -264,14 +285,22 @@ def _intervals(
     meta: list[dict],
     keep: np.ndarray,
     combined: tuple[str, str] | None,
+    trained: list[str] = (),
 ) -> dict:
     """Task-bootstrap intervals of the pooled and per-protocol AUCs of the pooled episodes
-    (`keep`), and of the headline reward's lead over every other row (`interval`)."""
+    (`keep`), and of the headline reward's lead over every other row (`interval`); with
+    several viewpoints, also on the viewpoints the model was trained on (`trained`) and on the
+    others (held out), each where it has both classes."""
     kept = [meta[i] for i in keep]
     subsets = {"pooled": np.arange(len(keep))}
     protocols = sorted({m["protocol"] for m in kept})
     if len(protocols) > 1:
         subsets |= {p: np.flatnonzero([m["protocol"] == p for m in kept]) for p in protocols}
+    if len({m["viewpoint"] for m in kept}) > 1:
+        seen = np.array([m["viewpoint"] in trained for m in kept])
+        for name, ix in (("trained viewpoints", seen), ("held-out viewpoints", ~seen)):
+            if len({bool(success[keep][i]) for i in np.flatnonzero(ix)}) == 2:
+                subsets[name] = np.flatnonzero(ix)
     head = combined[0] if combined else "Dream2Reward"
     contrasts = [(head, m) for m in means if m != head]
     if head != "Dream2Reward":

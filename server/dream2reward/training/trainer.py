@@ -28,10 +28,17 @@ import numpy as np
 import torch
 
 from dream2reward.data.dataset import Dataset, EpisodeRecord
+from dream2reward.data.viewpoint import recorded_kind, trained_viewpoints
 from dream2reward.encoders import build_language, build_visual
 from dream2reward.foundations.errors import D2RError, DataError
 from dream2reward.model import progress_head
-from dream2reward.model.checkpoint import build_field, build_target, frozen_noise, save_model
+from dream2reward.model.checkpoint import (
+    build_field,
+    build_target,
+    frozen_noise,
+    read_config,
+    save_model,
+)
 from dream2reward.model.config import ModelConfig
 from dream2reward.model.normalizer import LatentNormalizer
 from dream2reward.model.update import EMA, train_step
@@ -116,6 +123,7 @@ def train(
             )
 
     init = warm_start(cfg.init, model_cfg) if cfg.init else None  # checked before encoding
+    init_meta = read_config(cfg.init)[1] if cfg.init else {}
     records = positive_episodes(data)
     train_recs, val_recs = _split(records, cfg)
     cache = LatentCache(cfg.cache_dir or out.parent / "latent-cache", vision, model_cfg.fps)
@@ -140,6 +148,8 @@ def train(
         for t in {r.task for _, r in records}
     }
     train_tasks = [r.task for _, r in train_recs]
+    viewpoints = {recorded_kind(r.model_extra or {}, r.source) for _, r in train_recs}
+    viewpoints = sorted(viewpoints | set(trained_viewpoints(init_meta) if cfg.init else ()))
     for rate in cfg.camera_rates:  # frame-rate augmentation
         train_lat += [simulate_camera(z, model_cfg.fps, rate) for z in train_lat[: len(train_recs)]]
         train_tasks += [r.task for _, r in train_recs]
@@ -239,7 +249,8 @@ def train(
                     meta={
                         "step": step,
                         "train_episodes": len(train_recs),
-                        "tasks": sorted(goals),
+                        "tasks": sorted(goals | set(init_meta.get("tasks", []))),
+                        "viewpoints": viewpoints,
                         "data": settings["data"],
                         "motion": motion,
                         "motion_by_offset": motion_by_offset,
