@@ -67,6 +67,8 @@ def test_model_info_handshake(client, tiny_model):
     }
     assert info.flow_target == tiny_model.config.target.value
     assert info.motion_floor == motion_floor(tiny_model.meta) == 0.25
+    # where the reward is trusted: a checkpoint from before the record was trained on `corner`
+    assert info.training.viewpoints == ("corner",) and info.training.tasks == ()
 
 
 @pytest.mark.parametrize("fmt", ["png", "raw"])

@@ -148,3 +148,22 @@ def test_metaworld_viewpoints_and_wordings_are_the_recipe(tmp_path):
         assert np.array_equal(shots[0], shots[2]) and not np.array_equal(shots[0], shots[1])
     finally:
         sim.close()
+
+
+def test_d2r_info_lists_what_a_checkpoint_was_trained_on(tmp_path, capsys):
+    import json
+
+    from conftest import write_tiny_checkpoint
+
+    from dream2reward.cli.main import main
+
+    meta = {"tasks": ["open the door", "get the door open"], "viewpoints": ["corner", "orbit"]}
+    ckpt = write_tiny_checkpoint(tmp_path / "m", meta={**meta, "train_episodes": 7})
+    assert main(["info", "--model", str(ckpt), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["tasks"] == meta["tasks"] and info["viewpoints"] == ["corner", "orbit"]
+    assert info["episodes"] == 7 and info["model_version"].startswith("m@")
+    assert main(["info", "--model", str(ckpt)]) == 0
+    text = capsys.readouterr().out
+    assert "orbit (azimuth 0-360, elevation 20-55 deg, 1.3-2 m)" in text
+    assert "get the door open" in text and "7 successful demonstrations" in text

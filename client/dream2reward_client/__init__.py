@@ -19,6 +19,7 @@ from dream2reward_client.types import (
     InvalidFrameError,
     ModelInfo,
     RewardServerError,
+    TrainingScope,
     ViewMismatchError,
 )
 
@@ -38,5 +39,6 @@ __all__ = [
     "RewardClient",
     "RewardServerError",
     "ScoreStream",
+    "TrainingScope",
     "ViewMismatchError",
 ]

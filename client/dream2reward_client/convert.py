@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 
 from dream2reward_client.proto import pb
-from dream2reward_client.types import FrameResult, ModelInfo
+from dream2reward_client.types import FrameResult, ModelInfo, TrainingScope
 
 
 def frame_result(s: pb.FrameScore) -> FrameResult:
@@ -59,4 +59,9 @@ def model_info(m: pb.ModelInfo) -> ModelInfo:
         progress_weight=m.progress_weight,
         has_progress_head=m.has_progress_head,
         inference_overrides=dict(sorted(m.inference_overrides.items())),
+        training=TrainingScope(
+            tasks=tuple(m.training.tasks),
+            viewpoints=tuple(m.training.viewpoints),
+            episodes=m.training.episodes,
+        ),
     )

@@ -92,11 +92,27 @@ class ModelInfo:
     # settings this server changed from the checkpoint's (`d2r serve --set`), as served;
     # empty: the checkpoint's own. Not empty: the checkpoint's calibration does not hold.
     inference_overrides: dict[str, str] = field(default_factory=dict)
+    # what the field was trained on: where its reward is trusted (servers before it: empty)
+    training: TrainingScope = field(default_factory=lambda: TrainingScope())
 
     @property
     def context_span(self) -> int:
         """Grid frames a stream must keep to rebuild a session: (H - 1)·s + h + 1."""
         return (self.history - 1) * self.history_stride + self.horizon + 1
+
+
+@dataclass(frozen=True)
+class TrainingScope:
+    """The demonstrations the served field was trained on (`ModelInfo.training`)."""
+
+    tasks: tuple[str, ...] = ()  # instruction texts, every wording trained on
+    # camera placements: Meta-World camera names or orbit distributions (data/viewpoint.py)
+    viewpoints: tuple[str, ...] = ()
+    episodes: int = 0  # successful demonstrations
+
+    def knows(self, task: str) -> bool:
+        """Whether `task` is one of the instruction texts the field was trained on."""
+        return task in self.tasks
 
 
 class RewardServerError(Exception):

@@ -1,6 +1,7 @@
 """`d2r`: the Dream2Reward command line.
 
     d2r serve                                  the gRPC reward server (default model)
+    d2r info                                   what the model was trained on (tasks, cameras)
     d2r cluster up --replicas 3                replicas behind nginx on this machine
     d2r score CLIP --task "open the door"      score one video / npz, write CSV + PNG
     d2r data metaworld --out DIR               render Meta-World demonstrations / rollouts
@@ -28,6 +29,7 @@ from dream2reward.cli import (
     compare,
     data,
     evaluate,
+    info,
     label,
     score,
     serve,
@@ -37,6 +39,7 @@ from dream2reward.foundations.errors import D2RError
 
 COMMANDS = (
     serve,
+    info,
     cluster,
     score,
     label,

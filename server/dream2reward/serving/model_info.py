@@ -5,6 +5,7 @@ from __future__ import annotations
 import torch
 
 from dream2reward import __version__
+from dream2reward.data.viewpoint import trained_viewpoints
 from dream2reward.foundations.batch_invariance import RowSizes
 from dream2reward.model.checkpoint import digest, motion_floor
 from dream2reward.model.reward_model import RewardModel
@@ -51,6 +52,11 @@ def model_info(model: RewardModel, s: ServerSettings, server_id: str) -> pb.Mode
         inference_overrides={k: str(v) for k, v in model.overrides.items()},
         progress_weight=cfg.progress_weight,
         has_progress_head=engine.progress_history > 0,
+        training=pb.TrainingScope(
+            tasks=list(model.meta.get("tasks", [])),
+            viewpoints=trained_viewpoints(model.meta),
+            episodes=int(model.meta.get("train_episodes", 0)),
+        ),
     )
 
 

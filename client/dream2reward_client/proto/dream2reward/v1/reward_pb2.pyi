@@ -241,7 +241,7 @@ class Limits(_message.Message):
     def __init__(self, max_frame_bytes: _Optional[int] = ..., max_pixels: _Optional[int] = ..., max_sessions: _Optional[int] = ..., session_ttl_s: _Optional[float] = ..., max_batch_size: _Optional[int] = ..., max_message_bytes: _Optional[int] = ..., max_episode_frames: _Optional[int] = ..., max_gap_s: _Optional[float] = ..., max_gap_steps: _Optional[int] = ..., max_task_bytes: _Optional[int] = ..., max_session_id_bytes: _Optional[int] = ..., max_timestamp_s: _Optional[float] = ..., max_frame_index: _Optional[int] = ..., max_episode_pixels: _Optional[int] = ..., start_timeout_s: _Optional[float] = ...) -> None: ...
 
 class ModelInfo(_message.Message):
-    __slots__ = ("model_version", "server_version", "vision_encoder", "language_encoder", "latent_shape", "history", "horizon", "offsets", "fps", "ode_steps", "input_size", "calibrated", "readout", "limits", "precompute", "batching", "threads", "field_call_sizes", "encoder_call_sizes", "torch_version", "reward", "motion_floor", "flow_target", "server_id", "history_stride", "progress_weight", "has_progress_head", "inference_overrides")
+    __slots__ = ("model_version", "server_version", "vision_encoder", "language_encoder", "latent_shape", "history", "horizon", "offsets", "fps", "ode_steps", "input_size", "calibrated", "readout", "limits", "precompute", "batching", "threads", "field_call_sizes", "encoder_call_sizes", "torch_version", "reward", "motion_floor", "flow_target", "server_id", "history_stride", "progress_weight", "has_progress_head", "inference_overrides", "training")
     class InferenceOverridesEntry(_message.Message):
         __slots__ = ("key", "value")
         KEY_FIELD_NUMBER: _ClassVar[int]
@@ -277,6 +277,7 @@ class ModelInfo(_message.Message):
     PROGRESS_WEIGHT_FIELD_NUMBER: _ClassVar[int]
     HAS_PROGRESS_HEAD_FIELD_NUMBER: _ClassVar[int]
     INFERENCE_OVERRIDES_FIELD_NUMBER: _ClassVar[int]
+    TRAINING_FIELD_NUMBER: _ClassVar[int]
     model_version: str
     server_version: str
     vision_encoder: str
@@ -305,7 +306,18 @@ class ModelInfo(_message.Message):
     progress_weight: float
     has_progress_head: bool
     inference_overrides: _containers.ScalarMap[str, str]
-    def __init__(self, model_version: _Optional[str] = ..., server_version: _Optional[str] = ..., vision_encoder: _Optional[str] = ..., language_encoder: _Optional[str] = ..., latent_shape: _Optional[_Iterable[int]] = ..., history: _Optional[int] = ..., horizon: _Optional[int] = ..., offsets: _Optional[_Iterable[int]] = ..., fps: _Optional[float] = ..., ode_steps: _Optional[int] = ..., input_size: _Optional[int] = ..., calibrated: _Optional[bool] = ..., readout: _Optional[str] = ..., limits: _Optional[_Union[Limits, _Mapping]] = ..., precompute: _Optional[bool] = ..., batching: _Optional[bool] = ..., threads: _Optional[int] = ..., field_call_sizes: _Optional[_Union[CallSizes, _Mapping]] = ..., encoder_call_sizes: _Optional[_Union[CallSizes, _Mapping]] = ..., torch_version: _Optional[str] = ..., reward: _Optional[_Union[RewardParams, _Mapping]] = ..., motion_floor: _Optional[float] = ..., flow_target: _Optional[str] = ..., server_id: _Optional[str] = ..., history_stride: _Optional[int] = ..., progress_weight: _Optional[float] = ..., has_progress_head: _Optional[bool] = ..., inference_overrides: _Optional[_Mapping[str, str]] = ...) -> None: ...
+    training: TrainingScope
+    def __init__(self, model_version: _Optional[str] = ..., server_version: _Optional[str] = ..., vision_encoder: _Optional[str] = ..., language_encoder: _Optional[str] = ..., latent_shape: _Optional[_Iterable[int]] = ..., history: _Optional[int] = ..., horizon: _Optional[int] = ..., offsets: _Optional[_Iterable[int]] = ..., fps: _Optional[float] = ..., ode_steps: _Optional[int] = ..., input_size: _Optional[int] = ..., calibrated: _Optional[bool] = ..., readout: _Optional[str] = ..., limits: _Optional[_Union[Limits, _Mapping]] = ..., precompute: _Optional[bool] = ..., batching: _Optional[bool] = ..., threads: _Optional[int] = ..., field_call_sizes: _Optional[_Union[CallSizes, _Mapping]] = ..., encoder_call_sizes: _Optional[_Union[CallSizes, _Mapping]] = ..., torch_version: _Optional[str] = ..., reward: _Optional[_Union[RewardParams, _Mapping]] = ..., motion_floor: _Optional[float] = ..., flow_target: _Optional[str] = ..., server_id: _Optional[str] = ..., history_stride: _Optional[int] = ..., progress_weight: _Optional[float] = ..., has_progress_head: _Optional[bool] = ..., inference_overrides: _Optional[_Mapping[str, str]] = ..., training: _Optional[_Union[TrainingScope, _Mapping]] = ...) -> None: ...
+
+class TrainingScope(_message.Message):
+    __slots__ = ("tasks", "viewpoints", "episodes")
+    TASKS_FIELD_NUMBER: _ClassVar[int]
+    VIEWPOINTS_FIELD_NUMBER: _ClassVar[int]
+    EPISODES_FIELD_NUMBER: _ClassVar[int]
+    tasks: _containers.RepeatedScalarFieldContainer[str]
+    viewpoints: _containers.RepeatedScalarFieldContainer[str]
+    episodes: int
+    def __init__(self, tasks: _Optional[_Iterable[str]] = ..., viewpoints: _Optional[_Iterable[str]] = ..., episodes: _Optional[int] = ...) -> None: ...
 
 class RewardParams(_message.Message):
     __slots__ = ("eps_num", "tau_m", "lambda_pen", "eps_rest")
