@@ -181,3 +181,43 @@ def test_every_thread_has_one_job(tiny_model):
     }
     for i, clip in clips.items():
         assert np.array_equal(out[i], tiny_model.score_episode(clip, "push").raw, equal_nan=True)
+
+
+def test_a_queued_precompute_a_frame_waits_on_jumps_the_backlog():
+    """The priority inversion of issue 42: a frame whose prediction was queued as precompute
+    waited behind the whole precompute backlog. Promoted, it runs right after the call in hand."""
+    from dream2reward.serving.scheduler import Lane
+
+    gate, ran = threading.Event(), []
+
+    def run(items):
+        gate.wait(10)
+        ran.extend(items)
+
+    lane = Lane("test", run)
+    lane.start()
+    try:
+        first, *backlog = [object() for _ in range(6)]
+        lane.put([first])
+        while lane.backlog:  # the lane holds `first`, blocked
+            time.sleep(0.01)
+        lane.put(backlog)  # precompute, not urgent
+        lane.put([u := object()], urgent=True)
+        assert lane.promote(backlog[3]) and not lane.promote(backlog[3]) and not lane.promote(u)
+        gate.set()
+        deadline = time.time() + 10
+        while len(ran) < 7 and time.time() < deadline:
+            time.sleep(0.01)
+    finally:
+        lane.stop()
+    assert ran == [first, u, backlog[3], *backlog[:3], backlog[4]]
+
+
+def test_precompute_is_shed_while_the_field_lane_is_backlogged(tiny_model):
+    metrics = ServerMetrics()
+    scheduler = Scheduler(tiny_model.engine, metrics, shed_backlog=0)  # always "backlogged"
+    clips = {0: moving_square(10)}
+    out = _streams(scheduler, tiny_model, clips, lambda i: new_session(tiny_model, "push"))
+    counts = _predictions(metrics)
+    assert counts["precomputed"] == 0 and counts["now"] > 0  # nothing done ahead of need
+    assert np.array_equal(out[0], tiny_model.score_episode(clips[0], "push").raw, equal_nan=True)

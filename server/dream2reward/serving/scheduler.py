@@ -11,11 +11,15 @@ One frame, from `submit` to its answer:
 3. The encoder lane encodes the batch; the latents come back to the inbox (`Encoded`).
 4. The scheduler commits each placement, pushes the latent into the session's EpisodeState
    and decides, frame by frame: its prediction is there -> a `Readout` for the readout lane;
-   it is being integrated -> the frame waits for it; it is missing (the first steps of an
+   it is being integrated -> the frame waits for it, and a prediction still queued as
+   precompute becomes urgent (it no longer waits behind the precompute backlog); it is
+   missing (the first steps of an
    episode, precompute off, a replayed session) -> an urgent `Prediction` for the field lane.
    With `precompute`, the contexts the new latents complete (targets whose frames have not
    arrived yet) go to the field lane too, behind every urgent one, once the batch's frames
-   are answered (so an answer never waits behind a prediction for later).
+   are answered (so an answer never waits behind a prediction for later). Precompute is
+   shed while the field lane's backlog is `shed_backlog` items or more: those contexts are
+   integrated when their frames arrive, so a saturated server does no work ahead of need.
 5. The field lane integrates predictions, urgent first, several per call; they come back to
    the inbox (`Predicted`), where the scheduler keeps each in its session's state or hands
    it, with the frame waiting for it, to the readout lane.
@@ -288,6 +292,17 @@ class Lane:
                 (self._urgent if urgent else self._rest).extend(items)
                 self._ready.notify()
 
+    def promote(self, item: object) -> bool:
+        """Move `item` (the same object) from the ordinary queue to the end of the urgent one;
+        False when it is not queued there (already taken, or urgent)."""
+        with self._ready:
+            for i, x in enumerate(self._rest):
+                if x is item:
+                    del self._rest[i]
+                    self._urgent.append(item)
+                    return True
+        return False
+
     @property
     def backlog(self) -> int:
         """Items queued, not yet taken."""
@@ -340,8 +355,10 @@ class Scheduler:
         max_queue_delay_ms: float = 2.0,
         batching: bool = True,
         precompute: bool = True,
+        shed_backlog: int = 256,
     ):
         self.engine, self.metrics = engine, metrics
+        self.shed_backlog = shed_backlog  # field-lane items at which precompute is shed
         self.max_batch = max_batch_size if batching else 1
         self.max_delay = max_queue_delay_ms / 1000.0 if batching else 0.0
         self.precompute = precompute
@@ -361,6 +378,8 @@ class Scheduler:
         self._seen: dict[Session, float] = {}  # session -> its last frame's submit time
         # (session, target) in flight on the field lane -> frames waiting for it
         self._in_flight: dict[tuple[Session, int], list[tuple[FrameJob, Transition, float]]] = {}
+        # (session, target) -> its precompute item, while it may still be queued (to promote)
+        self._ahead: dict[tuple[Session, int], Prediction] = {}
 
     # -- any thread ---------------------------------------------------------------------
     def start(self) -> None:
@@ -554,6 +573,9 @@ class Scheduler:
         elif waiters is not None:
             waiters.append((j, st.transition(step), t0))
             self.metrics.predictions.labels("in_flight").inc()
+            queued = self._ahead.pop((s, step), None)
+            if queued is not None:  # a frame waits on it now: it must not wait its turn
+                self.field.promote(queued)
         elif st.needs_prediction(step):
             self._in_flight[(s, step)] = [(j, st.transition(step), t0)]
             urgent.append(Prediction(s, st.context(step), urgent=True))
@@ -562,11 +584,13 @@ class Scheduler:
             # warm-up steps, or (in a session rebuilt by replay) steps whose transition
             # reaches before the replayed frames
             answer(j, FrameOutcome(step, False), t0)
-        if self.precompute:
+        if self.precompute and self.field.backlog + len(ahead) < self.shed_backlog:
             for t in st.ahead_targets(new):
                 if (s, t) not in self._in_flight:
                     self._in_flight[(s, t)] = []
-                    ahead.append(Prediction(s, st.context(t), urgent=False))
+                    pred = Prediction(s, st.context(t), urgent=False)
+                    self._ahead[(s, t)] = pred
+                    ahead.append(pred)
 
     def _predicted(self, event: Predicted) -> None:
         """Keep each new prediction in its session, or read it out for the frames waiting."""
@@ -574,6 +598,7 @@ class Scheduler:
         for pred, x1 in zip(event.predictions, event.x1, strict=True):
             target = pred.context.target
             waiters = self._in_flight.pop((pred.session, target), [])
+            self._ahead.pop((pred.session, target), None)
             if isinstance(x1, Exception):  # waiting frames get the error; a later one recomputes
                 for j, _tr, t0 in waiters:
                     fail(j, x1, t0)
