@@ -75,6 +75,7 @@ def test_model_info_reports_the_limits(server):
     assert lim["max_task_bytes"] == 64 and lim["max_session_id_bytes"] == 16
     assert lim["max_timestamp_s"] == 1e6 and lim["max_frame_index"] == 1000
     assert lim["max_episode_pixels"] == 5 * 64 * 64 and lim["start_timeout_s"] == 1.0
+    assert lim["max_fps"] == 1000.0
 
 
 def test_grid_gap(stub, tiny_model):
@@ -91,6 +92,11 @@ def test_grid_gap(stub, tiny_model):
     assert scores(stub, [start(fps=1.0), frame(0), frame(1)])[1].grid_step == 10
     c, msg = status(stub, [start(fps=0.99)])
     assert c == grpc.StatusCode.INVALID_ARGUMENT and "max_gap_s" in msg
+    # and one so fast that every frame would land off the grid forever (issue 42: 1e308)
+    for fps in (1e308, 1000.5):
+        c, msg = status(stub, [start(fps=fps)])
+        assert c == grpc.StatusCode.INVALID_ARGUMENT and "max_fps=1000" in msg, fps
+    assert scores(stub, [start(fps=1000.0), frame(0)])[0].grid_step == 0
 
 
 def test_timestamp_range(stub):

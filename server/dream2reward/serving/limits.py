@@ -75,6 +75,12 @@ class RequestLimits:
                 f"{field} must be a positive rate (or 0 for the model's "
                 f"{self.grid_fps:g} fps), got {fps}",
             )
+        if fps > self.settings.max_fps:
+            raise ServingError(
+                INVALID,
+                f"{field}={fps:g} is above max_fps={self.settings.max_fps:g}; send the "
+                f"camera's real rate (0 for the model's {self.grid_fps:g} fps) or timestamps",
+            )
         if fps and 1.0 / fps > self.settings.max_gap_s:
             raise ServingError(
                 INVALID,
@@ -153,4 +159,5 @@ class RequestLimits:
             max_frame_index=s.max_frame_index,
             max_episode_pixels=s.max_episode_pixels,
             start_timeout_s=s.start_timeout_s,
+            max_fps=s.max_fps,
         )

@@ -68,6 +68,12 @@ class ServerSettings(BaseSettings):
         "it skips are filled by interpolation, a longer jump gets GAP_TOO_LARGE",
         gt=0,
     )
+    max_fps: float = Field(
+        1000.0,
+        description="largest EpisodeStart.fps / EpisodeHeader.fps: a faster stream would put "
+        "every frame off the model's grid; send timestamps for a faster camera",
+        gt=0,
+    )
     max_timestamp_s: float = Field(
         1e10,
         description="largest |timestamp| and |origin_timestamp| in seconds (Unix time in "
