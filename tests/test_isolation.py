@@ -201,6 +201,17 @@ def test_the_owner_token_takes_over_a_stale_connection(tiny_model):
         assert new[0].started.next_index == 1 and new[1].score.index == 1
         hold.set()
         old.cancel()
+        # issue 42's takeover: the owner's stream has ended (dropped, no EpisodeEnd), the
+        # session is detached; its id alone does not resume it, nor another stream's token
+        for token in ("", "T2"):
+            start.owner_token = token
+            with pytest.raises(grpc.RpcError) as e:
+                list(stub.Score(req_iter(start, [(2, png[2])])))
+            assert e.value.code() == grpc.StatusCode.PERMISSION_DENIED
+            assert "owner_token" in e.value.details()
+        start.owner_token = "T1"  # the owner, reconnecting: continues where it was
+        back = list(stub.Score(req_iter(start, [(2, png[2])])))
+        assert back[0].started.next_index == 2 and back[1].score.index == 2
 
 
 def test_health_says_not_serving_while_the_model_is_stuck(tiny_model):
@@ -246,3 +257,37 @@ def test_metrics_on_its_own_host_behind_the_token(tiny_model):
         req = urllib.request.Request(url, headers={"Authorization": "Bearer s3cret"})
         text = urllib.request.urlopen(req).read().decode()
         assert 'd2r_rpc_errors_total{code="UNAUTHENTICATED"} 2.0' in text
+
+
+def test_a_client_never_yields_rewards_on_frames_it_did_not_send(tiny_model):
+    """Issue 42: after a drop, the session went on with another client's frame; resumed, the
+    owner got rewards computed on it. The client now sees the server's next_index ahead of
+    its own and rebuilds the episode from its own frames under a fresh session id."""
+    clip = moving_square(8)
+    off = tiny_model.score_episode(clip, "push").raw
+    with running_server(tiny_model) as srv:
+        stub = pb_grpc.RewardServiceStub(grpc.insecure_channel(f"localhost:{srv.port}"))
+        client = RewardClient(f"localhost:{srv.port}")
+        with client.stream(Episode(task="push", session_id="mine")) as s:
+            first = [s.score(f).raw for f in clip[:4]]
+            s._call.cancel()  # the owner's connection drops
+            time.sleep(0.5)  # the server sees it: the session is detached
+            start = pb.EpisodeStart(
+                task="push", session_id="mine", resume=True, owner_token=s._core.token
+            )  # a stream holding the owner's token (the id alone is refused, above)
+            alien = encode_png(moving_square(8, seed=5)[4])
+            injected = list(
+                stub.Score(
+                    iter(
+                        [
+                            pb.ScoreRequest(start=start),
+                            pb.ScoreRequest(frame=pb.Frame(index=4, image=pb.Image(encoded=alien))),
+                        ]
+                    )
+                )
+            )
+            assert injected[1].score.index == 4
+            rest = [s.score(f).raw for f in clip[4:]]
+            assert s.session_id != "mine"  # rebuilt elsewhere, from its own frames
+        assert same(first + rest, off)
+        client.close()

@@ -114,6 +114,19 @@ class StreamCore:
         self.session_id = st.session_id
         if st.server_id and (not self.servers or self.servers[-1] != st.server_id):
             self.servers.append(st.server_id)
+        answered = min(self.pending, default=self.next_index)  # frames before it: answered
+        if st.resumed and 0 < self.next_index and st.next_index > answered:
+            # the server holds frames past the last one it answered this stream: this
+            # stream's unanswered frames, or another client's (a session continued after a
+            # drop). Which, it cannot tell, and rewards on another's frames would not be this
+            # episode's: rebuild the episode from this stream's own frames under a fresh id.
+            taken, self.session_id, self.named = self.session_id, uuid.uuid4().hex, False
+            raise RewardServerError(
+                grpc.StatusCode.NOT_FOUND,
+                f"session {taken!r} holds frames up to {st.next_index - 1} and this stream had "
+                f"answers up to {answered - 1}: rebuilt as session {self.session_id!r} from "
+                "this stream's own frames",
+            )
         if st.resumed and self.next_index == 0 and st.next_index > 0:
             # a new client object resuming a session another one started: continue after it
             self.next_index = st.next_index

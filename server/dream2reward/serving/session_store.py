@@ -9,8 +9,10 @@ token (`EpisodeStart.owner_token`: the same client stream reconnecting, whose ol
 the server has not seen drop yet); any other stream waits up to TAKEOVER_WAIT_S for the
 owner to detach (a connection that has just dropped) and is then refused with ALREADY_EXISTS,
 so two clients can never interleave frames of one episode. The stream taken over, if still
-alive, sees the change and ends with ABORTED. A detached session may be resumed by anyone
-(that is how a session moves to a new client object after a disconnect).
+alive, sees the change and ends with ABORTED. A detached session is resumed only with the
+token of the stream that last owned it (PERMISSION_DENIED otherwise): its id alone, which
+travels in the `x-session-id` header and is often readable, is not enough. A session opened
+without a token (a hand-written client) may be resumed by anyone, as before.
 
 Evicted ids are remembered for a while so a late client is told "expired, resume by
 replaying" rather than "unknown".
@@ -151,6 +153,13 @@ class SessionStore:
                 await asyncio.wait_for(s.released.wait(), left)
         if s.closed:  # ended or evicted while we waited
             raise self.missing(s.id)
+        if s.owner_token and not (token and hmac.compare_digest(token, s.owner_token)):
+            raise ServingError(
+                grpc.StatusCode.PERMISSION_DENIED,
+                f"session {s.id!r} belongs to the stream that opened it; resume it with that "
+                "stream's EpisodeStart.owner_token (the dream2reward client sends its own), "
+                "or open a new session (another session id, or none)",
+            )
         self._owners += 1
         s.owner, s.owner_token = self._owners, token
         s.released.clear()
