@@ -209,7 +209,11 @@ def test_resume_after_client_disconnect(client, offline):
     s = client.stream(Episode(task="push the square", session_id=sid)).__enter__()
     first = [s.score(f).raw for f in FRAMES[:8]]
     s._abandon()  # the connection drops without EpisodeEnd
-    with client.stream(Episode(task="push the square", session_id=sid)) as s2:
+    with pytest.raises(RewardServerError) as e:  # its id alone is no claim on it (issue 42)
+        client.stream(Episode(task="push the square", session_id=sid)).__enter__()
+    assert e.value.code == grpc.StatusCode.PERMISSION_DENIED and "owner_token" in e.value.message
+    again = Episode(task="push the square", session_id=sid, owner_token=s.owner_token)
+    with client.stream(again) as s2:
         rest = [s2.score(f).raw for f in FRAMES[8:]]
     assert same(first + rest, offline.raw)
 

@@ -154,7 +154,6 @@ def test_d2r_info_lists_what_a_checkpoint_was_trained_on(tmp_path, capsys):
     import json
 
     from conftest import write_tiny_checkpoint
-
     from dream2reward.cli.main import main
 
     meta = {"tasks": ["open the door", "get the door open"], "viewpoints": ["corner", "orbit"]}

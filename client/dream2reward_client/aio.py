@@ -94,6 +94,11 @@ class AsyncScoreStream:
         return self._core.session_id
 
     @property
+    def owner_token(self) -> str:
+        """As ScoreStream.owner_token."""
+        return self._core.token
+
+    @property
     def servers(self) -> tuple[str, ...]:
         """The replicas (server_id) that served this stream, in order: more than one after a
         reconnect that landed elsewhere (replica lost, scale-out), the session replayed there."""

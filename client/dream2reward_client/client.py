@@ -190,6 +190,12 @@ class ScoreStream:
         return self._core.session_id
 
     @property
+    def owner_token(self) -> str:
+        """This stream's claim on its session: another client object continues the session
+        (after this one's connection dropped) only with it, `Episode(owner_token=...)`."""
+        return self._core.token
+
+    @property
     def servers(self) -> tuple[str, ...]:
         """The replicas (server_id) that served this stream, in order: more than one after a
         reconnect that landed elsewhere (replica lost, scale-out), the session replayed there."""

@@ -51,7 +51,7 @@ class StreamCore:
         # from the first call on; only a user-given id is resumed on open
         self.named = episode.session_id is not None
         self.session_id = episode.session_id or uuid.uuid4().hex
-        self.token = uuid.uuid4().hex  # this stream's claim on its session
+        self.token = episode.owner_token or uuid.uuid4().hex  # this stream's claim on it
         _check_size(episode.task, info.limits.get("max_task_bytes"), "task", "max_task_bytes")
         _check_size(
             self.session_id,
@@ -115,7 +115,7 @@ class StreamCore:
         if st.server_id and (not self.servers or self.servers[-1] != st.server_id):
             self.servers.append(st.server_id)
         answered = min(self.pending, default=self.next_index)  # frames before it: answered
-        if st.resumed and 0 < self.next_index and st.next_index > answered:
+        if st.resumed and self.next_index > 0 and st.next_index > answered:
             # the server holds frames past the last one it answered this stream: this
             # stream's unanswered frames, or another client's (a session continued after a
             # drop). Which, it cannot tell, and rewards on another's frames would not be this

@@ -20,6 +20,10 @@ class Episode:
     fps: float | None = None
     # Also return per-task normalised rewards (if the model is calibrated).
     normalized: bool = False
+    # The claim on the session: a detached session resumes only with its owner's token. None:
+    # a new random one; pass a dropped stream's `ScoreStream.owner_token` to continue its
+    # session from another client object.
+    owner_token: str | None = None
 
 
 @dataclass(frozen=True)
