@@ -509,3 +509,50 @@ def test_train_baseline_with_instruction_mismatch_records_it(tmp_path, capsys):
     one = make_dataset(tmp_path / "one", n=2)  # a single task: no other instruction to pair
     assert main([*argv, *mis, "--data", str(one), *out]) == 2
     assert "at least two tasks" in capsys.readouterr().err
+
+
+def test_adapt_fine_tunes_replaces_the_heads_calibrates_and_compares(tmp_path, capsys):
+    from conftest import add_progress_head
+    from dream2reward import RewardModel
+    from dream2reward.cli.main import main
+
+    data = make_dataset(tmp_path / "d", success=True)
+    base = train([data], tmp_path / "base", tiny_config(), TINY_TRAIN, progress=False)
+    add_progress_head(base, 0.5)  # the old camera's head: never kept
+    w = DatasetWriter(tmp_path / "val")  # the user's rollouts: moving succeeded, still failed
+    for i in range(4):
+        f = moving_square(12, seed=10 + i, speed=2.0 if i % 2 else 0.0)
+        ep = Episode(
+            f"v{i}", "push the square", f, uniform_timestamps(12, 10.0), success=i % 2 == 1
+        )
+        w.add(ep, fps=10.0)
+    run = ["adapt", "--model", str(base), "--data", str(data), "--steps", "2"]
+    assert (
+        main(
+            [
+                *run,
+                "--out",
+                str(tmp_path / "a"),
+                "--head-steps",
+                "2",
+                "--val",
+                str(tmp_path / "val"),
+            ]
+        )
+        == 0
+    )
+    out = capsys.readouterr().out
+    assert "fine-tune the field:" in out and "CPU min in all" in out
+    assert "served AUC" in out and "  before " in out and "   after " in out
+    m = RewardModel.load(tmp_path / "a" / "model")
+    assert m.config.progress_weight == 1.0 and m.engine.progress_history > 0
+    assert m.engine.calibration.stats and m.meta["init"] == str(base.resolve())
+    assert main([*run, "--out", str(tmp_path / "b"), "--heads", "drop"]) == 0
+    dropped = RewardModel.load(tmp_path / "b" / "model")
+    assert dropped.config.progress_weight == 0 and dropped.engine.progress_history == 0
+    failures = make_dataset(tmp_path / "f", success=False)
+    capsys.readouterr()
+    bad = ["adapt", "--model", str(base), "--data", str(failures), "--out", str(tmp_path / "c")]
+    assert main(bad) == 2
+    assert "successful demonstrations only" in capsys.readouterr().err
+    assert not (tmp_path / "c").exists()

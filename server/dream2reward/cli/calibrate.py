@@ -56,13 +56,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
-    from dream2reward import EpisodeInput, RewardModel
-    from dream2reward.data.dataset import Dataset
-    from dream2reward.model.calibration import POOLED, Calibration
     from dream2reward.model.checkpoint import CALIBRATION
-    from dream2reward.model.reward_identity import measured
 
     if args.horizon is not None:
         _set_horizon(args.model, args.horizon, keep_eps=args.eps_num is None)
@@ -80,15 +74,29 @@ def run(args: argparse.Namespace) -> int:
     changed = (args.horizon, args.eps_num, args.eps_rest, args.ode_steps) != (None,) * 4
     if changed:  # the old statistics were of another raw reward: the model is uncalibrated
         (Path(args.model) / CALIBRATION).unlink(missing_ok=True)
-    model = RewardModel.load(args.model)
+    calibrate(args.model, args.data, args.max_per_task)
+    return 0
+
+
+def calibrate(model_dir: Path, data: list[Path], max_per_task: int | None = None) -> None:
+    """Estimate and save `model_dir`'s per-task (μ, σ) of the raw reward on `data`."""
+    from tqdm import tqdm
+
+    from dream2reward import EpisodeInput, RewardModel
+    from dream2reward.data.dataset import Dataset
+    from dream2reward.model.calibration import POOLED, Calibration
+    from dream2reward.model.checkpoint import CALIBRATION
+    from dream2reward.model.reward_identity import measured
+
+    model = RewardModel.load(model_dir)
     by_task: dict[str, list] = {}
-    for d in args.data:
+    for d in data:
         ds = Dataset(d)
         seen: dict[str, int] = {}
         recs = []
         for rec in ds.records:
             seen[rec.task] = seen.get(rec.task, 0) + 1
-            if args.max_per_task is None or seen[rec.task] <= args.max_per_task:
+            if max_per_task is None or seen[rec.task] <= max_per_task:
                 recs.append(rec)
         for rec in tqdm(recs, desc=f"calibrate {ds.root.name}", unit="ep"):
             ep = ds.load(rec)
@@ -96,14 +104,13 @@ def run(args: argparse.Namespace) -> int:
                 0
             ]
             by_task.setdefault(ep.task, []).append(s.raw[s.valid])
-    cal = Calibration.estimate(by_task, measured=measured(args.model))
-    cal.save(Path(args.model) / CALIBRATION)
+    cal = Calibration.estimate(by_task, measured=measured(model_dir))
+    cal.save(Path(model_dir) / CALIBRATION)
     mu, sigma = cal.stats[POOLED]
     print(
         f"calibrated {len(cal.stats) - 1} tasks (pooled μ={mu:+.4f}, σ={sigma:.4f}) "
-        f"-> {Path(args.model) / CALIBRATION}"
+        f"-> {Path(model_dir) / CALIBRATION}"
     )
-    return 0
 
 
 def _set_constant(model: Path, name: str, choice: str) -> None:

@@ -6,6 +6,7 @@
     d2r score CLIP --task "open the door"      score one video / npz, write CSV + PNG
     d2r data metaworld --out DIR               render Meta-World demonstrations / rollouts
     d2r train --data DIR --out RUN             train a field on positive demonstrations
+    d2r adapt --data MY_DEMOS --out RUN        the model adapted to your camera (few demos)
     d2r calibrate --model CKPT --data DIR      per-task (μ, σ) of the raw reward
     d2r label --model CKPT --data DIR --out D  per-step rewards for a whole dataset (--ray: on Ray)
     d2r eval --model CKPT --data DIR --out R   the paper's diagnostics, ablations, baselines
@@ -22,6 +23,7 @@ import os
 import sys
 
 from dream2reward.cli import (
+    adapt,
     baseline,
     bench,
     calibrate,
@@ -45,6 +47,7 @@ COMMANDS = (
     label,
     data,
     train,
+    adapt,
     calibrate,
     baseline,
     evaluate,

@@ -122,13 +122,16 @@ def update_config(
     horizon: int | None = None,
     reward: RewardParams | None = None,
     ode_steps: int | None = None,
+    progress_weight: float | None = None,
 ):
     """Rewrite inference settings of a checkpoint's config.json: the deployment horizon h,
-    the reward constants and/or the Euler steps. The result is validated as a ModelConfig
-    first (h ∈ K, steps in range), so a refused change leaves the file as it was
-    (ValueError)."""
+    the reward constants, the Euler steps and/or the progress weight w. The result is
+    validated as a ModelConfig first (h ∈ K, steps in range), so a refused change leaves the
+    file as it was (ValueError)."""
     p = Path(path) / CONFIG
     doc = json.loads(p.read_text())
+    if progress_weight is not None:
+        doc["config"]["progress_weight"] = progress_weight
     if horizon is not None:
         doc["config"]["horizon"] = horizon
     if ode_steps is not None:

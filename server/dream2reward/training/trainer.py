@@ -249,7 +249,7 @@ def train(
                     meta={
                         "step": step,
                         "train_episodes": len(train_recs),
-                        "tasks": sorted(goals | set(init_meta.get("tasks", []))),
+                        "tasks": sorted(set(goals) | set(init_meta.get("tasks", []))),
                         "viewpoints": viewpoints,
                         "data": settings["data"],
                         "motion": motion,

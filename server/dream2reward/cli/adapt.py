@@ -1,0 +1,134 @@
+"""`d2r adapt --data MY_DEMOS --out RUN`: the model adapted to your own camera (and wordings) from
+a handful of your successful demonstrations, in one command.
+
+1. The field, warm-started from `--model` (default: the embedded model), is fine-tuned on the
+   demonstrations (`d2r train --init`; successful demonstrations only, as always).
+2. The progress term: `--heads train` fits a new progress head on the same demonstrations
+   (label `success` where the episodes recorded the env's success flag, else `time`) and
+   serves it at weight 1; `--heads drop` serves without one (progress_weight 0: the paper's
+   reward alone; GetModelInfo says has_progress_head false). The original heads are never
+   kept: they were trained on another camera's frames.
+3. Calibration (per-task μ, σ) on the same demonstrations.
+4. With `--val ROLLOUTS` (a labelled dataset of your rollouts, successes and failures), the
+   before / after figures: success-vs-failure AUC of the served reward, of the paper's reward
+   alone, and forward-vs-reversed AUC of the experts.
+
+Each stage prints its wall and CPU time. The result is `RUN/model`, a checkpoint for
+`d2r serve --model RUN/model`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import time
+from pathlib import Path
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("adapt", help="adapt the model to your camera from a few demonstrations")
+    p.add_argument(
+        "--data", type=Path, action="append", required=True, help="successful demos (repeatable)"
+    )
+    p.add_argument("--out", type=Path, required=True, help="run directory (RUN/model is served)")
+    p.add_argument(
+        "--model", default="default", help="checkpoint to start from (default: embedded)"
+    )
+    p.add_argument("--steps", type=int, default=2000, help="field fine-tuning steps")
+    p.add_argument("--lr", type=float, default=1e-4, help="field fine-tuning learning rate")
+    p.add_argument(
+        "--heads",
+        choices=["train", "drop"],
+        default="train",
+        help="train: a new progress head on the demos; drop: serve the paper's reward alone",
+    )
+    p.add_argument("--head-steps", type=int, default=4000, help="progress head training steps")
+    p.add_argument(
+        "--val", type=Path, default=None, help="labelled rollouts: print before / after figures"
+    )
+    p.set_defaults(run=run)
+
+
+class Stage:
+    """Wall and CPU seconds of one stage (CPU: every thread of this process)."""
+
+    def __init__(self, name: str):
+        self.name = name
+
+    def __enter__(self) -> Stage:
+        self.wall, self.cpu = time.perf_counter(), time.process_time()
+        print(f"[adapt] {self.name} ...", flush=True)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.wall = time.perf_counter() - self.wall
+        self.cpu = time.process_time() - self.cpu
+        if exc[0] is None:
+            print(f"[adapt] {self.name}: {self.wall / 60:.1f} min, {self.cpu / 60:.1f} CPU min")
+
+
+def run(args: argparse.Namespace) -> int:
+    from dream2reward.cli.calibrate import calibrate
+    from dream2reward.model import progress_head
+    from dream2reward.model.checkpoint import load_weights, update_config
+    from dream2reward.model.reward_model import default_model_path
+    from dream2reward.training.trainer import TrainConfig, positive_episodes, train
+
+    start = default_model_path() if args.model == "default" else Path(args.model)
+    base = load_weights(start).config
+    records = positive_episodes(args.data)  # refuses a failure before any work
+    stages = []
+    with Stage("fine-tune the field") as st:
+        cfg = TrainConfig(steps=args.steps, lr=args.lr, init=str(start), val_fraction=0.0)
+        field = train(args.data, args.out / "field", base, cfg)
+    stages.append(st)
+    model = args.out / "model"
+    shutil.rmtree(model, ignore_errors=True)
+    shutil.copytree(field, model)
+    shutil.rmtree(model / progress_head.DIR, ignore_errors=True)  # the old camera's heads
+    if args.heads == "train":
+        from dream2reward.baselines.training import train_baseline
+
+        label = "success" if all(r.env_steps for _, r in records) else "time"
+        with Stage(f"train a progress head (label {label})") as st:
+            head = train_baseline(
+                "progress",
+                args.data,
+                args.out / "head",
+                base.fps,
+                base.vision,
+                base.language,
+                args.head_steps,
+                label=label,
+                cache_dir=args.out / "latent-cache",
+            )
+        stages.append(st)
+        shutil.copytree(head, model / progress_head.DIR)
+        update_config(model, progress_weight=1.0)
+    else:
+        update_config(model, progress_weight=0.0)
+    with Stage("calibrate") as st:
+        calibrate(model, args.data)
+    stages.append(st)
+    total = sum(s.cpu for s in stages) / 60
+    print(f"[adapt] {model}: {len(records)} demonstrations, {total:.1f} CPU min in all")
+    if args.val is not None:
+        compare_on(args.val, start, model, args.out)
+    print(f"serve it: d2r serve --model {model}")
+    return 0
+
+
+def compare_on(val: Path, before: Path, after: Path, out: Path) -> None:
+    """Print the before / after figures of two models on the user's labelled rollouts."""
+    from dream2reward.evaluation.runner import PAPER, evaluate
+
+    rows = []
+    for name, m in (("before", before), ("after", after)):
+        r = evaluate(m, val, out / f"eval-{name}", quick=True, progress=True)
+        methods, d = r["methods"], r.get("direction", {}).get("Dream2Reward", {})
+        paper = methods.get(PAPER, methods["Dream2Reward"])["auc"]
+        rows.append((name, methods["Dream2Reward"]["auc"], paper, d.get("auc", float("nan"))))
+    print(f"\non {val} ({r['episodes']} episodes, {r['failures']} failed):")
+    print("         served AUC   paper's reward AUC   forward vs reversed")
+    for name, served, paper, rev in rows:
+        print(f"{name:>8} {served:10.3f} {paper:20.3f} {rev:21.3f}")
