@@ -10,6 +10,7 @@ same encoder never re-encodes.
 from __future__ import annotations
 
 import hashlib
+import os
 from pathlib import Path
 
 import numpy as np
@@ -43,9 +44,11 @@ class LatentCache:
         ep = dataset.load(rec)
         z = grid_latents(self.encoder, ep.frames, ep.timestamps, self.fps, batch_size)
         arr = z.numpy().astype(np.float16)
-        tmp = p.with_suffix(".tmp.npy")
+        # atomic: a killed run never leaves a half-written latent file; the temporary name is
+        # the process's own, so two runs sharing a cache (a field and a head) never collide
+        tmp = p.with_suffix(f".{os.getpid()}.tmp.npy")
         np.save(tmp, arr)
-        tmp.replace(p)  # atomic: a killed run never leaves a half-written latent file
+        tmp.replace(p)
         return arr
 
 
