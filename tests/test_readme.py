@@ -93,6 +93,8 @@ PLAN: dict[str, Step] = {
     "d2r train --data data/mine --out runs/mine --steps": Step("tiny", "~1 min", TRAIN + " 2"),
     "d2r train --data data/mine --out runs/mine": Step("tiny", "~10 min", TRAIN + " 3"),
     "d2r train --init default": Step("tiny", "~9 min", INIT),
+    "d2r info": Step("run"),
+    "d2r adapt --data data/mine": Step("tiny", "~15 min", "--steps 2 --head-steps 2"),
     "torchrun --nproc-per-node 2": Step(
         "skip", "tests/test_ddp.py runs `torchrun ... -m dream2reward.cli.main train`"),
     "d2r calibrate --model runs/mine/model": Step("run"),
