@@ -284,13 +284,14 @@ def test_ttl_eviction_and_replay(tiny_model, offline):
 
 def test_max_sessions(tiny_model):
     with running_server(tiny_model, max_sessions=2) as srv:
-        c = RewardClient(f"localhost:{srv.port}")
+        c = RewardClient(f"localhost:{srv.port}", retry=Retry(budget_s=0.5))
         a = c.stream(Episode(task="a")).__enter__()
         b = c.stream(Episode(task="b")).__enter__()
-        with pytest.raises(RewardServerError) as e:
+        with pytest.raises(RewardServerError) as e:  # retried for the budget, then refused
             c.stream(Episode(task="c")).__enter__()
         assert e.value.code == grpc.StatusCode.RESOURCE_EXHAUSTED
-        assert "EpisodeEnd" in e.value.message
+        assert "EpisodeEnd" in e.value.message and "max_sessions" in e.value.message
+        assert "gave up after" in e.value.message
         a.close()  # EpisodeEnd frees a slot
         with c.stream(Episode(task="c")) as s3:
             assert s3.score(FRAMES[0]).index == 0
@@ -733,3 +734,38 @@ def test_a_server_that_cannot_start_frees_the_ports_it_bound(tiny_ckpt):
                 pass
             with socket.socket() as probe:
                 probe.bind(("127.0.0.1", port))  # free again
+
+
+def test_a_session_flood_neither_fills_the_table_nor_locks_a_good_client_out(tiny_model):
+    """Issue 42: one client opened 1024 sessions and others got RESOURCE_EXHAUSTED for the
+    TTL. Now it holds at most its share, the idle sessions it left are evicted for newcomers,
+    and the good client's episodes score as offline (at most after retry delays)."""
+    clip = FRAMES[:6]
+    settings = dict(max_sessions=6, max_sessions_per_client=4, auth_tokens=["bad", "good"])
+    with running_server(tiny_model, **settings) as srv:
+        addr = f"localhost:{srv.port}"
+        stub = pb_grpc.RewardServiceStub(grpc.insecure_channel(addr))
+        bad = (("authorization", "Bearer bad"),)
+        held, refused = [], 0
+        for i in range(12):  # the flood: open a session, leave it (detached, not ended), next
+            reqs = iter([pb.ScoreRequest(start=pb.EpisodeStart(task=f"x{i}"))])
+            try:
+                out = list(stub.Score(reqs, metadata=bad, timeout=10))
+                held.append(out[0].started.session_id)
+            except grpc.RpcError as e:
+                assert e.code() == grpc.StatusCode.RESOURCE_EXHAUSTED
+                assert "max_sessions_per_client=4" in e.details()
+                refused += 1
+        assert len(held) == 4 and refused == 8  # its share, then told which limit
+        good = RewardClient(addr, token="good", retry=Retry(budget_s=10))
+        streams = [good.stream(Episode(task="push the square")).__enter__() for _ in range(2)]
+        # the table (6) holds 4 idle flood sessions and 2 good ones: a third good episode
+        # evicts the idlest flood session instead of being refused
+        with good.stream(Episode(task="push the square")) as s3:
+            raw3 = [s3.score(f).raw for f in clip]
+        raws = [[s.score(f).raw for f in clip] for s in streams]
+        for s in streams:
+            s.close()
+        good.close()
+    ref = tiny_model.score_episode(clip, "push the square").raw
+    assert all(same(r, ref) for r in (*raws, raw3))

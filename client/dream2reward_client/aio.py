@@ -22,7 +22,14 @@ from dream2reward_client.client import ClientBase
 from dream2reward_client.convert import frame_result, model_info
 from dream2reward_client.image import ImageEncoding
 from dream2reward_client.proto import pb
-from dream2reward_client.retry import GONE, RETRYABLE, acall_with_retry, gave_up, server_error
+from dream2reward_client.retry import (
+    GONE,
+    OPEN_RETRYABLE,
+    RETRYABLE,
+    acall_with_retry,
+    gave_up,
+    server_error,
+)
 from dream2reward_client.session import StreamCore, episode_requests
 from dream2reward_client.types import (
     Episode,
@@ -200,7 +207,7 @@ class AsyncScoreStream:
                 return
             except RewardServerError as e:
                 self._abandon()
-                wait = next(waits, None) if e.code in RETRYABLE else None
+                wait = next(waits, None) if e.code in OPEN_RETRYABLE else None
                 if wait is None:
                     raise gave_up(e, tries, since) from None
             await asyncio.sleep(wait)

@@ -31,6 +31,7 @@ from dream2reward_client.image import ImageEncoding
 from dream2reward_client.proto import pb, pb_grpc
 from dream2reward_client.retry import (
     GONE,
+    OPEN_RETRYABLE,
     RETRYABLE,
     Retry,
     call_with_retry,
@@ -295,7 +296,7 @@ class ScoreStream:
                 return
             except RewardServerError as e:
                 self._abandon()
-                wait = next(waits, None) if e.code in RETRYABLE else None
+                wait = next(waits, None) if e.code in OPEN_RETRYABLE else None
                 if wait is None:
                     raise gave_up(e, tries, since) from None
             time.sleep(wait)

@@ -32,6 +32,9 @@ RETRYABLE = (
     grpc.StatusCode.INTERNAL,
     grpc.StatusCode.CANCELLED,
 )
+# Opening a stream, also: a full session table (or a client over its share) frees up as
+# episodes end and idle sessions are evicted, so the open is retried with backoff.
+OPEN_RETRYABLE = (*RETRYABLE, grpc.StatusCode.RESOURCE_EXHAUSTED)
 # Unary calls: NOT_FOUND there is not a lost session.
 UNARY_RETRYABLE = (grpc.StatusCode.UNAVAILABLE, grpc.StatusCode.DEADLINE_EXCEEDED)
 # The connection is gone: there is nothing left to close (the server's TTL frees the session).

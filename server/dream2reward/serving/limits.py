@@ -147,6 +147,7 @@ class RequestLimits:
             max_frame_bytes=s.max_frame_bytes,
             max_pixels=s.max_pixels,
             max_sessions=s.max_sessions,
+            max_sessions_per_client=s.max_sessions_per_client,
             session_ttl_s=s.session_ttl_s,
             max_batch_size=s.max_batch_size,
             max_message_bytes=s.max_message_bytes,

@@ -16,7 +16,9 @@ Names follow Prometheus conventions (`d2r_` prefix, base units, `_total` counter
     d2r_active_sessions                gauge
     d2r_max_sessions                   gauge      the session-table limit (for saturation)
     d2r_sessions_closed_total{reason}  counter    ended (EpisodeEnd: the normal close),
-                                                  ttl (evicted after session_ttl_s idle)
+                                                  ttl (evicted after session_ttl_s idle),
+                                                  evicted (idle, detached, for a new one when
+                                                  the table was full)
     d2r_frames_total{outcome}          counter    scored, warmup, off_grid, rejected
     d2r_rpc_errors_total{code}         counter    gRPC status a call ended with or was refused
                                                   with (INVALID_ARGUMENT, UNAUTHENTICATED, ...;
@@ -96,7 +98,7 @@ RPC_CODES = (  # statuses the server ends calls with (grpc.StatusCode names)
 FRAME_CODES = tuple(  # FrameError.Code names
     v.name for v in pb.FrameError.Code.DESCRIPTOR.values if v.number
 )
-SESSION_CLOSE_REASONS = ("ended", "ttl")
+SESSION_CLOSE_REASONS = ("ended", "ttl", "evicted")
 
 
 class ServerMetrics:

@@ -130,7 +130,9 @@ class RewardServer:
         self.scheduler = Scheduler(
             engine, self.metrics, s.max_batch_size, s.max_queue_delay_ms, s.batching, s.precompute
         )
-        self.store = SessionStore(s.max_sessions, s.session_ttl_s, self.metrics)
+        self.store = SessionStore(
+            s.max_sessions, s.session_ttl_s, self.metrics, per_client=s.max_sessions_per_client
+        )
         # probe the batch-invariant call sizes off the event loop (ModelInfo reports them)
         await loop.run_in_executor(None, engine.field_sizes)
         await loop.run_in_executor(None, engine.encoder_sizes)

@@ -25,7 +25,7 @@ from dream2reward.serving.metrics import ServerMetrics
 from dream2reward.serving.model_info import model_info
 from dream2reward.serving.reporting import ErrorReporter
 from dream2reward.serving.scheduler import Scheduler
-from dream2reward.serving.session_store import Session, SessionStore
+from dream2reward.serving.session_store import Session, SessionStore, client_key
 from dream2reward.serving.settings import ServerSettings
 from dream2reward_client.proto import pb, pb_grpc
 
@@ -72,7 +72,7 @@ class RewardServicer(pb_grpc.RewardServiceServicer):
             if first is None:
                 return
             sid = first.start.session_id or None
-            session, resumed = await self._open(first)
+            session, resumed = await self._open(first, self._client(context))
             sid = session.id
             owner = await self.store.attach(session, first.start.owner_token)
             yield pb.ScoreResponse(started=self._started(session, resumed))
@@ -148,7 +148,11 @@ class RewardServicer(pb_grpc.RewardServiceServicer):
         except StopAsyncIteration:
             return None
 
-    async def _open(self, req: pb.ScoreRequest) -> tuple[Session, bool]:
+    @staticmethod
+    def _client(context) -> str:
+        return client_key(context.invocation_metadata(), context.peer() or "")
+
+    async def _open(self, req: pb.ScoreRequest, client: str = "") -> tuple[Session, bool]:
         if req.WhichOneof("kind") != "start":
             raise ServingError(
                 grpc.StatusCode.FAILED_PRECONDITION,
@@ -168,10 +172,11 @@ class RewardServicer(pb_grpc.RewardServiceServicer):
                 )
             return self.store.resume(sid), True
         task, fps, origin = lim.task(start.task), lim.stream_fps(start.fps), lim.origin(start)
-        self.store.check_new(sid)  # before the embedding, which may wait
+        self.store.check_new(sid, client)  # before the embedding, which may wait
         s = await self.new_session(
             sid or uuid.uuid4().hex, task, fps, start.return_normalized, origin
         )
+        s.client = client
         return self.store.add(s), False
 
     async def new_session(

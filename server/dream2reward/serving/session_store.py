@@ -17,6 +17,13 @@ without a token (a hand-written client) may be resumed by anyone, as before.
 Evicted ids are remembered for a while so a late client is told "expired, resume by
 replaying" rather than "unknown".
 
+Fair share: each session records the client that opened it (`client_key`: its bearer token,
+or its network address without one), and one client holds at most `per_client` sessions. When
+the table is full, the session idle longest among those no stream is attached to is evicted
+for the new one (its client, on resuming, is told it expired and replays, as after the TTL);
+only a table of attached sessions refuses a new one. So a flood of sessions from one client
+can neither fill the table past its share nor keep others out with sessions it left idle.
+
 Threads: a Session is made and used on the event loop, except its `state`, which belongs to
 the scheduler thread once a frame of the session has been submitted (serving.scheduler);
 the scheduler publishes where the episode stands as `position`, which the event loop reads.
@@ -26,9 +33,10 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import hashlib
 import hmac
 import time
-from collections import OrderedDict
+from collections import Counter, OrderedDict
 from dataclasses import dataclass, field
 
 import grpc
@@ -66,6 +74,7 @@ class Session:
     inflight: dict[int, tuple[int, asyncio.Task]] = field(default_factory=dict)
     closed: bool = False
     released: asyncio.Event = field(default_factory=asyncio.Event)  # set when detached
+    client: str = ""  # who opened it (`client_key`), for the per-client share
 
     def __post_init__(self) -> None:
         self.position = self.state.clock.position
@@ -85,15 +94,18 @@ class SessionStore:
         ttl_s: float,
         metrics: ServerMetrics,
         remember_expired: int = 10000,
+        per_client: int | None = None,
     ):
         self.max_sessions, self.ttl_s, self.metrics = max_sessions, ttl_s, metrics
+        self.per_client = per_client or max_sessions
+        self.held: Counter[str] = Counter()  # sessions by client
         self.sessions: dict[str, Session] = {}
         self.expired: OrderedDict[str, float] = OrderedDict()
         self._remember = remember_expired
         self._owners = 0
         metrics.max_sessions.set(max_sessions)
 
-    def check_new(self, session_id: str) -> None:
+    def check_new(self, session_id: str, client: str = "") -> None:
         """Raise unless a new session under this id (or a fresh one) could be added now."""
         if session_id in self.sessions:
             raise ServingError(
@@ -101,16 +113,33 @@ class SessionStore:
                 f"session {session_id!r} is open; send resume=true to continue "
                 "it, or use a new session id (or none) for a new episode",
             )
-        if len(self.sessions) >= self.max_sessions:
+        if self.held[client] >= self.per_client:
             raise ServingError(
                 grpc.StatusCode.RESOURCE_EXHAUSTED,
-                f"server holds {self.max_sessions} sessions (its limit); end "
-                "finished episodes with EpisodeEnd, or retry later",
+                f"this client holds {self.held[client]} sessions, its share "
+                f"(max_sessions_per_client={self.per_client}); end finished episodes with "
+                "EpisodeEnd, or retry later",
+            )
+        if len(self.sessions) >= self.max_sessions and self._idlest_detached() is None:
+            raise ServingError(
+                grpc.StatusCode.RESOURCE_EXHAUSTED,
+                f"server holds {self.max_sessions} sessions, each with a stream attached (its "
+                "limit, max_sessions); end finished episodes with EpisodeEnd, or retry later",
             )
 
+    def _idlest_detached(self) -> Session | None:
+        return min(
+            (s for s in self.sessions.values() if not s.owner),
+            key=lambda s: s.last_seen,
+            default=None,
+        )
+
     def add(self, s: Session) -> Session:
-        self.check_new(s.id)
+        self.check_new(s.id, s.client)
+        if len(self.sessions) >= self.max_sessions:  # room for it: the idlest detached one
+            self.close(self._idlest_detached(), "evicted")
         self.sessions[s.id] = s
+        self.held[s.client] += 1
         self.expired.pop(s.id, None)
         self.metrics.active_sessions.set(len(self.sessions))
         return s
@@ -173,10 +202,13 @@ class SessionStore:
     def close(self, s: Session, reason: str) -> None:
         if self.sessions.get(s.id) is s:
             del self.sessions[s.id]
+            self.held[s.client] -= 1
+            if not self.held[s.client]:
+                del self.held[s.client]
             s.closed = True
             self.metrics.sessions_closed.labels(reason).inc()
             self.metrics.active_sessions.set(len(self.sessions))
-            if reason == "ttl":
+            if reason in ("ttl", "evicted"):
                 self.expired[s.id] = time.monotonic()
                 while len(self.expired) > self._remember:
                     self.expired.popitem(last=False)
@@ -187,3 +219,13 @@ class SessionStore:
         for s in idle:
             self.close(s, "ttl")
         return len(idle)
+
+
+def client_key(metadata: tuple, peer: str) -> str:
+    """Who a call comes from, for the per-client share: its bearer token (hashed), else its
+    network address without the port (`ipv4:127.0.0.1`, `ipv6:[::1]`)."""
+    for key, value in metadata or ():
+        if key == "authorization" and value:
+            return "token:" + hashlib.sha256(str(value).encode()).hexdigest()[:16]
+    host, sep, port = peer.rpartition(":")
+    return host if sep and port.isdigit() else peer

@@ -49,6 +49,12 @@ class ServerSettings(BaseSettings):
         max_length=128,
     )
     max_sessions: int = Field(1024, description="open episodes held at once", ge=1)
+    max_sessions_per_client: int = Field(
+        256,
+        description="open episodes one client holds at once (a client: its bearer token, or "
+        "its network address without one), so that no client fills the table for the others",
+        ge=1,
+    )
     session_ttl_s: float = Field(60.0, description="idle seconds before a session is evicted", gt=0)
     batching: bool = Field(True, description="micro-batch frames across sessions")
     max_batch_size: int = Field(32, description="frames per encoder / field batch", ge=1)
