@@ -769,3 +769,22 @@ def test_a_session_flood_neither_fills_the_table_nor_locks_a_good_client_out(tin
         good.close()
     ref = tiny_model.score_episode(clip, "push the square").raw
     assert all(same(r, ref) for r in (*raws, raw3))
+
+
+def test_max_streams_refuses_one_more_at_its_start_and_the_client_retries(tiny_model):
+    with running_server(tiny_model, max_streams=2) as srv:
+        c = RewardClient(f"localhost:{srv.port}", retry=Retry(budget_s=0.5))
+        a = c.stream(Episode(task="a")).__enter__()
+        b = c.stream(Episode(task="b")).__enter__()
+        with pytest.raises(RewardServerError) as e:
+            c.stream(Episode(task="c")).__enter__()
+        assert e.value.code == grpc.StatusCode.RESOURCE_EXHAUSTED
+        assert "max_streams=2" in e.value.message and "gave up after" in e.value.message
+        assert c.info().limits["max_streams"] == 2
+        a.close()
+        patient = RewardClient(f"localhost:{srv.port}", retry=Retry(budget_s=20))
+        threading.Timer(0.5, b.close).start()  # a slot frees while the open is being retried
+        with patient.stream(Episode(task="c")) as s3, patient.stream(Episode(task="d")) as s4:
+            assert s3.score(FRAMES[0]).index == 0 and s4.score(FRAMES[0]).index == 0
+        patient.close()
+        c.close()

@@ -161,4 +161,5 @@ class RequestLimits:
             max_episode_pixels=s.max_episode_pixels,
             start_timeout_s=s.start_timeout_s,
             max_fps=s.max_fps,
+            max_streams=s.max_streams,
         )

@@ -54,6 +54,7 @@ class RewardServicer(pb_grpc.RewardServiceServicer):
         self.goals = GoalEmbedder(self.engine, settings.max_pending_tasks)
         self.frames = FrameScorer(self.engine, scheduler, self.limits, metrics, report)
         self.shutting_down = asyncio.Event()
+        self.streams = 0  # Score streams open (event loop only)
         self.info = model_info(model, settings, server_id)
 
     # -- GetModelInfo ---------------------------------------------------------------------
@@ -65,9 +66,17 @@ class RewardServicer(pb_grpc.RewardServiceServicer):
         requests = request_iterator.__aiter__()
         session: Session | None = None
         first = req = None
-        owner, sid = 0, None
+        owner, sid, counted = 0, None, False
         stop = asyncio.ensure_future(self.shutting_down.wait())  # one waiter per stream
         try:
+            if self.streams >= self.settings.max_streams:
+                raise ServingError(
+                    grpc.StatusCode.RESOURCE_EXHAUSTED,
+                    f"{self.streams} Score streams are open (max_streams="
+                    f"{self.settings.max_streams}); retry with backoff (the dream2reward client "
+                    "does), or use another replica",
+                )
+            self.streams, counted = self.streams + 1, True
             first = await self._next(requests, stop, self.settings.start_timeout_s)
             if first is None:
                 return
@@ -103,6 +112,7 @@ class RewardServicer(pb_grpc.RewardServiceServicer):
             return
         finally:
             stop.cancel()
+            self.streams -= counted
             if session is not None and owner:
                 self.store.detach(session, owner)
             await _close(requests)

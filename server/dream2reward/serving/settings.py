@@ -101,6 +101,13 @@ class ServerSettings(BaseSettings):
         10.0, description="seconds a Score stream may take to send its EpisodeStart", gt=0
     )
     max_message_bytes: int = Field(16 << 20, description="gRPC max message size", ge=1024)
+    max_streams: int = Field(
+        128,
+        description="Score streams open at once; one more is RESOURCE_EXHAUSTED at its start "
+        "(the client retries), so a saturated server refuses new work rather than letting every "
+        "stream's latency grow",
+        ge=1,
+    )
     max_pending_frames: int = Field(
         256,
         description="frames queued for the model at once; "

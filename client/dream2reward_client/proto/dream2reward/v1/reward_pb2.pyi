@@ -207,7 +207,7 @@ class GetModelInfoRequest(_message.Message):
     def __init__(self) -> None: ...
 
 class Limits(_message.Message):
-    __slots__ = ("max_frame_bytes", "max_pixels", "max_sessions", "session_ttl_s", "max_batch_size", "max_message_bytes", "max_episode_frames", "max_gap_s", "max_gap_steps", "max_task_bytes", "max_session_id_bytes", "max_timestamp_s", "max_frame_index", "max_episode_pixels", "start_timeout_s", "max_fps", "max_sessions_per_client")
+    __slots__ = ("max_frame_bytes", "max_pixels", "max_sessions", "session_ttl_s", "max_batch_size", "max_message_bytes", "max_episode_frames", "max_gap_s", "max_gap_steps", "max_task_bytes", "max_session_id_bytes", "max_timestamp_s", "max_frame_index", "max_episode_pixels", "start_timeout_s", "max_fps", "max_sessions_per_client", "max_streams")
     MAX_FRAME_BYTES_FIELD_NUMBER: _ClassVar[int]
     MAX_PIXELS_FIELD_NUMBER: _ClassVar[int]
     MAX_SESSIONS_FIELD_NUMBER: _ClassVar[int]
@@ -225,6 +225,7 @@ class Limits(_message.Message):
     START_TIMEOUT_S_FIELD_NUMBER: _ClassVar[int]
     MAX_FPS_FIELD_NUMBER: _ClassVar[int]
     MAX_SESSIONS_PER_CLIENT_FIELD_NUMBER: _ClassVar[int]
+    MAX_STREAMS_FIELD_NUMBER: _ClassVar[int]
     max_frame_bytes: int
     max_pixels: int
     max_sessions: int
@@ -242,7 +243,8 @@ class Limits(_message.Message):
     start_timeout_s: float
     max_fps: float
     max_sessions_per_client: int
-    def __init__(self, max_frame_bytes: _Optional[int] = ..., max_pixels: _Optional[int] = ..., max_sessions: _Optional[int] = ..., session_ttl_s: _Optional[float] = ..., max_batch_size: _Optional[int] = ..., max_message_bytes: _Optional[int] = ..., max_episode_frames: _Optional[int] = ..., max_gap_s: _Optional[float] = ..., max_gap_steps: _Optional[int] = ..., max_task_bytes: _Optional[int] = ..., max_session_id_bytes: _Optional[int] = ..., max_timestamp_s: _Optional[float] = ..., max_frame_index: _Optional[int] = ..., max_episode_pixels: _Optional[int] = ..., start_timeout_s: _Optional[float] = ..., max_fps: _Optional[float] = ..., max_sessions_per_client: _Optional[int] = ...) -> None: ...
+    max_streams: int
+    def __init__(self, max_frame_bytes: _Optional[int] = ..., max_pixels: _Optional[int] = ..., max_sessions: _Optional[int] = ..., session_ttl_s: _Optional[float] = ..., max_batch_size: _Optional[int] = ..., max_message_bytes: _Optional[int] = ..., max_episode_frames: _Optional[int] = ..., max_gap_s: _Optional[float] = ..., max_gap_steps: _Optional[int] = ..., max_task_bytes: _Optional[int] = ..., max_session_id_bytes: _Optional[int] = ..., max_timestamp_s: _Optional[float] = ..., max_frame_index: _Optional[int] = ..., max_episode_pixels: _Optional[int] = ..., start_timeout_s: _Optional[float] = ..., max_fps: _Optional[float] = ..., max_sessions_per_client: _Optional[int] = ..., max_streams: _Optional[int] = ...) -> None: ...
 
 class ModelInfo(_message.Message):
     __slots__ = ("model_version", "server_version", "vision_encoder", "language_encoder", "latent_shape", "history", "horizon", "offsets", "fps", "ode_steps", "input_size", "calibrated", "readout", "limits", "precompute", "batching", "threads", "field_call_sizes", "encoder_call_sizes", "torch_version", "reward", "motion_floor", "flow_target", "server_id", "history_stride", "progress_weight", "has_progress_head", "inference_overrides", "training")
