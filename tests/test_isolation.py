@@ -291,3 +291,48 @@ def test_a_client_never_yields_rewards_on_frames_it_did_not_send(tiny_model):
             assert s.session_id != "mine"  # rebuilt elsewhere, from its own frames
         assert same(first + rest, off)
         client.close()
+
+
+def test_no_reward_is_served_before_health_says_serving(tiny_model):
+    """Issue 42: a restarted server answered a Score call ~2.5 s before its health said
+    SERVING (during warm-up). Now such a call is UNAVAILABLE, which the client retries."""
+    import asyncio
+
+    from dream2reward.serving import ServerSettings
+    from dream2reward.serving.server import RewardServer
+
+    warming = threading.Event()
+
+    class SlowWarmUp(EngineWrapper):
+        def warm_up(self):
+            warming.set()
+            time.sleep(2.0)
+            self.inner.warm_up()
+
+    loop = asyncio.new_event_loop()
+    thread = threading.Thread(target=loop.run_forever, daemon=True)
+    thread.start()
+    server = RewardServer(
+        ServerSettings(port=0, metrics_port=0),
+        with_engine(tiny_model, SlowWarmUp(tiny_model.engine)),
+    )
+    started = asyncio.run_coroutine_threadsafe(server.start(), loop)
+    try:
+        assert warming.wait(60)  # the gRPC port is open, the model is warming up
+        channel = grpc.insecure_channel(f"localhost:{server.port}")
+        health = health_pb2_grpc.HealthStub(channel).Check(health_pb2.HealthCheckRequest())
+        assert health.status == health_pb2.HealthCheckResponse.NOT_SERVING
+        stub = pb_grpc.RewardServiceStub(channel)
+        with pytest.raises(grpc.RpcError) as e:
+            list(stub.Score(iter([pb.ScoreRequest(start=pb.EpisodeStart(task="push"))])))
+        assert e.value.code() == grpc.StatusCode.UNAVAILABLE and "warming up" in e.value.details()
+        client = RewardClient(f"localhost:{server.port}")  # retries until it is ready
+        with client.stream(Episode(task="push")) as s:
+            assert s.score(moving_square(1)[0]).index == 0
+        assert started.done()  # the reward came after start() had set SERVING
+        client.close()
+    finally:
+        started.result(60)
+        asyncio.run_coroutine_threadsafe(server.stop(0.5), loop).result(60)
+        loop.call_soon_threadsafe(loop.stop)
+        thread.join(10)

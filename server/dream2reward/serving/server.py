@@ -4,7 +4,8 @@ auth, keepalive and message limits, Prometheus, the session reaper, graceful shu
 Ports: both are bound exclusively (no SO_REUSEPORT) before the model is loaded; a port in use
 is a one-line StartupError.
 Health: NOT_SERVING until the model is loaded and warmed up (every network traced at every
-call size it will see, Engine.warm_up), SERVING after, NOT_SERVING while one model call has
+call size it will see, Engine.warm_up; a Score or ScoreEpisode call before then is UNAVAILABLE,
+which the client retries), SERVING after, NOT_SERVING while one model call has
 been running for `health_stall_s`, and again as soon as shutdown starts.
 Shutdown (SIGTERM): open streams finish the frame in hand and end with UNAVAILABLE
 ("reconnect and resume"), then the server stops after at most `shutdown_grace_s`.
@@ -146,6 +147,7 @@ class RewardServer:
         await loop.run_in_executor(None, engine.warm_up)  # probes and traces every call size
         self.scheduler.start()
         self._tasks = [asyncio.create_task(self._reap()), asyncio.create_task(self._watch())]
+        self.servicer.ready.set()  # rewards from here on, and health says so
         await self._set_health(health_pb2.HealthCheckResponse.SERVING)
         log.info(
             "serving %s on %s (metrics :%s)",

@@ -55,6 +55,7 @@ class RewardServicer(pb_grpc.RewardServiceServicer):
         self.frames = FrameScorer(self.engine, scheduler, self.limits, metrics, report)
         self.shutting_down = asyncio.Event()
         self.streams = 0  # Score streams open (event loop only)
+        self.ready = asyncio.Event()  # set with health SERVING: no reward is served before
         self.info = model_info(model, settings, server_id)
 
     # -- GetModelInfo ---------------------------------------------------------------------
@@ -69,6 +70,7 @@ class RewardServicer(pb_grpc.RewardServiceServicer):
         owner, sid, counted = 0, None, False
         stop = asyncio.ensure_future(self.shutting_down.wait())  # one waiter per stream
         try:
+            self._check_ready()
             if self.streams >= self.settings.max_streams:
                 raise ServingError(
                     grpc.StatusCode.RESOURCE_EXHAUSTED,
@@ -158,6 +160,14 @@ class RewardServicer(pb_grpc.RewardServiceServicer):
         except StopAsyncIteration:
             return None
 
+    def _check_ready(self) -> None:
+        if not self.ready.is_set():
+            raise ServingError(
+                grpc.StatusCode.UNAVAILABLE,
+                "the server is warming up (its health says NOT_SERVING until it is ready); "
+                "retry shortly (the dream2reward client does)",
+            )
+
     @staticmethod
     def _client(context) -> str:
         return client_key(context.invocation_metadata(), context.peer() or "")
@@ -230,6 +240,7 @@ class RewardServicer(pb_grpc.RewardServiceServicer):
     async def ScoreEpisode(self, request_iterator, context):
         requests = request_iterator.__aiter__()
         try:
+            self._check_ready()
             return await score_episode(requests, self.frames, self.limits, self.new_session)
         except Exception as e:
             status = self._status(e, None, "ScoreEpisode")
