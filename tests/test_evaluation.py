@@ -297,3 +297,85 @@ def test_report_names_what_made_the_dataset_render_or_import():
         "opencv-python-headless 5.1)."
     )
     assert _rendered_by([]) == []  # made before provenance was kept: no line
+
+
+def _views(root):
+    """Meta-World-like records seen from three viewpoints: corner, orbit, and held-out corner2;
+    the stalled squares of corner2 move a little (so their AUC is not the others')."""
+    w = DatasetWriter(root)
+    kinds = ("corner", "orbit", "corner2")
+    for task, env in (
+        ("push the button", "button-press-v3"),
+        ("pull the lever up", "lever-pull-v3"),
+    ):
+        for seed in range(6):
+            kind = kinds[seed % 3]
+            for mode, speed in (("expert", 2.0), ("stall", 0.5 if kind == "corner2" else 0.0)):
+                f, ts = moving_square(10, seed=seed, speed=speed), uniform_timestamps(10, 10.0)
+                ok, src = mode == "expert", f"metaworld/{env}/{mode}"
+                w.add(
+                    Episode(f"{env}-{mode}-s{seed}", task, f, ts, success=ok, source=src),
+                    fps=10.0,
+                    mode=mode,
+                    protocol="short",
+                    camera="1:64",
+                    viewpoint_kind=kind,
+                    viewpoint=kind,
+                    env=env,
+                )
+    return root
+
+
+def test_eval_reports_by_viewpoint_and_wording_and_the_research_table_reads_it(
+    tmp_path, tiny_ckpt, capsys
+):
+    import shutil
+
+    from conftest import add_progress_head
+    from dream2reward.data.wordings import wordings
+    from research.viewpoints import main as table_main
+
+    data = _views(tmp_path / "d")
+    ckpt = add_progress_head(shutil.copytree(tiny_ckpt, tmp_path / "m"), 0.5)
+    base = ["eval", "--model", str(ckpt), "--data", str(data), "--quick"]
+    assert main([*base, "--out", str(tmp_path / "a")]) == 0
+    m = json.loads((tmp_path / "a" / "metrics.json").read_text(), parse_constant=_no_nan)
+    assert set(m["breakdown"]["viewpoint"]) == {"corner", "orbit", "corner2"}
+    assert m["breakdown"]["viewpoint"]["corner2"]["episodes"] == 8
+    assert set(m["direction_by_viewpoint"]) == {"corner", "orbit", "corner2"}
+    assert m["trained_viewpoints"] == ["corner"]  # a checkpoint from before the record
+    held = m["intervals"]["auc"]["held-out viewpoints"]["Dream2Reward"]
+    assert held["value"] == pytest.approx(
+        _auc_of(tmp_path / "a", data, lambda k: k != "corner"), abs=1e-12
+    )
+    assert "paper's reward (w=0)" in m["methods"]  # r alone beside the served r + w·p
+    report = (tmp_path / "a" / "report.md").read_text()
+    assert "AUC by viewpoint" in report and "| corner2 | 8 | 4 |" in report
+    # the same frames under held-out wordings: every text is one of its task's held-out ones
+    assert main([*base, "--out", str(tmp_path / "h"), "--instructions", "held-out"]) == 0
+    h = json.loads((tmp_path / "h" / "metrics.json").read_text(), parse_constant=_no_nan)
+    assert set(h["breakdown"]["wording"]) == {"held-out"}
+    texts = set(h["breakdown"]["task"])
+    assert texts <= set(
+        wordings("button-press-v3", "held-out") + wordings("lever-pull-v3", "held-out")
+    )
+    capsys.readouterr()
+    assert table_main([str(tmp_path / "a"), str(tmp_path / "h"), "--data", str(data)]) == 0
+    out = capsys.readouterr().out
+    held_row = next(r for r in out.splitlines() if r.startswith("| held out"))
+    assert held_row.startswith("| held out (all but corner, orbit) | 8 | 4 |")  # corner2 only
+    a_auc = _auc_of(tmp_path / "a", data, lambda k: k == "corner2")
+    assert f"| {a_auc:.3f} |" in held_row
+
+
+def _auc_of(report, data, keep) -> float:
+    """AUC of a report's Dream2Reward episode means over the episodes whose kind `keep`s."""
+    from sklearn.metrics import roc_auc_score
+
+    from dream2reward.data import Dataset
+    from dream2reward.evaluation.comparison import read_streams
+
+    r = read_streams(report, "Dream2Reward")
+    kind = {x.id: x.model_extra["viewpoint_kind"] for x in Dataset(data)}
+    idx = [i for i, e in enumerate(r["id"]) if keep(kind[e])]
+    return roc_auc_score(r["success"][idx], r["means"][idx])
