@@ -788,3 +788,22 @@ def test_max_streams_refuses_one_more_at_its_start_and_the_client_retries(tiny_m
             assert s3.score(FRAMES[0]).index == 0 and s4.score(FRAMES[0]).index == 0
         patient.close()
         c.close()
+
+
+def test_an_idle_stream_is_told_at_once_when_its_session_is_evicted(tiny_model):
+    """Issue 42: a stream that sent EpisodeStart, then went idle, stayed open after its session
+    was evicted and heard of it only when it next sent. Now the call ends at the eviction."""
+    with running_server(tiny_model, session_ttl_s=0.4) as srv:
+        stub = pb_grpc.RewardServiceStub(grpc.insecure_channel(f"localhost:{srv.port}"))
+        hold = threading.Event()
+
+        def requests():
+            yield pb.ScoreRequest(start=pb.EpisodeStart(task="push", session_id="idle"))
+            hold.wait(20)  # then nothing: the stream stays open, silent
+
+        t0 = time.monotonic()
+        with pytest.raises(grpc.RpcError) as e:
+            list(stub.Score(requests(), timeout=20))
+        hold.set()
+        assert e.value.code() == grpc.StatusCode.NOT_FOUND and "evicted" in e.value.details()
+        assert time.monotonic() - t0 < 5 and "idle" not in srv.store.sessions

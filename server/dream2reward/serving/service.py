@@ -67,7 +67,7 @@ class RewardServicer(pb_grpc.RewardServiceServicer):
         requests = request_iterator.__aiter__()
         session: Session | None = None
         first = req = None
-        owner, sid, counted = 0, None, False
+        owner, sid, counted, lost = 0, None, False, None
         stop = asyncio.ensure_future(self.shutting_down.wait())  # one waiter per stream
         try:
             self._check_ready()
@@ -86,9 +86,10 @@ class RewardServicer(pb_grpc.RewardServiceServicer):
             session, resumed = await self._open(first, self._client(context))
             sid = session.id
             owner = await self.store.attach(session, first.start.owner_token)
+            lost = asyncio.ensure_future(session.gone.wait())  # evicted while this stream idles
             yield pb.ScoreResponse(started=self._started(session, resumed))
             while True:
-                req = await self._next(requests, stop)
+                req = await self._next(requests, stop, lost=lost)
                 if req is None:
                     return  # client went away: the session stays for resume until its TTL
                 kind = req.WhichOneof("kind")
@@ -114,6 +115,8 @@ class RewardServicer(pb_grpc.RewardServiceServicer):
             return
         finally:
             stop.cancel()
+            if lost is not None:
+                lost.cancel()
             self.streams -= counted
             if session is not None and owner:
                 self.store.detach(session, owner)
@@ -132,18 +135,31 @@ class RewardServicer(pb_grpc.RewardServiceServicer):
             return code, msg
         return status_for(e, self.report.internal(e, sid, where))
 
-    async def _next(self, requests, stop: asyncio.Future, timeout: float | None = None):
+    async def _next(
+        self,
+        requests,
+        stop: asyncio.Future,
+        timeout: float | None = None,
+        lost: asyncio.Future | None = None,
+    ):
         """The next request, or None when the client is done; ends the call on shutdown
-        (`stop`: the stream's waiter on the shutdown event) and after `timeout` seconds."""
+        (`stop`: the stream's waiter on the shutdown event), when its session is closed under
+        it (`lost`: evicted after its TTL) and after `timeout` seconds."""
         nxt = asyncio.ensure_future(requests.__anext__())
         # a call cancelled during the wait (the client vanished) leaves `nxt` to end on its
         # own, with StopAsyncIteration: retrieve it then, so it is not logged as an error
         nxt.add_done_callback(_retrieve)
-        done, _ = await asyncio.wait(
-            {nxt, stop}, timeout=timeout, return_when=asyncio.FIRST_COMPLETED
-        )
+        waits = {nxt, stop} if lost is None else {nxt, stop, lost}
+        done, _ = await asyncio.wait(waits, timeout=timeout, return_when=asyncio.FIRST_COMPLETED)
         if nxt not in done:
             nxt.cancel()
+            if lost is not None and lost in done:
+                raise ServingError(
+                    grpc.StatusCode.NOT_FOUND,
+                    f"this stream's session was evicted after session_ttl_s="
+                    f"{self.settings.session_ttl_s:g}s without a frame; open it again and "
+                    "replay its recent frames (the dream2reward client does this itself)",
+                )
             if stop in done:
                 raise ServingError(
                     grpc.StatusCode.UNAVAILABLE,

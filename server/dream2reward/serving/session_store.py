@@ -75,6 +75,7 @@ class Session:
     closed: bool = False
     released: asyncio.Event = field(default_factory=asyncio.Event)  # set when detached
     client: str = ""  # who opened it (`client_key`), for the per-client share
+    gone: asyncio.Event = field(default_factory=asyncio.Event)  # set when closed (any reason)
 
     def __post_init__(self) -> None:
         self.position = self.state.clock.position
@@ -206,6 +207,7 @@ class SessionStore:
             if not self.held[s.client]:
                 del self.held[s.client]
             s.closed = True
+            s.gone.set()  # a stream still attached to it is told now, not at its next message
             self.metrics.sessions_closed.labels(reason).inc()
             self.metrics.active_sessions.set(len(self.sessions))
             if reason in ("ttl", "evicted"):
