@@ -26,7 +26,7 @@ COPY --chown=d2r client ./client
 COPY --chown=d2r server ./server
 USER d2r
 ENV PATH=/app/.venv/bin:$PATH HF_HUB_OFFLINE=1 TRANSFORMERS_OFFLINE=1 \
-    D2R_HOST=0.0.0.0 D2R_PORT=50051 D2R_METRICS_PORT=9464
+    D2R_HOST=0.0.0.0 D2R_PORT=50051 D2R_METRICS_PORT=9464 D2R_METRICS_HOST=0.0.0.0
 EXPOSE 50051 9464
 # the check reads the server's D2R_* settings, so it follows its port and TLS (D2R_TLS_*; set
 # D2R_HEALTHCHECK_CA / D2R_HEALTHCHECK_SERVER_NAME if the certificate is not self-signed)

@@ -10,6 +10,7 @@ services:
       D2R_HOST: 0.0.0.0
       D2R_PORT: "50051"
       D2R_METRICS_PORT: "9464"
+      D2R_METRICS_HOST: 0.0.0.0  # Prometheus scrapes it from its own container
     ports: ["50051:50051", "9464:9464"]
     # healthy: the image's HEALTHCHECK (Dockerfile), `python -m dream2reward.serving.healthcheck`
   prometheus:

@@ -259,6 +259,22 @@ def test_metrics_on_its_own_host_behind_the_token(tiny_model):
         assert 'd2r_rpc_errors_total{code="UNAUTHENTICATED"} 2.0' in text
 
 
+def test_a_wildcard_host_keeps_metrics_on_loopback_unless_asked(tiny_model):
+    """Issue 42: `--host 0.0.0.0` opened /metrics on every interface too. Now /metrics stays
+    on 127.0.0.1 unless --metrics-host names an address or --metrics-auth guards it."""
+    with running_server(tiny_model, host="0.0.0.0") as srv:
+        assert srv.metrics_host == "127.0.0.1"
+        assert srv._http._httpd.server_address[0] == "127.0.0.1"
+        assert (
+            b"d2r_serving"
+            in urllib.request.urlopen(f"http://127.0.0.1:{srv.metrics_port}/metrics").read()
+        )
+    with running_server(tiny_model, host="0.0.0.0", metrics_host="0.0.0.0") as srv:
+        assert srv._http._httpd.server_address[0] == "0.0.0.0"
+    with running_server(tiny_model, host="0.0.0.0", metrics_auth=True, auth_tokens=["t"]) as srv:
+        assert srv._http._httpd.server_address[0] == "0.0.0.0"  # behind the token
+
+
 def test_a_client_never_yields_rewards_on_frames_it_did_not_send(tiny_model):
     """Issue 42: after a drop, the session went on with another client's frame; resumed, the
     owner got rewards computed on it. The client now sees the server's next_index ahead of

@@ -460,6 +460,32 @@ def test_health_and_graceful_shutdown(tiny_model):
     assert srv.metrics.registry.get_sample_value("d2r_serving") == 0
 
 
+def test_health_says_not_serving_during_the_drain_after_sigterm(tiny_model):
+    """Issue 42: right after SIGTERM, health answered UNAVAILABLE (the port was closed at
+    once), so a probe could not tell a draining replica from a dead one. Now the port stays
+    open for shutdown_delay_s: health answers NOT_SERVING, a new call is refused with
+    UNAVAILABLE "retry on another replica", then the port closes."""
+    with running_server(tiny_model, shutdown_delay_s=1.5) as srv:
+        target = f"localhost:{srv.port}"
+        health = health_pb2_grpc.HealthStub(grpc.insecure_channel(target))
+        check = lambda: health.Check(health_pb2.HealthCheckRequest(), timeout=2).status  # noqa: E731
+        assert check() == health_pb2.HealthCheckResponse.SERVING
+        t0 = time.monotonic()
+        stopped = asyncio.run_coroutine_threadsafe(srv.stop(10), srv.loop)  # what SIGTERM runs
+        time.sleep(0.3)
+        assert check() == health_pb2.HealthCheckResponse.NOT_SERVING
+        c = RewardClient(target, retry=Retry(attempts=1, initial_backoff_s=0.01))
+        with pytest.raises(RewardServerError) as e:
+            c.score_episode(FRAMES[:3], "push")
+        assert e.value.code == grpc.StatusCode.UNAVAILABLE and "another replica" in str(e.value)
+        stopped.result(10)
+        assert 1.4 < time.monotonic() - t0 < 5
+        with pytest.raises(grpc.RpcError) as e:
+            check()
+        assert e.value.code() == grpc.StatusCode.UNAVAILABLE  # the port is closed now
+        c.close()
+
+
 def test_metrics_names(server, client):
     for task in ("push the square", "a tenant's secret task"):
         with client.stream(Episode(task=task)) as s:

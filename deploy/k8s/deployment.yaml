@@ -24,6 +24,8 @@ spec:
             - {name: D2R_HOST, value: "0.0.0.0"}
             - {name: D2R_PORT, value: "50051"}
             - {name: D2R_METRICS_PORT, value: "9464"}
+            - {name: D2R_METRICS_HOST, value: "0.0.0.0"}  # scraped by the pod IP
+            - {name: D2R_SHUTDOWN_DELAY_S, value: "5"}  # NOT_SERVING before the port closes
             - {name: D2R_SHUTDOWN_GRACE_S, value: "20"}
             - {name: D2R_MAX_SESSIONS, value: "1024"}
             - name: D2R_AUTH_TOKENS

@@ -186,13 +186,26 @@ class RewardServer:
             deny = lambda: self._denied("/metrics", None)  # noqa: E731
             self._http = MetricsHTTP(
                 self.metrics.registry,
-                s.metrics_host or s.host,
+                self.metrics_host,
                 s.metrics_port,
                 tokens,
                 deny,
                 ready=lambda: self.serving,
             )
             self.metrics_port = self._http.port
+
+    @property
+    def metrics_host(self) -> str:
+        """Where /metrics listens: `metrics_host`, else `host`, except that a wildcard host
+        (0.0.0.0, ::) without `metrics_auth` keeps /metrics on loopback: the gRPC port open to
+        every interface does not open the metrics to them too (pass --metrics-host 0.0.0.0
+        for a Prometheus on another machine, or --metrics-auth)."""
+        s = self.settings
+        if s.metrics_host:
+            return s.metrics_host
+        if s.host.strip("[]") in ("0.0.0.0", "::", "") and not s.metrics_auth:
+            return "127.0.0.1"
+        return s.host
 
     def _credentials(self) -> grpc.ServerCredentials:
         s = self.settings
@@ -235,17 +248,28 @@ class RewardServer:
                 log.warning("model calls run again; SERVING")
                 await self._set_health(health_pb2.HealthCheckResponse.SERVING)
 
-    async def stop(self, grace: float | None = None) -> None:
-        """Graceful: NOT_SERVING, tell open streams, drain, stop."""
-        grace = self.settings.shutdown_grace_s if grace is None else grace
+    async def stop(self, grace: float | None = None, delay: float | None = None) -> None:
+        """Graceful: NOT_SERVING, tell open streams, drain, stop. During the drain (`delay`,
+        `shutdown_delay_s`, or until the last stream is gone, within `grace`) the port stays
+        open: health answers NOT_SERVING, so load balancers and probes see the replica leave,
+        and a new call gets UNAVAILABLE "retry on another replica"; then gRPC stops."""
+        s = self.settings
+        grace = s.shutdown_grace_s if grace is None else grace
+        delay = min(grace, s.shutdown_delay_s if delay is None else delay)
         with contextlib.suppress(Exception):
             await self._set_health(health_pb2.HealthCheckResponse.NOT_SERVING)
         if hasattr(self, "servicer"):
             self.servicer.shutting_down.set()
         for task in self._tasks:
             task.cancel()
+        loop = asyncio.get_running_loop()
+        t0 = loop.time()
+        while hasattr(self, "servicer") and loop.time() - t0 < grace:
+            if loop.time() - t0 >= delay and not self.servicer.streams:
+                break
+            await asyncio.sleep(0.02)
         if self._server:
-            await self._server.stop(grace)
+            await self._server.stop(max(0.0, grace - (loop.time() - t0)))
         if hasattr(self, "scheduler"):
             self.scheduler.stop()
         if hasattr(self, "servicer"):
@@ -263,7 +287,11 @@ async def serve(settings: ServerSettings) -> None:
     await server.start()
     print(
         f"d2r serve: {server.servicer.info.model_version} on {settings.host}:{server.port}"
-        + (f", metrics on :{server.metrics_port}/metrics" if server.metrics_port else ""),
+        + (
+            f", metrics on {server.metrics_host}:{server.metrics_port}/metrics"
+            if server.metrics_port
+            else ""
+        ),
         flush=True,
     )
     stop = asyncio.Event()
@@ -287,7 +315,7 @@ def background_server(model: RewardModel, settings: ServerSettings, start_timeou
         asyncio.run_coroutine_threadsafe(server.start(), loop).result(start_timeout_s)
         server.loop = loop
         yield server
-        asyncio.run_coroutine_threadsafe(server.stop(0.5), loop).result(60)
+        asyncio.run_coroutine_threadsafe(server.stop(0.5, delay=0), loop).result(60)
     finally:
         loop.call_soon_threadsafe(loop.stop)
         thread.join(10)

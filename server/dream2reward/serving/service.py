@@ -177,6 +177,10 @@ class RewardServicer(pb_grpc.RewardServiceServicer):
             return None
 
     def _check_ready(self) -> None:
+        if self.shutting_down.is_set():  # the drain: health says NOT_SERVING, the port is open
+            raise ServingError(
+                grpc.StatusCode.UNAVAILABLE, "server is shutting down; retry on another replica"
+            )
         if not self.ready.is_set():
             raise ServingError(
                 grpc.StatusCode.UNAVAILABLE,

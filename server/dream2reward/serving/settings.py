@@ -28,7 +28,9 @@ class ServerSettings(BaseSettings):
         9464, description="Prometheus /metrics HTTP port (-1 disables); not 9090, Prometheus's own"
     )
     metrics_host: str | None = Field(
-        None, description="address /metrics listens on (default: host; 127.0.0.1 keeps it local)"
+        None,
+        description="address /metrics listens on (default: host, but 127.0.0.1 when host is "
+        "0.0.0.0 or :: and metrics_auth is off; 0.0.0.0 opens it to a remote Prometheus)",
     )
     metrics_auth: bool = Field(
         False, description="require a bearer token from auth_tokens on /metrics too"
@@ -117,6 +119,12 @@ class ServerSettings(BaseSettings):
     keepalive_time_s: float = Field(30.0, description="HTTP/2 keepalive ping interval")
     keepalive_timeout_s: float = Field(10.0, description="keepalive ping ack timeout")
     shutdown_grace_s: float = Field(10.0, description="drain time for open streams on SIGTERM")
+    shutdown_delay_s: float = Field(
+        2.0,
+        description="after SIGTERM, health answers NOT_SERVING for at least this long before "
+        "the port closes (load balancers see the replica leave); within shutdown_grace_s",
+        ge=0,
+    )
     tls_cert: Path | None = Field(None, description="server certificate (PEM) to enable TLS")
     tls_key: Path | None = Field(None, description="server private key (PEM)")
     tls_client_ca: Path | None = Field(None, description="CA (PEM) for mutual TLS client certs")
