@@ -21,6 +21,7 @@ def frame_result(s: pb.FrameScore) -> FrameResult:
         normalized=s.normalized if s.ready else nan,
         grid_step=s.grid_step,
         progress=s.progress if s.ready else nan,
+        familiarity=s.familiarity if s.ready else nan,
         error=err.message if err else None,
         error_code=pb.FrameError.Code.Name(err.code) if err else None,
         server_ms=s.timing.total_ms if s.HasField("timing") else nan,
@@ -29,7 +30,7 @@ def frame_result(s: pb.FrameScore) -> FrameResult:
 
 
 def model_info(m: pb.ModelInfo) -> ModelInfo:
-    lim = m.limits
+    lim, nan = m.limits, math.nan
     return ModelInfo(
         model_version=m.model_version,
         server_version=m.server_version,
@@ -64,4 +65,6 @@ def model_info(m: pb.ModelInfo) -> ModelInfo:
             viewpoints=tuple(m.training.viewpoints),
             episodes=m.training.episodes,
         ),
+        # 0: a server before the field (a fitted threshold is never 0)
+        familiarity_threshold=m.familiarity_threshold or nan,
     )

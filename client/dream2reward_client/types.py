@@ -42,6 +42,10 @@ class FrameResult:
     # p_t ∈ [0, 1] of the model's progress head (NaN without one); raw adds w·p_t
     # (ModelInfo.progress_weight)
     progress: float = math.nan
+    # φ_t ∈ [0, 1]: how much the frame looks like the model's training frames (the fraction
+    # of held-out training frames less typical); NaN when not ready or none is fitted. An
+    # episode whose median is below ModelInfo.familiarity_threshold is unfamiliar
+    familiarity: float = math.nan
     error: str | None = None
     error_code: str | None = None
     server_ms: float = math.nan
@@ -56,6 +60,17 @@ class EpisodeResult:
     @property
     def raw(self) -> list[float]:
         return [r.raw for r in self.results]
+
+    @property
+    def familiarity(self) -> float:
+        """The episode's familiarity: the median φ_t of its ready frames (NaN: none)."""
+        phi = sorted(
+            r.familiarity for r in self.results if r.ready and r.familiarity == r.familiarity
+        )
+        if not phi:
+            return math.nan
+        mid = len(phi) // 2
+        return phi[mid] if len(phi) % 2 else (phi[mid - 1] + phi[mid]) / 2
 
 
 @dataclass(frozen=True)
@@ -98,6 +113,14 @@ class ModelInfo:
     inference_overrides: dict[str, str] = field(default_factory=dict)
     # what the field was trained on: where its reward is trusted (servers before it: empty)
     training: TrainingScope = field(default_factory=lambda: TrainingScope())
+    # an episode whose median familiarity is below it is outside what the model was trained
+    # on (about 5 % of held-out training episodes are); NaN: the model has none fitted
+    familiarity_threshold: float = math.nan
+
+    def unfamiliar(self, episode_familiarity: float) -> bool:
+        """Whether an episode of this familiarity (EpisodeResult.familiarity) is outside what
+        the model was trained on: its rewards are not to be trusted there."""
+        return episode_familiarity < self.familiarity_threshold  # False for NaN
 
     @property
     def context_span(self) -> int:

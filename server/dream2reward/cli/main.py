@@ -8,6 +8,7 @@
     d2r train --data DIR --out RUN             train a field on positive demonstrations
     d2r adapt --data MY_DEMOS --out RUN        the model adapted to your camera (few demos)
     d2r calibrate --model CKPT --data DIR      per-task (μ, σ) of the raw reward
+    d2r familiarity --model CKPT --data DIR    fit the familiarity signal (per frame)
     d2r label --model CKPT --data DIR --out D  per-step rewards for a whole dataset (--ray: on Ray)
     d2r eval --model CKPT --data DIR --out R   the paper's diagnostics, ablations, baselines
     d2r compare R1 R2                          two eval reports: paired AUC intervals
@@ -31,6 +32,7 @@ from dream2reward.cli import (
     compare,
     data,
     evaluate,
+    familiarity,
     info,
     label,
     score,
@@ -49,6 +51,7 @@ COMMANDS = (
     train,
     adapt,
     calibrate,
+    familiarity,
     baseline,
     evaluate,
     compare,

@@ -29,6 +29,7 @@ from dream2reward.foundations.batch_invariance import (
 )
 from dream2reward.model.calibration import Calibration
 from dream2reward.model.config import ModelConfig
+from dream2reward.model.familiarity import Familiarity
 from dream2reward.model.field import VelocityField
 from dream2reward.model.flow import euler_integrate, euler_times
 from dream2reward.model.normalizer import LatentNormalizer
@@ -48,6 +49,7 @@ class Engine(Protocol):
 
     config: ModelConfig
     calibration: Calibration
+    familiarity: Familiarity | None  # φ_t of each scored frame (None: NaN)
     # intra-op threads of every model call; part of the numerics (settable before serving)
     threads: int
 
@@ -134,6 +136,7 @@ class RewardEngine:
         graphs: bool = True,
         target: FlowTarget | None = None,
         progress: ProgressHead | None = None,
+        familiarity: Familiarity | None = None,
     ):
         self.config = config
         self.field = field.eval()
@@ -146,6 +149,7 @@ class RewardEngine:
         self.vision = vision
         self.language = language
         self.progress = progress  # p_t (model.progress_head); None: the paper's reward alone
+        self.familiarity = familiarity  # φ_t (model.familiarity); None: not fitted, NaN
         self.calibration = calibration or Calibration()
         # the thread count every call runs at: offline scoring and the server share a default
         self.numerics = Numerics(threads)
@@ -241,8 +245,14 @@ class RewardEngine:
                 p = p.double()
                 if cfg.progress_weight:
                     raw = with_progress(raw, p, cfg.progress_weight)
+            phi = None if self.familiarity is None else self.familiarity(z_t)
         return RewardTerms(
-            raw=raw, angular=out[:, 1], magnitude=out[:, 2], log_ratio=out[:, 3], progress=p
+            raw=raw,
+            angular=out[:, 1],
+            magnitude=out[:, 2],
+            log_ratio=out[:, 3],
+            progress=p,
+            familiarity=phi,
         )
 
     @torch.no_grad()

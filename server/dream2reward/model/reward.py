@@ -71,6 +71,7 @@ class RewardTerms:
     magnitude: torch.Tensor
     log_ratio: torch.Tensor  # log ρ_t (signed: > 0 means the candidate moved too little)
     progress: torch.Tensor | None = None  # p_t of the progress head (the engine's readout)
+    familiarity: torch.Tensor | None = None  # φ_t of z_t (model.familiarity; engine's readout)
 
 
 def alignment_reward(

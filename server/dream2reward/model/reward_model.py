@@ -32,6 +32,7 @@ from dream2reward.model.config import ModelConfig
 from dream2reward.model.context import context_span
 from dream2reward.model.engine import RewardEngine
 from dream2reward.model.episode_state import Context, EpisodeState, Transition
+from dream2reward.model.familiarity import Familiarity
 from dream2reward.model.scores import EpisodeScores
 
 
@@ -149,6 +150,7 @@ class RewardModel:
             graphs=graphs,
             target=w.target,
             progress=w.progress,
+            familiarity=Familiarity.load(path),
         )
         served = cfg.inference_settings()
         changed = {k: served[k] for k in w.config.changed_settings(cfg)}
@@ -218,6 +220,8 @@ class RewardModel:
                 )
                 if terms.progress is not None:
                     s.progress[j] = float(terms.progress[k])
+                if terms.familiarity is not None:
+                    s.familiarity[j] = float(terms.familiarity[k])
         for p, s in zip(preps, out, strict=True):
             s.normalized[:] = np.where(s.valid, eng.calibration.apply(p.task, s.raw), np.nan)
         return out
@@ -262,7 +266,9 @@ class _Prepared:
             self.ts,
             self.grid_step,
             np.zeros(n, bool),
-            *(nan() for _ in range(6)),  # raw, angular, magnitude, log ratio, normalised, progress
+            *(
+                nan() for _ in range(7)
+            ),  # raw, angular, magnitude, log ratio, normalised, progress, φ
         )
 
 

@@ -10,7 +10,7 @@ import numpy as np
 
 from dream2reward.foundations import strict_json
 
-FIELDS = ("raw", "angular", "magnitude", "log_ratio", "normalized", "progress")
+FIELDS = ("raw", "angular", "magnitude", "log_ratio", "normalized", "progress", "familiarity")
 
 
 @dataclass
@@ -29,6 +29,8 @@ class EpisodeScores:
     normalized: np.ndarray
     # p_t of the model's progress head (NaN without one); raw includes progress_weight · p_t
     progress: np.ndarray
+    # φ_t ∈ [0, 1] of the scored frame (model.familiarity; NaN where the model has none)
+    familiarity: np.ndarray
 
     def __len__(self) -> int:
         return len(self.valid)
@@ -45,7 +47,13 @@ class EpisodeScores:
         """Scores of a method with only a native reward (baselines, controls): the alignment
         components do not exist and stay NaN."""
         nan = np.full(len(raw), np.nan)
-        return cls(task, timestamps, grid_step, valid, raw, *(nan.copy() for _ in range(5)))
+        return cls(task, timestamps, grid_step, valid, raw, *(nan.copy() for _ in range(6)))
+
+    @property
+    def episode_familiarity(self) -> float:
+        """The episode's familiarity: median φ_t over valid steps (NaN without one)."""
+        phi = self.familiarity[self.valid & np.isfinite(self.familiarity)]
+        return float(np.median(phi)) if len(phi) else float("nan")
 
     @property
     def mean_raw(self) -> float:

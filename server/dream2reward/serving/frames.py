@@ -151,6 +151,9 @@ class FrameScorer:
         if out.ready:
             m.frames.labels("scored").inc()
             m.reward.labels(session.label).observe(out.raw)
+            fam = getattr(self.engine, "familiarity", None)
+            if fam is not None and out.familiarity < fam.threshold:
+                m.unfamiliar.labels(session.label).inc()
         else:
             m.frames.labels("off_grid" if out.grid_step < 0 else "warmup").inc()
         normalized = NAN
@@ -166,6 +169,7 @@ class FrameScorer:
             normalized=normalized,
             grid_step=out.grid_step,
             progress=out.progress,
+            familiarity=out.familiarity,
             timing=pb.Timing(
                 queue_ms=out.queue_ms,
                 decode_ms=(decoded - received) * 1e3,
@@ -196,6 +200,7 @@ class FrameScorer:
             normalized=NAN,
             grid_step=-1,
             progress=NAN,
+            familiarity=NAN,
             error=pb.FrameError(code=code, message=message),
             timing=pb.Timing(total_ms=(time.perf_counter() - received) * 1e3),
         )

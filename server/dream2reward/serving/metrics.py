@@ -145,6 +145,13 @@ class ServerMetrics:
         self.reward = Histogram(
             "d2r_raw_reward", "Raw reward per task", ["task"], buckets=REWARD_BUCKETS, registry=r
         )
+        self.unfamiliar = Counter(
+            "d2r_unfamiliar_frames",
+            "Scored frames whose familiarity is below the model's threshold, per task "
+            "(their fraction: rate of this / rate of d2r_raw_reward_count)",
+            ["task"],
+            registry=r,
+        )
         self.queue_depth = Gauge("d2r_queue_depth", "Frames waiting for the model", registry=r)
         self.field_backlog = Gauge(
             "d2r_field_backlog", "Predictions waiting for the field lane", registry=r

@@ -57,6 +57,9 @@ def model_info(model: RewardModel, s: ServerSettings, server_id: str) -> pb.Mode
             viewpoints=trained_viewpoints(model.meta),
             episodes=int(model.meta.get("train_episodes", 0)),
         ),
+        familiarity_threshold=(
+            float("nan") if engine.familiarity is None else engine.familiarity.threshold
+        ),
     )
 
 

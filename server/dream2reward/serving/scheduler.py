@@ -91,6 +91,7 @@ class FrameOutcome:
     magnitude: float = float("nan")
     log_ratio: float = float("nan")
     progress: float = float("nan")  # p_t of the progress head (NaN without one)
+    familiarity: float = float("nan")  # φ_t (model.familiarity; NaN without one)
     # why the frame was not scored: an InputError from the grid clock (its timestamp), or
     # whatever failed while handling it; the session is unchanged by a frame with an error
     error: Exception | None = None
@@ -267,6 +268,9 @@ class ModelCalls:
                 float(terms.magnitude[k]),
                 float(terms.log_ratio[k]),
                 float("nan") if terms.progress is None else float(terms.progress[k]),
+                familiarity=(
+                    float("nan") if terms.familiarity is None else float(terms.familiarity[k])
+                ),
             )
             for k, item in enumerate(items)
         ]

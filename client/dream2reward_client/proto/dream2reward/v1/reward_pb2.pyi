@@ -143,7 +143,7 @@ class Timing(_message.Message):
     def __init__(self, queue_ms: _Optional[float] = ..., decode_ms: _Optional[float] = ..., compute_ms: _Optional[float] = ..., total_ms: _Optional[float] = ...) -> None: ...
 
 class FrameScore(_message.Message):
-    __slots__ = ("index", "ready", "raw", "angular", "magnitude", "log_ratio", "normalized", "grid_step", "error", "timing", "progress")
+    __slots__ = ("index", "ready", "raw", "angular", "magnitude", "log_ratio", "normalized", "grid_step", "error", "timing", "progress", "familiarity")
     INDEX_FIELD_NUMBER: _ClassVar[int]
     READY_FIELD_NUMBER: _ClassVar[int]
     RAW_FIELD_NUMBER: _ClassVar[int]
@@ -155,6 +155,7 @@ class FrameScore(_message.Message):
     ERROR_FIELD_NUMBER: _ClassVar[int]
     TIMING_FIELD_NUMBER: _ClassVar[int]
     PROGRESS_FIELD_NUMBER: _ClassVar[int]
+    FAMILIARITY_FIELD_NUMBER: _ClassVar[int]
     index: int
     ready: bool
     raw: float
@@ -166,7 +167,8 @@ class FrameScore(_message.Message):
     error: FrameError
     timing: Timing
     progress: float
-    def __init__(self, index: _Optional[int] = ..., ready: _Optional[bool] = ..., raw: _Optional[float] = ..., angular: _Optional[float] = ..., magnitude: _Optional[float] = ..., log_ratio: _Optional[float] = ..., normalized: _Optional[float] = ..., grid_step: _Optional[int] = ..., error: _Optional[_Union[FrameError, _Mapping]] = ..., timing: _Optional[_Union[Timing, _Mapping]] = ..., progress: _Optional[float] = ...) -> None: ...
+    familiarity: float
+    def __init__(self, index: _Optional[int] = ..., ready: _Optional[bool] = ..., raw: _Optional[float] = ..., angular: _Optional[float] = ..., magnitude: _Optional[float] = ..., log_ratio: _Optional[float] = ..., normalized: _Optional[float] = ..., grid_step: _Optional[int] = ..., error: _Optional[_Union[FrameError, _Mapping]] = ..., timing: _Optional[_Union[Timing, _Mapping]] = ..., progress: _Optional[float] = ..., familiarity: _Optional[float] = ...) -> None: ...
 
 class ScoreResponse(_message.Message):
     __slots__ = ("started", "score")
@@ -247,7 +249,7 @@ class Limits(_message.Message):
     def __init__(self, max_frame_bytes: _Optional[int] = ..., max_pixels: _Optional[int] = ..., max_sessions: _Optional[int] = ..., session_ttl_s: _Optional[float] = ..., max_batch_size: _Optional[int] = ..., max_message_bytes: _Optional[int] = ..., max_episode_frames: _Optional[int] = ..., max_gap_s: _Optional[float] = ..., max_gap_steps: _Optional[int] = ..., max_task_bytes: _Optional[int] = ..., max_session_id_bytes: _Optional[int] = ..., max_timestamp_s: _Optional[float] = ..., max_frame_index: _Optional[int] = ..., max_episode_pixels: _Optional[int] = ..., start_timeout_s: _Optional[float] = ..., max_fps: _Optional[float] = ..., max_sessions_per_client: _Optional[int] = ..., max_streams: _Optional[int] = ...) -> None: ...
 
 class ModelInfo(_message.Message):
-    __slots__ = ("model_version", "server_version", "vision_encoder", "language_encoder", "latent_shape", "history", "horizon", "offsets", "fps", "ode_steps", "input_size", "calibrated", "readout", "limits", "precompute", "batching", "threads", "field_call_sizes", "encoder_call_sizes", "torch_version", "reward", "motion_floor", "flow_target", "server_id", "history_stride", "progress_weight", "has_progress_head", "inference_overrides", "training")
+    __slots__ = ("model_version", "server_version", "vision_encoder", "language_encoder", "latent_shape", "history", "horizon", "offsets", "fps", "ode_steps", "input_size", "calibrated", "readout", "limits", "precompute", "batching", "threads", "field_call_sizes", "encoder_call_sizes", "torch_version", "reward", "motion_floor", "flow_target", "server_id", "history_stride", "progress_weight", "has_progress_head", "inference_overrides", "training", "familiarity_threshold")
     class InferenceOverridesEntry(_message.Message):
         __slots__ = ("key", "value")
         KEY_FIELD_NUMBER: _ClassVar[int]
@@ -284,6 +286,7 @@ class ModelInfo(_message.Message):
     HAS_PROGRESS_HEAD_FIELD_NUMBER: _ClassVar[int]
     INFERENCE_OVERRIDES_FIELD_NUMBER: _ClassVar[int]
     TRAINING_FIELD_NUMBER: _ClassVar[int]
+    FAMILIARITY_THRESHOLD_FIELD_NUMBER: _ClassVar[int]
     model_version: str
     server_version: str
     vision_encoder: str
@@ -313,7 +316,8 @@ class ModelInfo(_message.Message):
     has_progress_head: bool
     inference_overrides: _containers.ScalarMap[str, str]
     training: TrainingScope
-    def __init__(self, model_version: _Optional[str] = ..., server_version: _Optional[str] = ..., vision_encoder: _Optional[str] = ..., language_encoder: _Optional[str] = ..., latent_shape: _Optional[_Iterable[int]] = ..., history: _Optional[int] = ..., horizon: _Optional[int] = ..., offsets: _Optional[_Iterable[int]] = ..., fps: _Optional[float] = ..., ode_steps: _Optional[int] = ..., input_size: _Optional[int] = ..., calibrated: _Optional[bool] = ..., readout: _Optional[str] = ..., limits: _Optional[_Union[Limits, _Mapping]] = ..., precompute: _Optional[bool] = ..., batching: _Optional[bool] = ..., threads: _Optional[int] = ..., field_call_sizes: _Optional[_Union[CallSizes, _Mapping]] = ..., encoder_call_sizes: _Optional[_Union[CallSizes, _Mapping]] = ..., torch_version: _Optional[str] = ..., reward: _Optional[_Union[RewardParams, _Mapping]] = ..., motion_floor: _Optional[float] = ..., flow_target: _Optional[str] = ..., server_id: _Optional[str] = ..., history_stride: _Optional[int] = ..., progress_weight: _Optional[float] = ..., has_progress_head: _Optional[bool] = ..., inference_overrides: _Optional[_Mapping[str, str]] = ..., training: _Optional[_Union[TrainingScope, _Mapping]] = ...) -> None: ...
+    familiarity_threshold: float
+    def __init__(self, model_version: _Optional[str] = ..., server_version: _Optional[str] = ..., vision_encoder: _Optional[str] = ..., language_encoder: _Optional[str] = ..., latent_shape: _Optional[_Iterable[int]] = ..., history: _Optional[int] = ..., horizon: _Optional[int] = ..., offsets: _Optional[_Iterable[int]] = ..., fps: _Optional[float] = ..., ode_steps: _Optional[int] = ..., input_size: _Optional[int] = ..., calibrated: _Optional[bool] = ..., readout: _Optional[str] = ..., limits: _Optional[_Union[Limits, _Mapping]] = ..., precompute: _Optional[bool] = ..., batching: _Optional[bool] = ..., threads: _Optional[int] = ..., field_call_sizes: _Optional[_Union[CallSizes, _Mapping]] = ..., encoder_call_sizes: _Optional[_Union[CallSizes, _Mapping]] = ..., torch_version: _Optional[str] = ..., reward: _Optional[_Union[RewardParams, _Mapping]] = ..., motion_floor: _Optional[float] = ..., flow_target: _Optional[str] = ..., server_id: _Optional[str] = ..., history_stride: _Optional[int] = ..., progress_weight: _Optional[float] = ..., has_progress_head: _Optional[bool] = ..., inference_overrides: _Optional[_Mapping[str, str]] = ..., training: _Optional[_Union[TrainingScope, _Mapping]] = ..., familiarity_threshold: _Optional[float] = ...) -> None: ...
 
 class TrainingScope(_message.Message):
     __slots__ = ("tasks", "viewpoints", "episodes")

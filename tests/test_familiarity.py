@@ -1,0 +1,108 @@
+"""Familiarity φ_t (issue 46): its definition, its calibration, and the same numbers offline,
+streamed, over the wire and in the metrics."""
+
+from __future__ import annotations
+
+import shutil
+
+import numpy as np
+import pytest
+import torch
+
+from conftest import moving_square, running_server, same, scrape
+from dream2reward import EpisodeInput, RewardModel
+from dream2reward.data.dataset import DatasetWriter
+from dream2reward.data.episode import Episode
+from dream2reward.model.familiarity import FLAG_QUANTILE, Familiarity, cdf
+from dream2reward_client import Episode as ClientEpisode
+from dream2reward_client import RewardClient
+
+
+def gaussian_episodes(n: int, shift: float = 0.0, seed: int = 0) -> list[torch.Tensor]:
+    base = torch.randn(1, 8, 4, 4, generator=torch.Generator().manual_seed(99))  # the scene
+    g = torch.Generator().manual_seed(seed)
+    return [base + shift + 0.3 * torch.randn(20, 8, 4, 4, generator=g) for _ in range(n)]
+
+
+def test_phi_is_the_share_of_held_out_reference_frames_less_typical():
+    fam = Familiarity.fit(gaussian_episodes(60))
+    phi = torch.cat([fam(z) for z in gaussian_episodes(40, seed=1)])
+    assert bool(((phi >= 0) & (phi <= 1)).all())
+    assert 0.3 < float(phi.median()) < 0.7  # like the held-out frames: about uniform
+    assert float(fam(gaussian_episodes(3, shift=2.0, seed=2)[0]).max()) == 0.0  # moved camera
+    # the threshold flags about FLAG_QUANTILE % of episodes like the training ones, and every
+    # episode from elsewhere
+    fresh = [fam.unfamiliar(fam(z).numpy()) for z in gaussian_episodes(200, seed=3)]
+    assert np.mean(fresh) < 3 * FLAG_QUANTILE / 100
+    assert all(fam.unfamiliar(fam(z).numpy()) for z in gaussian_episodes(20, 2.0, seed=4))
+
+
+def test_cdf_is_linear_between_stored_quantiles_and_clipped_outside():
+    q = torch.tensor([1.0, 2.0, 4.0], dtype=torch.float64)
+    d = torch.tensor([0.5, 1.0, 1.5, 3.0, 4.0, 9.0], dtype=torch.float64)
+    assert cdf(d, q).tolist() == [0.0, 0.0, 0.25, 0.75, 1.0, 1.0]
+
+
+def test_a_frame_phi_does_not_depend_on_its_batch_and_survives_save(tmp_path):
+    fam = Familiarity.fit(gaussian_episodes(20))
+    z = gaussian_episodes(1, seed=5)[0].repeat(4, 1, 1, 1)[:67]
+    alone = torch.cat([fam(z[i : i + 1]) for i in range(len(z))])
+    assert torch.equal(fam(z), alone)
+    fam.save(tmp_path)
+    back = Familiarity.load(tmp_path)
+    assert torch.equal(back(z), fam(z)) and back.threshold == fam.threshold
+    assert Familiarity.load(tmp_path / "none") is None
+
+
+def test_too_few_demonstrations_are_refused():
+    with pytest.raises(ValueError, match="at least 10"):
+        Familiarity.fit(gaussian_episodes(4))
+
+
+@pytest.fixture(scope="module")
+def familiar_model(tiny_ckpt, tmp_path_factory):
+    """The tiny model with a familiarity fitted by `d2r familiarity` on moving squares."""
+    from dream2reward.cli.main import main
+
+    root = tmp_path_factory.mktemp("fam")
+    ckpt = root / "ckpt"
+    shutil.copytree(tiny_ckpt, ckpt)
+    w = DatasetWriter(root / "demos")
+    for seed in range(12):
+        frames = moving_square(12, seed=seed)
+        w.add(Episode(f"e{seed}", "push", frames, np.arange(len(frames)) / 10.0, success=True))
+    assert main(["familiarity", "--model", str(ckpt), "--data", str(root / "demos")]) == 0
+    return RewardModel.load(ckpt)
+
+
+def test_familiarity_offline_streamed_and_over_the_wire_are_bitwise_the_same(familiar_model):
+    clip = moving_square(12, seed=40)
+    noise = np.random.default_rng(0).integers(0, 255, clip.shape, dtype=np.uint8)
+    off = familiar_model.score_episodes([EpisodeInput(clip, "push"), EpisodeInput(noise, "push")])
+    fam = familiar_model.engine.familiarity
+    assert np.isfinite(off[0].familiarity[off[0].valid]).all()
+    assert not fam.unfamiliar(off[0].familiarity) and fam.unfamiliar(off[1].familiarity)
+    with running_server(familiar_model) as srv:
+        client = RewardClient(f"localhost:{srv.port}")
+        info = client.info()
+        assert info.familiarity_threshold == fam.threshold
+        for frames, s in ((clip, off[0]), (noise, off[1])):
+            with client.stream(ClientEpisode(task="push")) as st:
+                got = [st.score(f) for f in frames]
+            streamed = [r.familiarity for r in got]
+            assert same(streamed, s.familiarity)
+            result = client.score_episode(frames, "push")
+            assert same([r.familiarity for r in result.results], s.familiarity)
+            assert result.familiarity == pytest.approx(s.episode_familiarity)
+            assert info.unfamiliar(result.familiarity) == (frames is noise)
+        unfamiliar = scrape(srv.metrics_port)[
+            "d2r_unfamiliar_frames_total", frozenset({("task", srv.metrics.task_label("push"))})
+        ]
+        below = sum(int((s.familiarity < fam.threshold).sum()) for s in off)
+        assert unfamiliar == 2 * below > 0  # streamed once and scored as an episode once
+        client.close()
+
+
+def test_without_a_fitted_familiarity_phi_is_nan(tiny_model):
+    s = tiny_model.score_episodes([EpisodeInput(moving_square(12), "push")])[0]
+    assert np.isnan(s.familiarity).all() and np.isnan(s.episode_familiarity)
