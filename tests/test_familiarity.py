@@ -3,6 +3,7 @@ streamed, over the wire and in the metrics."""
 
 from __future__ import annotations
 
+import json
 import shutil
 
 import numpy as np
@@ -106,3 +107,33 @@ def test_familiarity_offline_streamed_and_over_the_wire_are_bitwise_the_same(fam
 def test_without_a_fitted_familiarity_phi_is_nan(tiny_model):
     s = tiny_model.score_episodes([EpisodeInput(moving_square(12), "push")])[0]
     assert np.isnan(s.familiarity).all() and np.isnan(s.episode_familiarity)
+
+
+def test_d2r_score_and_label_warn_about_unfamiliar_episodes_with_the_remedy(
+    familiar_model, tmp_path, capsys
+):
+    from dream2reward.cli.main import main
+
+    ckpt = str(familiar_model.path)
+    noise = np.random.default_rng(1).integers(0, 255, (12, 64, 64, 3), dtype=np.uint8)
+    clips = {"square": moving_square(12, seed=40), "noise": noise}  # as above
+    w = DatasetWriter(tmp_path / "rollouts")
+    for name, frames in clips.items():
+        np.savez(tmp_path / f"{name}.npz", frames=frames, timestamps=np.arange(12) / 10.0)
+        w.add(Episode(name, "push", frames, np.arange(12) / 10.0))
+    for name in clips:
+        out = str(tmp_path / f"{name}.csv")
+        args = ["score", str(tmp_path / f"{name}.npz"), "--task", "push", "--model", ckpt]
+        assert main([*args, "--out", out, "--plot", "none"]) == 0
+        said = capsys.readouterr().out
+        assert ("unlike the model's training frames" in said) == (name == "noise")
+        assert "d2r adapt" in said or name != "noise"
+    out = tmp_path / "labels"
+    args = ["label", "--model", ckpt, "--data", str(tmp_path / "rollouts"), "--out", str(out)]
+    assert main(args) == 0
+    said = capsys.readouterr().out
+    assert "warning: 1 of 2 episodes are unlike the model's training frames" in said
+    assert "e.g. noise:" in said and "d2r adapt" in said
+    index = {r["id"]: r for r in map(json.loads, (out / "index.jsonl").read_text().splitlines())}
+    assert index["noise"]["unfamiliar"] and not index["square"]["unfamiliar"]
+    assert 0 <= index["noise"]["familiarity"] < familiar_model.engine.familiarity.threshold

@@ -547,6 +547,10 @@ def test_adapt_fine_tunes_replaces_the_heads_calibrates_and_compares(tmp_path, c
     m = RewardModel.load(tmp_path / "a" / "model")
     assert m.config.progress_weight == 1.0 and m.engine.progress_history > 0
     assert m.engine.calibration.stats and m.meta["init"] == str(base.resolve())
+    from dream2reward.data.dataset import Dataset
+
+    fitted = m.engine.familiarity is not None  # on the user's own demos, from 10 of them
+    assert fitted == (len(Dataset(data)) >= 10) and fitted == ("fit familiarity:" in out)
     assert main([*run, "--out", str(tmp_path / "b"), "--heads", "drop"]) == 0
     dropped = RewardModel.load(tmp_path / "b" / "model")
     assert dropped.config.progress_weight == 0 and dropped.engine.progress_history == 0

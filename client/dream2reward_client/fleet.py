@@ -21,7 +21,7 @@ from dream2reward_client.stream_pool import StreamPool, Turn
 from dream2reward_client.types import Episode
 from dream2reward_client.view import View
 
-FIELDS = ("raw", "angular", "magnitude", "progress", "normalized")
+FIELDS = ("raw", "angular", "magnitude", "progress", "normalized", "familiarity")
 
 
 @dataclass(frozen=True)

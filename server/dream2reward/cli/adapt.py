@@ -8,7 +8,8 @@ a handful of your successful demonstrations, in one command.
    serves it at weight 1; `--heads drop` serves without one (progress_weight 0: the paper's
    reward alone; GetModelInfo says has_progress_head false). The original heads are never
    kept: they were trained on another camera's frames.
-3. Calibration (per-task μ, σ) on the same demonstrations.
+3. Calibration (per-task μ, σ) and, from 10 demonstrations, the familiarity signal
+   (model.familiarity) on the same demonstrations: the adapted model knows its new camera.
 4. With `--val ROLLOUTS` (a labelled dataset of your rollouts, successes and failures), the
    before / after figures: success-vs-failure AUC of the served reward, of the paper's reward
    alone, and forward-vs-reversed AUC of the experts.
@@ -69,8 +70,11 @@ class Stage:
 
 def run(args: argparse.Namespace) -> int:
     from dream2reward.cli.calibrate import calibrate
+    from dream2reward.cli.familiarity import fit_familiarity
     from dream2reward.model import progress_head
     from dream2reward.model.checkpoint import load_weights, update_config
+    from dream2reward.model.familiarity import FILE as FAMILIARITY
+    from dream2reward.model.familiarity import HELD_OUT_EVERY
     from dream2reward.model.reward_model import default_model_path
     from dream2reward.training.trainer import TrainConfig, positive_episodes, train
 
@@ -110,6 +114,13 @@ def run(args: argparse.Namespace) -> int:
     with Stage("calibrate") as st:
         calibrate(model, args.data)
     stages.append(st)
+    (model / FAMILIARITY).unlink(missing_ok=True)  # the old camera's frames
+    if len(records) >= 2 * HELD_OUT_EVERY:
+        with Stage("fit familiarity") as st:
+            fit_familiarity(model, args.data)
+        stages.append(st)
+    else:
+        print(f"[adapt] no familiarity (it needs {2 * HELD_OUT_EVERY} demonstrations)")
     total = sum(s.cpu for s in stages) / 60
     print(f"[adapt] {model}: {len(records)} demonstrations, {total:.1f} CPU min in all")
     if args.val is not None:

@@ -126,6 +126,7 @@ def run(args: argparse.Namespace) -> int:
         model = load_scorer(args.model, args.threads, inference)
         n = label_dataset(model, args.data, args.out, args.episodes_per_batch, settings=settings)
     print(f"labelled {n} episodes -> {args.out / 'index.jsonl'}")
+    warn_unfamiliar(args.out / "index.jsonl")
     if args.minari:
         from dream2reward.offline.minari_export import export_minari_datasets
 
@@ -141,3 +142,20 @@ def run(args: argparse.Namespace) -> int:
                 "metaworld names one ('{task}' in the id splits by task; older data: regenerate)"
             )
     return 0
+
+
+def warn_unfamiliar(index: Path) -> None:
+    """One warning naming the episodes of OUT/index.jsonl whose frames are unlike the model's
+    training frames (familiarity below its threshold), with the remedy."""
+    import json
+
+    lines = [json.loads(x) for x in index.read_text().splitlines() if x.strip()]
+    bad = [r["id"] for r in lines if r.get("unfamiliar")]
+    if bad:
+        print(
+            f"warning: {len(bad)} of {len(lines)} episodes are unlike the model's training "
+            f"frames (familiarity below its threshold; index.jsonl 'unfamiliar'), e.g. "
+            f"{', '.join(bad[:3])}: their rewards are not to be trusted. Another camera or "
+            "scene? Adapt the model to it: d2r adapt --data YOUR_DEMOS --out RUN (README: "
+            "Your own camera)"
+        )

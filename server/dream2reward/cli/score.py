@@ -88,5 +88,13 @@ def run(args: argparse.Namespace) -> int:
             else ""
         )
     )
+    fam = model.engine.familiarity
+    if fam is not None and fam.unfamiliar(scores.familiarity):
+        print(
+            f"  warning: the clip is unlike the model's training frames (familiarity "
+            f"{scores.episode_familiarity:.3f} < {fam.threshold:.3f}): its rewards are not to be "
+            "trusted; another camera or scene? adapt the model: d2r adapt --data YOUR_DEMOS "
+            "--out RUN (README: Your own camera)"
+        )
     print(f"  rewards -> {out}" + (f"\n  plot    -> {plot}" if plot else ""))
     return 0

@@ -126,6 +126,7 @@ def label_batch(
         [EpisodeInput(e.frames, e.task, timestamps=e.timestamps) for e in eps]
     )
     lines = []
+    fam = getattr(getattr(model, "engine", None), "familiarity", None)  # baselines: none
     for rec, ep, s in zip(recs, eps, scores, strict=True):
         tmp = out / f"{rec.id}.tmp.npz"
         s.save(tmp, episode_step_arrays(ep, s, settings or RewardSettings()))
@@ -139,6 +140,14 @@ def label_batch(
             "mean_raw": _finite(s.mean_raw),
             "success": rec.success,
             **({"env_steps": rec.env_steps} if rec.env_steps else {}),
+            **(
+                {
+                    "familiarity": _finite(s.episode_familiarity),
+                    "unfamiliar": fam.unfamiliar(s.familiarity),
+                }
+                if fam is not None
+                else {}
+            ),
         }
         lines.append(json.dumps(record) + "\n")
     return lines
