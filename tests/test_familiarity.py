@@ -137,3 +137,18 @@ def test_d2r_score_and_label_warn_about_unfamiliar_episodes_with_the_remedy(
     index = {r["id"]: r for r in map(json.loads, (out / "index.jsonl").read_text().splitlines())}
     assert index["noise"]["unfamiliar"] and not index["square"]["unfamiliar"]
     assert 0 <= index["noise"]["familiarity"] < familiar_model.engine.familiarity.threshold
+
+
+def test_d2r_info_states_the_familiarity_threshold(familiar_model, tiny_ckpt, capsys):
+    from dream2reward.cli.main import main
+
+    thr = familiar_model.engine.familiarity.threshold
+    assert main(["info", "--model", str(familiar_model.path), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["familiarity_threshold"] == thr
+    assert main(["info", "--model", str(familiar_model.path)]) == 0
+    assert f"is below {thr:.3f}" in capsys.readouterr().out
+    assert main(["info", "--model", str(tiny_ckpt)]) == 0
+    assert "familiarity  not fitted" in capsys.readouterr().out
+    with running_server(familiar_model) as srv:
+        assert main(["info", "--address", f"localhost:{srv.port}", "--json"]) == 0
+        assert json.loads(capsys.readouterr().out)["familiarity_threshold"] == thr

@@ -23,11 +23,13 @@ def scope_of_checkpoint(path: Path | None) -> dict:
     from dream2reward.data.viewpoint import trained_viewpoints
     from dream2reward.model.calibration import Calibration
     from dream2reward.model.checkpoint import digest, read_config
+    from dream2reward.model.familiarity import Familiarity
     from dream2reward.model.reward_model import default_model_path
 
     path = Path(path) if path else default_model_path()
     cfg, meta = read_config(path)
     calibrated = sorted(t for t in Calibration.load(path).stats if t != "*")
+    fam = Familiarity.load(path)
     return {
         "model_version": f"{meta.get('name') or path.name}@{digest(path)}",
         "vision_encoder": cfg.vision.id,
@@ -38,6 +40,7 @@ def scope_of_checkpoint(path: Path | None) -> dict:
         "viewpoints": trained_viewpoints(meta),
         "episodes": int(meta.get("train_episodes", 0)),
         "calibrated_tasks": len(calibrated),
+        "familiarity_threshold": None if fam is None else fam.threshold,
     }
 
 
@@ -56,6 +59,9 @@ def scope_of_server(address: str) -> dict:
         "viewpoints": list(m.training.viewpoints),
         "episodes": m.training.episodes,
         "calibrated": m.calibrated,
+        "familiarity_threshold": None
+        if m.familiarity_threshold != m.familiarity_threshold
+        else m.familiarity_threshold,
     }
 
 
@@ -80,6 +86,13 @@ def run(args: argparse.Namespace) -> int:
             else v
         )
     print(f"cameras      {'; '.join(views)}")
+    thr = info["familiarity_threshold"]
+    print(
+        "familiarity  not fitted (`d2r familiarity`): no frame is flagged"
+        if thr is None
+        else f"familiarity  an episode whose median FrameScore.familiarity is below {thr:.3f} "
+        "is flagged as unlike these (another camera or scene)"
+    )
     print(f"wordings     {len(info['tasks'])}:")
     for t in info["tasks"]:
         print(f"  {t}")
