@@ -152,3 +152,21 @@ def test_d2r_info_states_the_familiarity_threshold(familiar_model, tiny_ckpt, ca
     with running_server(familiar_model) as srv:
         assert main(["info", "--address", f"localhost:{srv.port}", "--json"]) == 0
         assert json.loads(capsys.readouterr().out)["familiarity_threshold"] == thr
+
+
+def test_the_research_flag_table_counts_each_row_and_the_unions():
+    from research.familiarity import flag_table
+
+    rows = [
+        {"kind": "corner", "failure": False, "familiarity": 0.5},
+        {"kind": "corner", "failure": False, "familiarity": 0.01},
+        {"kind": "corner", "failure": True, "familiarity": 0.4},
+        {"kind": "corner3", "failure": False, "familiarity": 0.0},
+        {"kind": "orbit-far", "failure": False, "familiarity": 0.2},
+    ]
+    t = flag_table(rows, 0.1, ["corner"])
+    assert t["corner expert"] == {"episodes": 2, "flagged": 0.5}
+    assert t["corner failure"] == {"episodes": 1, "flagged": 0.0}
+    assert t["trained expert"] == {"episodes": 2, "flagged": 0.5}
+    assert t["held out expert"] == {"episodes": 2, "flagged": 0.5}
+    assert t["corner3 expert"]["flagged"] == 1.0 and t["orbit-far expert"]["flagged"] == 0.0
