@@ -61,3 +61,4 @@ def test_model_cost_reports_both_networks(tiny_ckpt, tmp_path, capsys):
         cost = out[str(ckpt)]
         assert cost["encoder_ms_per_frame"] > 0 and cost["field_ms_per_prediction"] > 0
         assert cost["readout_ms_per_frame"] > 0
+        assert cost["familiarity_ms_per_frame"] == 0 == cost["familiarity_share"]  # none fitted

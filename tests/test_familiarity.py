@@ -154,6 +154,15 @@ def test_d2r_info_states_the_familiarity_threshold(familiar_model, tiny_ckpt, ca
         assert json.loads(capsys.readouterr().out)["familiarity_threshold"] == thr
 
 
+def test_model_cost_states_what_familiarity_costs_a_frame(familiar_model, capsys):
+    from dream2reward.benchmarks.model_cost import main
+
+    assert main([str(familiar_model.path), "--frames", "8", "--rounds", "1"]) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])[str(familiar_model.path)]
+    assert out["familiarity_ms_per_frame"] > 0
+    assert 0 < out["familiarity_share"] < 1  # a part of the frame's encoder + field + readout
+
+
 def test_the_research_flag_table_counts_each_row_and_the_unions():
     from research.familiarity import flag_table
 
