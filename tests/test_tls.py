@@ -116,3 +116,57 @@ def test_the_container_healthcheck_follows_tls(tiny_model, pki):
             srv.port,
         )
         assert ok.returncode == 0 and "SERVING" in ok.stdout, ok.stderr
+
+
+def test_a_wrong_address_or_a_tls_mismatch_fails_fast_and_says_why(tiny_model, pki):
+    """Until a client has reached its server, a connection failure is raised with its cause
+    and what to do: at once where retrying cannot help (TLS against plaintext, an untrusted
+    certificate), after Retry.connect_budget_s otherwise; never after the 60 s budget."""
+    import asyncio
+    import time
+
+    from conftest import free_port
+    from dream2reward_client import AsyncRewardClient
+
+    d = pki["dir"]
+    quick = Retry(connect_budget_s=1)
+    with (
+        running_server(tiny_model, tls_cert=d / "server.pem", tls_key=d / "server.key") as tls,
+        running_server(tiny_model) as plain,
+    ):
+        cases = [  # (client, what the message says, seconds it may take)
+            (RewardClient(f"localhost:{tls.port}", retry=quick), "probably expects TLS", 6),
+            (
+                RewardClient(f"localhost:{plain.port}", tls=TLS(root_certificates=pki["ca"])),
+                "does not speak TLS",
+                4,
+            ),
+            (RewardClient(f"localhost:{tls.port}", tls=TLS()), "certificate is not trusted", 4),
+            (RewardClient(f"localhost:{free_port()}", retry=quick), "nothing listens there", 6),
+        ]
+        for client, says, within in cases:
+            t0 = time.monotonic()
+            with pytest.raises(RewardServerError) as e:
+                client.info()
+            assert e.value.code == grpc.StatusCode.UNAVAILABLE
+            assert says in e.value.message and client.target in e.value.message
+            assert time.monotonic() - t0 < within, (says, time.monotonic() - t0)
+        # opening a stream says the same, sync and async
+        lost = f"localhost:{free_port()}"
+        with (
+            pytest.raises(RewardServerError) as e,
+            RewardClient(lost, retry=quick).stream(Episode(task="push")),
+        ):
+            pass
+        assert "nothing listens there" in e.value.message
+
+        async def open_async() -> None:
+            async with AsyncRewardClient(lost, retry=quick) as c, c.stream(Episode(task="push")):
+                pass
+
+        with pytest.raises(RewardServerError) as e:
+            asyncio.run(open_async())
+        assert "nothing listens there" in e.value.message
+        # a reached server keeps the whole budget: the right client still works
+        ok = RewardClient(f"localhost:{tls.port}", tls=TLS(root_certificates=pki["ca"]))
+        assert ok.info().fps > 0 and ok._contact.reached

@@ -60,6 +60,7 @@ class AsyncRewardClient(ClientBase):
                     pb.GetModelInfoRequest(), metadata=self._metadata, timeout=self.timeout_s
                 ),
                 self.retry,
+                self._contact,
             )
             self._info = model_info(m)
         return self._info
@@ -207,6 +208,8 @@ class AsyncScoreStream:
                 return
             except RewardServerError as e:
                 self._abandon()
+                if now := self._client._contact.first_failure(e, since, self._client.retry):
+                    raise now from None
                 wait = next(waits, None) if e.code in OPEN_RETRYABLE else None
                 if wait is None:
                     raise gave_up(e, tries, since) from None
@@ -229,7 +232,9 @@ class AsyncScoreStream:
             raise server_error(e) from None
         if resp is grpc.aio.EOF:
             raise await self._ended()
-        return self._core.started(resp)
+        started = self._core.started(resp)
+        self._client._contact.reached = True
+        return started
 
     async def _ended(self) -> RewardServerError:
         """The status a call that ended without an error status ended with."""

@@ -33,6 +33,7 @@ from dream2reward_client.retry import (
     GONE,
     OPEN_RETRYABLE,
     RETRYABLE,
+    Contact,
     Retry,
     call_with_retry,
     gave_up,
@@ -111,6 +112,7 @@ class ClientBase:
             else self._grpc.insecure_channel(target, opts)
         )
         self._stub = pb_grpc.RewardServiceStub(self._channel)
+        self._contact = Contact(target)  # fail fast and plainly until the server is reached
         self._info: ModelInfo | None = None
         self._encoding, self._downscale = encoding, downscale
 
@@ -142,6 +144,7 @@ class RewardClient(ClientBase):
                         pb.GetModelInfoRequest(), metadata=self._metadata, timeout=self.timeout_s
                     ),
                     self.retry,
+                    self._contact,
                 )
             )
         return self._info
@@ -296,6 +299,8 @@ class ScoreStream:
                 return
             except RewardServerError as e:
                 self._abandon()
+                if now := self._client._contact.first_failure(e, since, self._client.retry):
+                    raise now from None
                 wait = next(waits, None) if e.code in OPEN_RETRYABLE else None
                 if wait is None:
                     raise gave_up(e, tries, since) from None
@@ -315,7 +320,9 @@ class ScoreStream:
         )
         self._responses = self._call
         try:
-            return self._core.started(next(self._responses))
+            started = self._core.started(next(self._responses))
+            self._client._contact.reached = True
+            return started
         except grpc.RpcError as e:
             raise server_error(e) from None
         except StopIteration:

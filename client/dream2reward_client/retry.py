@@ -50,6 +50,10 @@ class Retry:
     initial_backoff_s: float = 0.2
     max_backoff_s: float = 2.0
     attempts: int | None = None
+    # Before the client has reached its server once: how long an unreachable address is
+    # waited for (a server starting beside its clients binds its port within seconds) before
+    # the failure is raised with its cause. A TLS mismatch is raised at once.
+    connect_budget_s: float = 10.0
 
     def waits(self) -> Iterator[float]:
         """Seconds to sleep before each retry; ends when the budget or the attempts are spent."""
@@ -62,6 +66,63 @@ class Retry:
             step = min(self.max_backoff_s, self.initial_backoff_s * 2**attempt)
             yield min(left, step * random.uniform(0.5, 1.0))
             attempt += 1
+
+
+# How a first connection fails, read from gRPC's details: (what it says, retrying cannot fix
+# it, what to do instead).
+CONNECT_FAILURES = (
+    (
+        "WRONG_VERSION_NUMBER",
+        True,
+        "the server does not speak TLS: connect without tls=, or start the server with "
+        "D2R_TLS_CERT and D2R_TLS_KEY",
+    ),
+    (
+        "CERTIFICATE_VERIFY_FAILED",
+        True,
+        "the server's certificate is not trusted: pass tls=TLS(root_certificates=open("
+        "'server.pem', 'rb').read()) with the certificate (or CA) that signed it",
+    ),
+    (
+        "Socket closed",
+        False,
+        "the server closed every connection at once: it probably expects TLS (pass "
+        "tls=TLS(root_certificates=...)), or the address is not a gRPC server",
+    ),
+    (
+        "Connection refused",
+        False,
+        "nothing listens there: start the server (`d2r serve`), or check the host and port",
+    ),
+    ("DNS resolution failed", False, "the host name does not resolve: check the address"),
+)
+
+
+class Contact:
+    """Whether a client has reached its server yet. Until it has, a connection failure is
+    raised with its cause and remedy after `Retry.connect_budget_s` (at once where retrying
+    cannot fix it) instead of being retried for the whole budget; after, a lost server is
+    waited for as long as `Retry.budget_s` allows (a restart)."""
+
+    def __init__(self, target: str):
+        self.target, self.reached = target, False
+
+    def first_failure(
+        self, err: RewardServerError, since: float, retry: Retry
+    ) -> RewardServerError | None:
+        """The error to raise now for `err` (the call failing since `since`), or None."""
+        if self.reached or err.code != grpc.StatusCode.UNAVAILABLE:
+            return None
+        for says, permanent, remedy in CONNECT_FAILURES:
+            if says in err.message:
+                if permanent or time.monotonic() - since >= retry.connect_budget_s:
+                    took = time.monotonic() - since
+                    return RewardServerError(
+                        err.code,
+                        f"cannot reach {self.target} (tried {took:.0f}s): {remedy} [{err.message}]",
+                    )
+                return None
+        return None
 
 
 def server_error(e: Exception) -> RewardServerError:
@@ -83,30 +144,44 @@ def gave_up(err: RewardServerError, tries: int, since: float) -> RewardServerErr
     return RewardServerError(err.code, f"{err.message} (gave up after {tries} tries, {took:.0f}s)")
 
 
-def call_with_retry(fn: Callable[[], T], retry: Retry) -> T:
+def call_with_retry(fn: Callable[[], T], retry: Retry, contact: Contact | None = None) -> T:
     """fn() (a unary call), retried on UNARY_RETRYABLE failures within the budget."""
     waits, since, tries = retry.waits(), time.monotonic(), 0
     while True:
         tries += 1
         try:
-            return fn()
+            out = fn()
         except grpc.RpcError as e:
             err = server_error(e)
+        else:
+            if contact is not None:
+                contact.reached = True
+            return out
+        if contact is not None and (now := contact.first_failure(err, since, retry)):
+            raise now
         wait = next(waits, None) if err.code in UNARY_RETRYABLE else None
         if wait is None:
             raise gave_up(err, tries, since)
         time.sleep(wait)
 
 
-async def acall_with_retry(fn: Callable[[], Awaitable[T]], retry: Retry) -> T:
+async def acall_with_retry(
+    fn: Callable[[], Awaitable[T]], retry: Retry, contact: Contact | None = None
+) -> T:
     """The asyncio twin of call_with_retry."""
     waits, since, tries = retry.waits(), time.monotonic(), 0
     while True:
         tries += 1
         try:
-            return await fn()
+            out = await fn()
         except grpc.RpcError as e:
             err = server_error(e)
+        else:
+            if contact is not None:
+                contact.reached = True
+            return out
+        if contact is not None and (now := contact.first_failure(err, since, retry)):
+            raise now
         wait = next(waits, None) if err.code in UNARY_RETRYABLE else None
         if wait is None:
             raise gave_up(err, tries, since)
