@@ -1,4 +1,8 @@
-"""README.md's fenced blocks and the commands in them, for tests/test_readme.py.
+"""The user guide's fenced blocks and the commands in them, for tests/test_readme.py.
+
+The guide is README.md and the pages it links for the details (`PAGES`), read in that order
+as one document: a page's commands may use what an earlier page's made, and its Python blocks
+continue the README's session. Each block and command knows its page and line (`where`).
 
 A ```bash block is a list of commands (a trailing backslash continues a line, `#` starts a
 comment outside quotes); a ```text block with `$ CMD` lines is a transcript: each command with
@@ -16,6 +20,18 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
+# README first, then the guide pages in the order the walkthrough runs them
+PAGES = (
+    README,
+    ROOT / "docs/guide/rl.md",
+    ROOT / "docs/guide/labelling.md",
+    ROOT / "docs/guide/operations.md",
+    ROOT / "docs/research/history.md",
+)
+
+
+def page_name(page: Path) -> str:
+    return page.relative_to(ROOT).as_posix()
 
 
 @dataclass(frozen=True)
@@ -23,7 +39,12 @@ class Block:
     lang: str
     text: str
     line: int  # of the opening fence, 1-based
-    span: tuple[int, int] = (0, 0)  # the body's [start, end) offsets in the README's text
+    span: tuple[int, int] = (0, 0)  # the body's [start, end) offsets in its page's text
+    page: str = "README.md"
+
+    @property
+    def where(self) -> str:
+        return f"{self.page} line {self.line}"
 
 
 @dataclass(frozen=True)
@@ -31,14 +52,21 @@ class Command:
     text: str  # one command: continuation lines joined, comment dropped
     line: int
     output: str | None = None  # transcripts: the lines printed under `$ CMD`
+    page: str = "README.md"
+
+    @property
+    def where(self) -> str:
+        return f"{self.page} line {self.line}"
 
 
-def blocks(text: str | None = None) -> list[Block]:
-    text = README.read_text() if text is None else text
+def blocks(text: str | None = None, page: Path = README) -> list[Block]:
+    """The blocks of `text` (of `page`), or with no text those of every page, in order."""
+    if text is None:
+        return [b for p in PAGES for b in blocks(p.read_text(), p)]
     out = []
     for m in re.finditer(r"^```(\w*)\n(.*?)^```$", text, re.M | re.S):
         line = text.count("\n", 0, m.start()) + 1
-        out.append(Block(m.group(1), m.group(2), line, m.span(2)))
+        out.append(Block(m.group(1), m.group(2), line, m.span(2), page_name(page)))
     return out
 
 
@@ -79,8 +107,8 @@ def shell_commands(block: Block) -> list[Command]:
         text = (pending + line.strip()).strip()
         pending = ""
         if text:
-            cmds.append(Command(text, start))
-    assert not pending, f"README line {start}: a continuation with nothing after it"
+            cmds.append(Command(text, start, page=block.page))
+    assert not pending, f"{block.page} line {start}: a continuation with nothing after it"
     return cmds
 
 
@@ -95,7 +123,7 @@ def transcript_commands(block: Block) -> list[Command]:
                     break
                 out.append(later)
             text = strip_comment(line[2:]).strip()
-            cmds.append(Command(text, block.line + 1 + i, "\n".join(out)))
+            cmds.append(Command(text, block.line + 1 + i, "\n".join(out), block.page))
     return cmds
 
 

@@ -1,4 +1,5 @@
-"""Rewrite the ```text block after each of README.md's ```python blocks with what that block
+"""Rewrite the ```text block after each of the user guide's ```python blocks (README.md and
+the pages of readme_blocks.PAGES) with what that block
 prints today (the same session as tests/test_readme.py::test_python_examples: a real
 `d2r serve` on the embedded default model). Run after the default model changes, then read
 the diff: `python tests/readme_outputs.py` from the repository root, in the [dev,sim] install."""
@@ -21,19 +22,22 @@ def splice(text: str, bs: list[rb.Block], printed) -> str:
     out, at = [], 0
     for i, _, got in printed:  # the blocks come in order, so the spans do too
         after = bs[i + 1]
-        assert after.lang == "text", f"README line {after.line}: not a ```text block"
+        assert after.lang == "text", f"{after.where}: not a ```text block"
         out += [text[at : after.span[0]], got]
         at = after.span[1]
     return "".join(out) + text[at:]
 
 
 def main() -> None:
-    text = rb.README.read_text()
-    bs = rb.blocks(text)
     with tempfile.TemporaryDirectory() as logs:
-        printed = python_session(bs, rb.ROOT, Path(logs))
-    rb.README.write_text(splice(text, bs, printed))
-    print(f"rewrote {len(printed)} output blocks of {rb.README}")
+        printed = python_session(rb.blocks(), rb.ROOT, Path(logs))
+    for page in rb.PAGES:
+        text = page.read_text()
+        bs = rb.blocks(text, page)
+        # this page's printed blocks, by their index within the page
+        mine = [(bs.index(b), b, got) for _, b, got in printed if b.page == rb.page_name(page)]
+        page.write_text(splice(text, bs, mine))
+        print(f"rewrote {len(mine)} output blocks of {rb.page_name(page)}")
 
 
 if __name__ == "__main__":

@@ -154,7 +154,7 @@ def check_output(cmd: rb.Command, got: str) -> None:
         why = rb.check_metrics(got, want)
     else:
         why = rb.same_text(got, "\n".join(want))
-    assert why is None, f"README line {cmd.line}: {why}"
+    assert why is None, f"{cmd.where}: {why}"
 
 
 class Walk:
@@ -193,7 +193,7 @@ class Walk:
     def _step(self, cmd: rb.Command) -> None:
         step = self.plan(cmd)
         if step.needs and self.missing.get(step.needs):
-            warnings.warn(f"README line {cmd.line} not run: needs {step.needs}", stacklevel=1)
+            warnings.warn(f"{cmd.where} not run: needs {step.needs}", stacklevel=1)
             return
         text = self.sub(cmd.text) + (" " + self.flags(step.extra) if step.extra else "")
         if step.how == "skip":
@@ -202,7 +202,7 @@ class Walk:
             for name in re.findall(r"(\w+)=", cmd.text.removeprefix("export ")):
                 self.env[name] = self.shell(f'{cmd.text} && printf %s "${name}"')
                 self.exported[name] = self.env[name]
-                assert self.env[name], f"README line {cmd.line}: {name} is empty"
+                assert self.env[name], f"{cmd.where}: {name} is empty"
         elif step.how == "serve":
             self.start(cmd, text, step)
         else:
@@ -257,4 +257,4 @@ class Walk:
                     v = getattr(ns, key, None)
                     paths += [str(p) for p in (v if isinstance(v, list) else [v]) if p]
             for p in paths:
-                assert (self.cwd / p).exists(), f"README line {cmd.line}: {p} does not exist"
+                assert (self.cwd / p).exists(), f"{cmd.where}: {p} does not exist"

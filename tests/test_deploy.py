@@ -163,7 +163,7 @@ def test_the_metrics_port_is_the_settings_default_and_not_prometheus_own():
     for path in ("Dockerfile", "server/dream2reward/cli/serve.py"):
         text = (ROOT / path).read_text()
         assert "9090" not in text and str(default) in text, path
-    assert f"localhost:{default}/metrics" in (ROOT / "README.md").read_text()
+    assert f"localhost:{default}/metrics" in (ROOT / "README.md").read_text()  # the operator recipe
 
 
 def test_compose_starts_prometheus_and_grafana_once_the_server_is_healthy():

@@ -1,4 +1,5 @@
-"""README.md runs as written, top to bottom: every fenced block is accounted for here.
+"""The user guide (README.md, then the pages of `readme_blocks.PAGES`) runs as written, top to
+bottom: every fenced block is accounted for here.
 
 - ```python blocks are one session (test_python_examples): run in order as one script, from
   the repository's root, against a real `d2r serve` on the embedded default model; the only
@@ -140,13 +141,13 @@ PYTHON_CHECKS = (
 
 def plan_for(cmd: rb.Command) -> Step:
     keys = [k for k in PLAN if cmd.text.startswith(k)]
-    assert keys, f"README line {cmd.line}: no PLAN entry for {cmd.text!r}"
+    assert keys, f"{cmd.where}: no PLAN entry for {cmd.text!r}"
     return PLAN[max(keys, key=len)]
 
 
 def python_check(block: rb.Block) -> str:
     found = [how for text, how in PYTHON_CHECKS if text in block.text]
-    assert len(found) == 1, f"README line {block.line}: not one entry in PYTHON_CHECKS"
+    assert len(found) == 1, f"{block.where}: not one entry in PYTHON_CHECKS"
     return found[0]
 
 
@@ -172,34 +173,34 @@ def test_readme_outputs_splices_only_the_output_blocks():
 def test_every_block_is_accounted_for():
     from dream2reward.cli.main import build_parser
 
-    text = rb.README.read_text()
-    bs = rb.blocks(text)
+    texts = {rb.page_name(p): p.read_text() for p in rb.PAGES}
+    bs = rb.blocks()
     for i, b in enumerate(bs):
-        assert b.lang in ("python", "bash", "text"), f"README line {b.line}: ```{b.lang}"
-        assert text[slice(*b.span)] == b.text  # what tests/readme_outputs.py rewrites
+        assert b.lang in ("python", "bash", "text"), f"{b.where}: ```{b.lang}"
+        assert texts[b.page][slice(*b.span)] == b.text  # what tests/readme_outputs.py rewrites
         if b.lang == "text":  # a Python example's output, or a transcript
             assert bs[i - 1].lang == "python" or rb.transcript_commands(b), b.line
         if b.lang == "python":  # compared with its output
-            assert python_check(b) and bs[i + 1].lang == "text", f"README line {b.line}"
+            assert python_check(b) and bs[i + 1].lang == "text", f"{b.where}"
     cmds = shell_commands()
     used = {max((k for k in PLAN if c.text.startswith(k)), key=len, default="") for c in cmds}
     assert set(PLAN) <= used, f"PLAN entries no README command has: {set(PLAN) - used}"
     parser = build_parser()
     for c in cmds:
         step = plan_for(c)
-        assert step.how not in ("skip", "tiny") or step.why, f"README line {c.line}: why?"
+        assert step.how not in ("skip", "tiny") or step.why, f"{c.where}: why?"
         for seg in rb.segments(c.text):
             argv = rb.d2r_argv(seg)
             if argv is not None:
                 err = io.StringIO()
                 with contextlib.redirect_stderr(err), contextlib.suppress(SystemExit):
                     parser.parse_args(argv)
-                assert not err.getvalue(), f"README line {c.line}: {seg}\n{err.getvalue()}"
+                assert not err.getvalue(), f"{c.where}: {seg}\n{err.getvalue()}"
             if rb.words(seg)[:1] == [".venv/bin/pip"]:
                 rb.check_pip(seg)
             module = re.search(r"-m (dream2reward[\w.]*)", seg)
             if module:  # python -m dream2reward...: a module that exists
-                assert importlib.util.find_spec(module[1]), f"README line {c.line}: {seg}"
+                assert importlib.util.find_spec(module[1]), f"{c.where}: {seg}"
 
 
 def make_clone(root: Path) -> Path:
@@ -237,7 +238,7 @@ def test_python_examples(clone, tmp_path):
     bs = rb.blocks()
     for i, b, got in python_session(bs, clone, tmp_path):
         why = rb.same_text(got, bs[i + 1].text, floats=python_check(b) == "exact")
-        assert why is None, f"README line {b.line}: {why}"
+        assert why is None, f"{b.where}: {why}"
 
 
 def twelve_frames_with_a_token(port: int, env: dict) -> None:

@@ -98,6 +98,6 @@ def run(args: argparse.Namespace) -> int:
         print(f"  {t}")
     print(
         "Other cameras and wordings are outside what it was trained on: see MODEL_CARD.md for "
-        "what was measured there, and README 'Your own camera' to adapt it."
+        "what was measured there, and docs/guide/labelling.md 'Your own camera' to adapt it."
     )
     return 0

@@ -156,6 +156,6 @@ def warn_unfamiliar(index: Path) -> None:
             f"warning: {len(bad)} of {len(lines)} episodes are unlike the model's training "
             f"frames (familiarity below its threshold; index.jsonl 'unfamiliar'), e.g. "
             f"{', '.join(bad[:3])}: their rewards are not to be trusted. Another camera or "
-            "scene? Adapt the model to it: d2r adapt --data YOUR_DEMOS --out RUN (README: "
-            "Your own camera)"
+            "scene? Adapt the model to it: d2r adapt --data YOUR_DEMOS --out RUN "
+            "(docs/guide/labelling.md: Your own camera)"
         )

@@ -94,7 +94,7 @@ def run(args: argparse.Namespace) -> int:
             f"  warning: the clip is unlike the model's training frames (familiarity "
             f"{scores.episode_familiarity:.3f} < {fam.threshold:.3f}): its rewards are not to be "
             "trusted; another camera or scene? adapt the model: d2r adapt --data YOUR_DEMOS "
-            "--out RUN (README: Your own camera)"
+            "--out RUN (docs/guide/labelling.md: Your own camera)"
         )
     print(f"  rewards -> {out}" + (f"\n  plot    -> {plot}" if plot else ""))
     return 0
