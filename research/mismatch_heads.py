@@ -15,15 +15,13 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "smoothed-gate"))
-from gate import judge, load, subsets  # v6's streams, as the gate read them
-
 from dream2reward.baselines import load_scorer
 from dream2reward.data.dataset import Dataset
 from dream2reward.evaluation.breakdown import breakdown
 from dream2reward.evaluation.interval import auc_intervals
 from dream2reward.model.grid import GridClock
 from dream2reward.training.latent_cache import grid_latents
+from research.gate import judge, load, subsets  # v6's streams, as the gate read them
 
 CONTROL, CANDIDATES = "S1r", ("M", "MN")  # rule.md: the control and the two candidates
 WEIGHTS = (0.5, 1.0, 1.5, 2.0, 3.0)  # amendment 2

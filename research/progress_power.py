@@ -4,14 +4,11 @@ streams (r = raw − p). Usage, from the repository root:
   power.py judge K REPORT[,REPORT...]      one k against v6, with intervals and families"""
 
 import sys
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "smoothed-gate"))
-from gate import judge, load, subsets  # v6's streams, as the gate read them
-
 from dream2reward.evaluation.interval import auc_intervals
+from research.gate import judge, load, subsets  # v6's streams, as the gate read them
 
 KS = (1, 2, 3, 4, 6, 8)
 
