@@ -344,3 +344,38 @@ def test_cluster_workdir_is_absolute_whatever_the_cwd(tmp_path, monkeypatch):
         pytest.skip(str(e))
     assert cluster.workdir == tmp_path.resolve() / "d2r-cluster"
     assert cluster.proxy.workdir == cluster.workdir
+
+
+def test_version_and_help_answer_without_loading_torch():
+    """`d2r --version` / `--help` / another command's `--help` build no torch-backed defaults
+    (issue 45: they took 4-5 s)."""
+    for argv in (["--version"], ["--help"], ["score", "--help"]):
+        got = subprocess.run(
+            [sys.executable, "-X", "importtime", "-m", "dream2reward.cli.main", *argv],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        assert got.returncode == 0, got.stderr[-2000:]
+        loaded = {ln.rsplit("|", 1)[-1].strip() for ln in got.stderr.splitlines() if "|" in ln}
+        assert "torch" not in loaded, argv
+
+
+def test_a_misspelt_flag_or_command_gets_a_suggestion(capsys):
+    import pytest
+
+    for argv, hint in (
+        (["serve", "--prot", "5"], "--prot: did you mean --port?"),
+        (["scroe"], "scroe: did you mean score?"),
+        (["score", "--tsk", "open"], "--tsk: did you mean --task?"),
+    ):
+        with pytest.raises(SystemExit) as e:
+            main(argv)
+        assert e.value.code == 2 and hint in capsys.readouterr().err, argv
+
+
+def test_a_folder_of_videos_given_as_a_dataset_names_d2r_data_folder(tmp_path, capsys):
+    (tmp_path / "clip.mp4").write_bytes(b"")
+    assert main(["label", "--data", str(tmp_path), "--out", str(tmp_path / "labels")]) == 2
+    err = capsys.readouterr().err
+    assert "make a dataset of them first" in err and f"d2r data folder {tmp_path}" in err

@@ -5,12 +5,25 @@ evaluation code: progress regression (ROBOMETER / ReWiND style) and goal similar
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from dream2reward.baselines.common import BASELINE_FILE, FILES, BaselineScorer
+if TYPE_CHECKING:
+    from dream2reward.baselines.common import BASELINE_FILE, BaselineScorer
+
+
+def __getattr__(name: str):
+    # torch loads on first use, not on `import dream2reward.baselines` (`d2r --help` is quick)
+    if name in ("BASELINE_FILE", "BaselineScorer"):
+        from dream2reward.baselines import common
+
+        return getattr(common, name)
+    raise AttributeError(f"module 'dream2reward.baselines' has no attribute {name!r}")
 
 
 def is_baseline(path: str | Path | None) -> bool:
     """Whether a checkpoint directory holds a baseline (else a Dream2Reward model)."""
+    from dream2reward.baselines.common import BASELINE_FILE
+
     return path is not None and (Path(path) / BASELINE_FILE).is_file()
 
 
@@ -22,6 +35,8 @@ def load_scorer(path: str | Path | None, threads: int = 1, inference: dict | Non
 
     if not is_baseline(path):
         return RewardModel.load(path, threads=threads, inference=inference)
+    from dream2reward.baselines.common import BaselineScorer
+
     refuse_inference(path, inference)
     return BaselineScorer.load(path)
 
@@ -40,6 +55,7 @@ def refuse_inference(path: str | Path, inference: dict | None) -> None:
 def scorer_digest(path: str | Path) -> str:
     """A checkpoint directory's identity (`model.checkpoint.digest`), either kind: for a
     Dream2Reward model the digest its ModelInfo.model_version ends with."""
+    from dream2reward.baselines.common import FILES
     from dream2reward.model.checkpoint import digest
 
     return digest(path, FILES) if is_baseline(path) else digest(path)

@@ -34,6 +34,7 @@ import numpy as np
 import torch
 
 from dream2reward.baselines.common import BaselineScorer
+from dream2reward.baselines.labels import LABELS, MAX_MISMATCH_P, MAX_REWIND_COST  # noqa: F401
 from dream2reward.foundations.errors import D2RError
 from dream2reward.model.progress_head import ProgressNet
 
@@ -57,11 +58,6 @@ class ProgressRegression(BaselineScorer):
         goal = self.language.embed_one(task)
         logits = self.net(latents[torch.from_numpy(idx)], goal.expand(k, -1))
         return torch.sigmoid(logits).double().numpy()
-
-
-LABELS = ("time", "success", "done")
-MAX_REWIND_COST = 10.0  # `rewind_cost` c in [0, 10]
-MAX_MISMATCH_P = 0.9  # `Mismatch.p` in [0, 0.9]: some matched pairs must remain to learn from
 
 
 @dataclass(frozen=True)

@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from dream2reward.baselines.progress import LABELS, MAX_MISMATCH_P, MAX_REWIND_COST
+from dream2reward.baselines.labels import LABELS, MAX_MISMATCH_P, MAX_REWIND_COST
 from dream2reward.cli.options import positive_int
 
 

@@ -5,12 +5,19 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+HELP = "benchmark the server against the in-process scorer"
+
+
+def add_stub(sub: argparse._SubParsersAction) -> None:
+    """The command's name and help alone (its defaults load the benchmark and torch)."""
+    sub.add_parser("bench", help=HELP)
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     from dream2reward.benchmarks.bench import QUICK, BenchConfig
 
     d = BenchConfig()
-    p = sub.add_parser("bench", help="benchmark the server against the in-process scorer")
+    p = sub.add_parser("bench", help=HELP)
     p.add_argument("--model", type=Path, default=None, help="checkpoint (default: embedded)")
     p.add_argument("--out", type=Path, default=Path("bench"), help="writes bench.json, bench.png")
     p.add_argument(

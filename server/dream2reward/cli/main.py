@@ -20,7 +20,9 @@ Errors Dream2Reward raises on purpose are printed as one line (no traceback), ex
 from __future__ import annotations
 
 import argparse
+import difflib
 import os
+import re
 import sys
 
 from dream2reward.cli import (
@@ -71,16 +73,50 @@ class HelpFormatter(argparse.RawDescriptionHelpFormatter):
         return text + " (default: %(default)s)"
 
 
-def build_parser() -> argparse.ArgumentParser:
+class Parser(argparse.ArgumentParser):
+    """argparse, with a suggestion for a misspelt flag or command."""
+
+    def error(self, message: str):
+        words = re.findall(r"unrecognized arguments: (.*)", message)
+        words = words[0].split() if words else re.findall(r"invalid choice: '([^']+)'", message)
+        options = sorted(known_options(self))
+        hints = []
+        for w in words:
+            flag = w.split("=", 1)[0]
+            if flag.startswith("-") or "invalid choice" in message:
+                close = difflib.get_close_matches(flag, options, n=1, cutoff=0.6)
+                hints += [f"{flag}: did you mean {close[0]}?"] if close else []
+        super().error("; ".join([message, *hints]))
+
+
+def known_options(parser: argparse.ArgumentParser) -> set[str]:
+    """Every flag and command name of `parser` and the commands under it."""
+    out: set[str] = set()
+    for action in parser._actions:
+        out.update(action.option_strings)
+        if isinstance(action, argparse._SubParsersAction):
+            out.update(action.choices)
+            for p in action.choices.values():
+                out |= known_options(p)
+    return out
+
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The whole command line, or (`command` given) with only that command's flags where
+    another's would cost an import: what `main` runs on, so `d2r --help` is quick."""
     from dream2reward import __version__
 
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="d2r", description=__doc__.split("\n\nErrors")[0], formatter_class=HelpFormatter
     )
     parser.add_argument("--version", action="version", version=f"d2r {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", help="one of:")
     for module in COMMANDS:
-        module.add_parser(sub)
+        name = module.__name__.rsplit(".", 1)[1]
+        if command is not None and name != command and hasattr(module, "add_stub"):
+            module.add_stub(sub)
+        else:
+            module.add_parser(sub)
     for p in sub.choices.values():
         p.formatter_class = HelpFormatter
         for action in p._actions:  # nested commands (d2r data metaworld / folder / hdf5)
@@ -93,7 +129,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("HF_HUB_OFFLINE", "1")  # never reach for a model hub
     os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(command=argv[0] if argv else "")
     args = parser.parse_args(argv)
     if args.command is None:  # plain `d2r`: the commands and what they do
         parser.print_help()

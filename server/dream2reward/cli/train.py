@@ -5,6 +5,14 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+HELP = "train on positive demonstrations"
+
+
+def add_stub(sub: argparse._SubParsersAction) -> None:
+    """The command's name and help alone: its flags' defaults come from the model's config,
+    which loads torch (seconds), so `d2r --help` and the other commands skip them."""
+    sub.add_parser("train", help=HELP)
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     from dream2reward.cli.options import positive_int
@@ -12,7 +20,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     from dream2reward.training.trainer import TrainConfig
 
     m, f, t = ModelConfig(), FieldConfig(), TrainConfig()
-    p = sub.add_parser("train", help="train on positive demonstrations")
+    p = sub.add_parser("train", help=HELP)
     p.add_argument(
         "--data",
         type=Path,

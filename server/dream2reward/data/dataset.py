@@ -52,6 +52,27 @@ class EpisodeRecord(BaseModel):
     env_steps: int | None = None
 
 
+# what a folder of raw recordings holds, and the command that makes a dataset of it
+RECORDINGS = {".mp4": "folder", ".avi": "folder", ".mov": "folder", ".mkv": "folder",
+              ".webm": "folder", ".npz": "folder", ".hdf5": "hdf5", ".h5": "hdf5"}  # fmt: skip
+
+
+def remedy(root: Path) -> str:
+    """For a directory of recordings rather than a dataset: the `d2r data` command to run."""
+    found = sorted({p.suffix for p in root.glob("*")} & set(RECORDINGS)) if root.is_dir() else []
+    if not found:
+        return ""
+    if RECORDINGS[found[0]] == "hdf5":
+        return (
+            f"; {root} holds HDF5 files: make a dataset of one first, "
+            "`d2r data hdf5 FILE --camera CAMERA --out data/mine`"
+        )
+    return (
+        f"; {root} holds recordings ({', '.join(found)}): make a dataset of them first, "
+        f'`d2r data folder {root} --task "WHAT THE ROBOT DOES" --out data/mine`'
+    )
+
+
 class Dataset:
     """Read access to a dataset directory."""
 
@@ -59,7 +80,9 @@ class Dataset:
         self.root = Path(root)
         index = self.root / INDEX
         if not index.is_file():
-            raise DataError(index, f"not a dataset directory: {INDEX} is missing")
+            raise DataError(
+                index, f"not a dataset directory: {INDEX} is missing{remedy(self.root)}"
+            )
         self.records: list[EpisodeRecord] = []
         seen: set[str] = set()
         for lineno, line in enumerate(index.read_text().splitlines(), 1):
