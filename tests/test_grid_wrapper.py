@@ -86,6 +86,25 @@ def test_metaworld_rate_renders_every_third_step_on_the_default_grid():
     assert grid.span(0) == 3
 
 
+def test_the_wrappers_take_an_address_like_the_vector_ones_and_limits_read_as_attributes(server):
+    """RewardWrapper(env, "host:port", task) and GridCamera(env, "host:port") as the vector
+    and SB3 wrappers take an address (issue 45); info().limits.max_sessions like info().fps."""
+    from dream2reward_client.camera import GridCamera
+
+    addr = f"localhost:{server.port}"
+    w = RewardWrapper(Slide(), addr, TASK, use="raw")
+    w.reset()
+    w.step(0)
+    assert w.client.target == addr and w._owned
+    w.close()
+    with RewardClient(addr) as c:
+        info = c.info()
+        assert GridCamera(Slide(), addr).d2r_grid.fps == info.fps
+        assert info.limits.max_sessions == info.limits["max_sessions"] > 0
+        with pytest.raises(AttributeError, match="no limit 'max_sesions'"):
+            _ = info.limits.max_sesions
+
+
 @pytest.mark.parametrize("between", ["hold", "spread"])
 def test_wrapper_renders_grid_frames_only_and_rewards_equal_offline(client, tiny_model, between):
     env = Slide()

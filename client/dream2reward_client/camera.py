@@ -32,13 +32,19 @@ class GridCamera(gym.Wrapper):
     def __init__(
         self,
         env: gym.Env,
-        fps: float,
+        fps: float | str,
         camera: Callable[[gym.Env], np.ndarray] | None = None,
         flip: bool | None = None,
         env_fps: float | None = None,
     ):
-        """`fps`: the model's grid rate (ModelInfo.fps); `env_fps`: env steps per simulated
-        second when the env has no `dt` (MuJoCo envs do)."""
+        """`fps`: the model's grid rate (ModelInfo.fps), or the server's address to ask it
+        for; `env_fps`: env steps per simulated second when the env has no `dt` (MuJoCo envs
+        do)."""
+        if isinstance(fps, str):
+            from dream2reward_client.client import RewardClient
+
+            with RewardClient(fps) as c:
+                fps = c.info().fps
         super().__init__(env)
         dt = 1.0 / env_fps if env_fps else getattr(env.unwrapped, "dt", None)
         if not dt:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 
 from dream2reward_client.proto import pb
-from dream2reward_client.types import FrameResult, ModelInfo, TrainingScope
+from dream2reward_client.types import FrameResult, Limits, ModelInfo, TrainingScope
 
 
 def frame_result(s: pb.FrameScore) -> FrameResult:
@@ -51,7 +51,7 @@ def model_info(m: pb.ModelInfo) -> ModelInfo:
         field_call_sizes=(m.field_call_sizes.lo, m.field_call_sizes.hi),
         encoder_call_sizes=(m.encoder_call_sizes.lo, m.encoder_call_sizes.hi),
         torch_version=m.torch_version,
-        limits={f.name: getattr(lim, f.name) for f in lim.DESCRIPTOR.fields},
+        limits=Limits({f.name: getattr(lim, f.name) for f in lim.DESCRIPTOR.fields}),
         reward={f.name: getattr(m.reward, f.name) for f in m.reward.DESCRIPTOR.fields},
         motion_floor=m.motion_floor,
         flow_target=m.flow_target,

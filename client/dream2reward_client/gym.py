@@ -33,15 +33,19 @@ class RewardWrapper(gym.Wrapper):
     def __init__(
         self,
         env: gym.Env,
-        client: RewardClient,
+        client: RewardClient | str,
         task: str,
         camera: Callable[[gym.Env], np.ndarray] | None = None,
         flip: bool | None = None,
         env_fps: float | None = None,
         **settings,
     ):
-        """`settings`: step_reward.RewardSettings (mode, scale, use, between,
-        not_ready_reward, expect, on_mismatch); `camera`, `flip`, `env_fps`: see GridCamera."""
+        """`client`: a RewardClient, or the server's address (as the vector and SB3 wrappers
+        take; the wrapper then owns the client and closes it with the env). `settings`:
+        step_reward.RewardSettings (mode, scale, use, between, not_ready_reward, expect,
+        on_mismatch); `camera`, `flip`, `env_fps`: see GridCamera."""
+        self._owned = isinstance(client, str)
+        client = RewardClient(client) if isinstance(client, str) else client
         info = client.info()
         if not isinstance(env, GridCamera):
             env = GridCamera(env, info.fps, camera, flip, env_fps)
@@ -95,6 +99,8 @@ class RewardWrapper(gym.Wrapper):
 
     def close(self) -> None:
         self._close_stream()
+        if self._owned:
+            self.client.close()
         super().close()
 
 

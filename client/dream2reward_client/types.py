@@ -73,6 +73,17 @@ class EpisodeResult:
         return phi[mid] if len(phi) % 2 else (phi[mid - 1] + phi[mid]) / 2
 
 
+class Limits(dict):
+    """The server's limits by setting name (`max_sessions`, `max_frame_bytes`, ...): a dict, and
+    each limit an attribute too (`info.limits.max_sessions`), like the rest of ModelInfo."""
+
+    def __getattr__(self, name: str):
+        try:
+            return self[name]
+        except KeyError:
+            raise AttributeError(f"no limit {name!r}; the server's: {', '.join(self)}") from None
+
+
 @dataclass(frozen=True)
 class ModelInfo:
     model_version: str
@@ -91,7 +102,7 @@ class ModelInfo:
     precompute: bool
     batching: bool
     threads: int = 0
-    limits: dict = field(default_factory=dict)
+    limits: Limits = field(default_factory=lambda: Limits())
     # batch sizes (lo, hi) verified bitwise batch-invariant on the server's machine
     field_call_sizes: tuple[int, int] = (0, 0)
     encoder_call_sizes: tuple[int, int] = (0, 0)
