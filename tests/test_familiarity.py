@@ -52,7 +52,19 @@ def test_a_frame_phi_does_not_depend_on_its_batch_and_survives_save(tmp_path):
     fam.save(tmp_path)
     back = Familiarity.load(tmp_path)
     assert torch.equal(back(z), fam(z)) and back.threshold == fam.threshold
+    assert torch.equal(back.held_out, fam.held_out) and len(fam.held_out) == 4  # 20 / 5
     assert Familiarity.load(tmp_path / "none") is None
+
+
+def test_the_threshold_is_the_chosen_percentile_of_the_held_out_medians():
+    episodes = gaussian_episodes(60)
+    five, one = Familiarity.fit(episodes), Familiarity.fit(episodes, flag_percent=1.0)
+    assert torch.equal(five.held_out, one.held_out)  # the same fit, another percentile
+    med = five.held_out.numpy()
+    assert list(med) == sorted(med) and five.threshold == float(np.percentile(med, 5.0))
+    assert one.threshold == float(np.percentile(med, 1.0)) <= five.threshold
+    with pytest.raises(ValueError, match="flag_percent"):
+        Familiarity.fit(episodes, flag_percent=60)
 
 
 def test_too_few_demonstrations_are_refused():

@@ -20,11 +20,17 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         required=True,
         help="successful demonstrations like the training data (repeatable; ≥ 10 episodes)",
     )
+    p.add_argument(
+        "--flag-percent",
+        type=float,
+        default=None,
+        help="share of held-out demonstrations the threshold flags, in %% (default: 5)",
+    )
     p.set_defaults(run=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    fam = fit_familiarity(args.model, args.data)
+    fam = fit_familiarity(args.model, args.data, args.flag_percent)
     print(
         f"familiarity fitted on {fam.reference_episodes} demonstrations: threshold "
         f"{fam.threshold:.3f} -> {Path(args.model) / 'familiarity.safetensors'}"
@@ -32,12 +38,12 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def fit_familiarity(model_dir: Path, data: list[Path]):
+def fit_familiarity(model_dir: Path, data: list[Path], flag_percent: float | None = None):
     """Fit and save `model_dir`'s familiarity on the grid frames of `data`'s episodes."""
     from tqdm import tqdm
 
     from dream2reward import EpisodeInput, RewardModel
-    from dream2reward.model.familiarity import Familiarity
+    from dream2reward.model.familiarity import FLAG_QUANTILE, Familiarity
     from dream2reward.training.trainer import positive_episodes
 
     records = positive_episodes(data)  # refuses failure-labelled episodes before any work
@@ -47,6 +53,6 @@ def fit_familiarity(model_dir: Path, data: list[Path]):
         ep = ds.load(rec)
         grid = model._prepare(EpisodeInput(ep.frames, ep.task, timestamps=ep.timestamps))
         latents.append(model.engine.encode([ep.frames[j] for j in grid.on_grid]))
-    fam = Familiarity.fit(latents)
+    fam = Familiarity.fit(latents, FLAG_QUANTILE if flag_percent is None else flag_percent)
     fam.save(model_dir)
     return fam

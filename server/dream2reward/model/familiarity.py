@@ -13,7 +13,8 @@ demonstrations from the training data (`d2r familiarity`), and F is the empirica
 on held-out demonstrations (every fifth episode, never fitted on): φ_t is the fraction of
 held-out training frames less typical than this one. An episode's familiarity is the median
 φ_t of its scored frames; it is *unfamiliar* below `threshold`, the 5th percentile of the
-held-out episodes' familiarity (so about 5 % of episodes like the training ones are flagged).
+held-out episodes' familiarity (so about 5 % of episodes like the training ones are flagged;
+`flag_percent` chooses another share, and the held-out medians are kept to show it).
 
 Row-wise float64 in fixed-size calls (foundations.batch_invariance): a frame's φ_t does not
 depend on what else is in its batch, so streaming and offline scoring agree bitwise.
@@ -22,7 +23,7 @@ depend on what else is in its batch, so streaming and offline scoring agree bitw
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -51,6 +52,8 @@ class Familiarity:
     quantiles: torch.Tensor  # (LEVELS,) float64, d at F = 0, 1/(LEVELS−1), …, 1
     threshold: float  # an episode with median φ_t below it is unfamiliar
     reference_episodes: int = 0  # episodes fitted on + held out (what the model card cites)
+    # the held-out reference episodes' median φ_t, ascending (the threshold is a percentile)
+    held_out: torch.Tensor = field(default_factory=lambda: torch.zeros(0, dtype=torch.float64))
 
     def distance(self, z: torch.Tensor) -> torch.Tensor:
         """d_t of each frame latent (N, C, h, w), row-wise."""
@@ -71,9 +74,14 @@ class Familiarity:
         return bool(len(phi)) and float(np.median(phi)) < self.threshold
 
     @classmethod
-    def fit(cls, episodes: Sequence[torch.Tensor]) -> Familiarity:
+    def fit(
+        cls, episodes: Sequence[torch.Tensor], flag_percent: float = FLAG_QUANTILE
+    ) -> Familiarity:
         """From the normalised latents (T, C, h, w) of each reference episode, in a fixed
-        order: every HELD_OUT_EVERY-th is held out for F and the threshold."""
+        order: every HELD_OUT_EVERY-th is held out for F and the threshold, the
+        `flag_percent`-th percentile of their median φ_t."""
+        if not 0 <= flag_percent < 50:
+            raise ValueError(f"flag_percent must be in [0, 50), got {flag_percent}")
         if len(episodes) < 2 * HELD_OUT_EVERY:
             raise ValueError(
                 f"familiarity needs at least {2 * HELD_OUT_EVERY} demonstrations, got "
@@ -90,14 +98,18 @@ class Familiarity:
         held = [probe.distance(z) for i, z in enumerate(episodes) if not i % HELD_OUT_EVERY]
         levels = torch.linspace(0, 1, LEVELS, dtype=torch.float64)
         quantiles = torch.quantile(torch.cat(held), levels)
-        phi = [float(torch.median(1.0 - cdf(d, quantiles))) for d in held]
-        threshold = float(np.percentile(phi, FLAG_QUANTILE))
-        return cls(mu, precision, quantiles, threshold, len(episodes))
+        phi = sorted(float(torch.median(1.0 - cdf(d, quantiles))) for d in held)
+        threshold = float(np.percentile(phi, flag_percent))
+        medians = torch.tensor(phi, dtype=torch.float64)
+        return cls(mu, precision, quantiles, threshold, len(episodes), medians)
 
     def save(self, path: str | Path) -> Path:
         out = Path(path) / FILE
         save_file(
-            {k: getattr(self, k).contiguous() for k in ("mu", "precision", "quantiles")},
+            {
+                k: getattr(self, k).contiguous()
+                for k in ("mu", "precision", "quantiles", "held_out")
+            },
             str(out),
             metadata={
                 "threshold": repr(self.threshold),
@@ -123,6 +135,7 @@ class Familiarity:
             t["quantiles"].double(),
             float(meta.get("threshold", "0")),
             int(meta.get("reference_episodes", "0")),
+            t.get("held_out", torch.zeros(0)).double(),
         )
 
 
