@@ -171,6 +171,7 @@ class EngineWrapper:
     # the inner engine's attributes, read (and `threads` written) through
     config = property(lambda self: self.inner.config)
     calibration = property(lambda self: self.inner.calibration)
+    familiarity = property(lambda self: self.inner.familiarity)
     input_size = property(lambda self: self.inner.input_size)
     progress_history = property(lambda self: self.inner.progress_history)
     threads = property(

@@ -67,3 +67,10 @@ groups:
         annotations:
           summary: "median reward of task {{ $labels.task }} moved by more than 0.2 from its daily median"
           description: "a policy may be exploiting the reward (reward hacking) or the camera/scene changed."
+      - alert: D2RUnfamiliarFrames
+        expr: (sum by (task) (rate(d2r_unfamiliar_frames_total[15m])) or sum by (task) (rate(d2r_raw_reward_bucket{le="+Inf"}[15m])) * 0) / clamp_min(sum by (task) (rate(d2r_raw_reward_bucket{le="+Inf"}[15m])), 1e-9) > 0.5
+        for: 15m
+        labels: {severity: warning}
+        annotations:
+          summary: "most frames of task {{ $labels.task }} are unlike the model's training frames"
+          description: "familiarity below the model's threshold on {{ $value | humanizePercentage }} of scored frames: another camera, scene or robot, where the reward is not to be trusted. Adapt the model with d2r adapt on a few successful demonstrations from that setup."
