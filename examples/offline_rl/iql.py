@@ -65,6 +65,11 @@ class Policy:
         return dist.deterministic_sample[0].numpy().astype(np.float64)
 
 
+def standardised(reward: np.ndarray) -> np.ndarray:
+    """A reward source's step rewards at mean 0 and standard deviation 1 (a constant one at 0)."""
+    return (reward - reward.mean()) / (reward.std() + 1e-8)
+
+
 def train(
     data: Transitions,
     algo: str,
@@ -79,7 +84,7 @@ def train(
     rng = np.random.default_rng(seed)
     mean = data.obs.mean(0)
     std = data.obs.std(0) + 1e-3
-    r = (data.reward - data.reward.mean()) / (data.reward.std() + 1e-8)
+    r = standardised(data.reward)
     t = TensorDict(
         {
             "observation": _f((data.obs - mean) / std),

@@ -1,0 +1,99 @@
+"""Known answers for the pieces behind the README's RL figures (issue 44): the report reads the
+final checkpoint (never the best), every committed offline summary is its results' final
+checkpoint to the digit, filtered BC keeps the top episodes by return, rewards are
+standardised per source, and success_rate counts the benchmark's success flag."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import shutil
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+EXAMPLE = ROOT / "examples" / "offline_rl"
+
+
+def _module(name: str):
+    spec = importlib.util.spec_from_file_location(f"offline_rl_{name}", EXAMPLE / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+report = _module("report")
+
+
+def test_the_report_tabulates_the_final_checkpoint_not_the_best(tmp_path):
+    rows = [  # IQL peaks at step 1 (1.0) and ends at step 2 (0.0 and 0.5)
+        {"task": "reach-v3", "method": "d2r", "seed": s, "step": step, "episodes": 20,
+         "success": (1.0 if step == 1 else 0.5 * s)}
+        for s in (0, 1) for step in (1, 2)
+    ]  # fmt: skip
+    (tmp_path / "results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    report.write_report(tmp_path)
+    table = (tmp_path / "summary.md").read_text()
+    row = next(ln for ln in table.splitlines() if ln.startswith("| IQL + Dream2Reward"))
+    assert row == "| IQL + Dream2Reward (normalised) | 0.25 ± 0.25 | 0.25 ± 0.25 |"
+    assert "after 2 gradient steps" in table
+
+
+@pytest.mark.parametrize("run", sorted(p.name for p in (ROOT / "docs/rl").glob("offline*")))
+def test_each_committed_offline_summary_is_its_final_checkpoint(run, tmp_path):
+    """Rebuilt from the committed results.jsonl, every table reads as committed: a summary
+    made from another checkpoint, or edited by hand, fails here."""
+    src = ROOT / "docs/rl" / run
+    for name in ("results.jsonl", "data.json"):
+        if (src / name).exists():
+            shutil.copy(src / name, tmp_path / name)
+    report.write_report(tmp_path)
+    assert (tmp_path / "summary.md").read_text() == (src / "summary.md").read_text()
+    last = max(json.loads(x)["step"] for x in (src / "results.jsonl").read_text().splitlines())
+    assert f"after {last} gradient steps" in (src / "summary.md").read_text()
+
+
+@pytest.fixture(scope="module")
+def run_module():
+    pytest.importorskip("torchrl")
+    sys.path.insert(0, str(EXAMPLE))  # the example imports its sibling iql.py as a script does
+    try:
+        yield _module("run")
+    finally:
+        sys.path.remove(str(EXAMPLE))
+
+
+def test_filtered_bc_keeps_the_episodes_with_the_highest_return(run_module):
+    from iql import Transitions
+
+    episode = np.array([0, 0, 1, 1, 1, 2, 3, 3])
+    reward = np.array([1.0, 1.0, 0.5, 0.5, 0.5, 9.0, -1.0, 0.0])  # returns 2, 1.5, 9, -1
+    n = len(episode)
+    data = Transitions(
+        obs=np.arange(n)[:, None] * 1.0, action=np.zeros((n, 1)), next_obs=np.zeros((n, 1)),
+        reward=reward, terminated=np.zeros(n, bool), episode=episode,
+    )  # fmt: skip
+    top = run_module.top_episodes(data, 0.5)  # 2 of 4 episodes: 2 (return 9) and 0 (2)
+    assert sorted(set(top.episode)) == [0, 2] and list(top.obs[:, 0]) == [0, 1, 5]
+    assert set(run_module.top_episodes(data, 0.01).episode) == {2}  # at least one
+
+
+def test_rewards_are_standardised_per_source(run_module):
+    from iql import standardised
+
+    got = standardised(np.array([1.0, 2.0, 3.0]))
+    assert np.allclose(got, [-1.224744871, 0.0, 1.224744871])
+    assert np.array_equal(standardised(np.ones(4)), np.zeros(4))  # a constant reward: 0
+
+
+def test_success_rate_counts_the_success_flag_at_any_step(run_module):
+    pytest.importorskip("metaworld")
+    from metaworld.policies import SawyerReachV3Policy
+
+    expert = SawyerReachV3Policy()
+    assert run_module.success_rate(expert.get_action, "reach-v3", 3, 0, 150) == 1.0
+    still = run_module.success_rate(lambda obs: np.zeros(4), "reach-v3", 3, 0, 150)
+    assert still == 0.0
