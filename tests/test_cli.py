@@ -379,3 +379,14 @@ def test_a_folder_of_videos_given_as_a_dataset_names_d2r_data_folder(tmp_path, c
     assert main(["label", "--data", str(tmp_path), "--out", str(tmp_path / "labels")]) == 2
     err = capsys.readouterr().err
     assert "make a dataset of them first" in err and f"d2r data folder {tmp_path}" in err
+
+
+def test_score_notes_a_task_without_its_own_calibration(capsys, tmp_path):
+    """The embedded default is calibrated per task: another wording is normalised with the
+    pooled statistics, and `d2r score` says so (issue 45: it was silent)."""
+    out = str(tmp_path / "r.csv")
+    assert main(["score", "--task", "open the door", "--plot", "none", "--out", out]) == 0
+    said = capsys.readouterr().out
+    assert "'open the door' has no calibration of its own" in said and "pooled" in said
+    assert main(["score", "--plot", "none", "--out", out]) == 0  # the clip's own task
+    assert "no calibration of its own" not in capsys.readouterr().out

@@ -143,7 +143,7 @@ def test_d2r_score_and_label_warn_about_unfamiliar_episodes_with_the_remedy(
     out = tmp_path / "labels"
     args = ["label", "--model", ckpt, "--data", str(tmp_path / "rollouts"), "--out", str(out)]
     assert main(args) == 0
-    said = capsys.readouterr().out
+    said = capsys.readouterr().err  # beside the progress bar, not in the run's output
     assert "warning: 1 of 2 episodes are unlike the model's training frames" in said
     assert "e.g. noise:" in said and "d2r adapt" in said
     index = {r["id"]: r for r in map(json.loads, (out / "index.jsonl").read_text().splitlines())}

@@ -4,6 +4,7 @@ whole dataset, in this process or as a Ray Data pipeline (same output, bitwise).
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from dream2reward.cli.options import add_inference_option, positive_int
@@ -157,5 +158,6 @@ def warn_unfamiliar(index: Path) -> None:
             f"frames (familiarity below its threshold; index.jsonl 'unfamiliar'), e.g. "
             f"{', '.join(bad[:3])}: their rewards are not to be trusted. Another camera or "
             "scene? Adapt the model to it: d2r adapt --data YOUR_DEMOS --out RUN "
-            "(docs/guide/labelling.md: Your own camera)"
+            "(docs/guide/labelling.md: Your own camera)",
+            file=sys.stderr,
         )

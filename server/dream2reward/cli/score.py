@@ -88,6 +88,13 @@ def run(args: argparse.Namespace) -> int:
             else ""
         )
     )
+    stats = model.engine.calibration.stats
+    if stats and task not in stats:
+        print(
+            f"  note: {task!r} has no calibration of its own: `normalized` uses the pooled "
+            "(μ, σ) of the calibrated tasks (`d2r info` lists them); d2r calibrate --model CKPT "
+            "--data DEMOS_OF_IT gives it its own"
+        )
     fam = model.engine.familiarity
     if fam is not None and fam.unfamiliar(scores.familiarity):
         print(
