@@ -14,7 +14,7 @@ from conftest import moving_square, running_server, same, scrape
 from dream2reward import EpisodeInput, RewardModel
 from dream2reward.data.dataset import DatasetWriter
 from dream2reward.data.episode import Episode
-from dream2reward.model.familiarity import FLAG_QUANTILE, Familiarity, cdf
+from dream2reward.model.familiarity import FLAG_QUANTILE, Familiarity, cdf, episode_familiarity
 from dream2reward_client import Episode as ClientEpisode
 from dream2reward_client import RewardClient
 
@@ -34,7 +34,7 @@ def test_phi_is_the_share_of_held_out_reference_frames_less_typical():
     # the threshold flags about FLAG_QUANTILE % of episodes like the training ones, and every
     # episode from elsewhere
     fresh = [fam.unfamiliar(fam(z).numpy()) for z in gaussian_episodes(200, seed=3)]
-    assert np.mean(fresh) < 3 * FLAG_QUANTILE / 100
+    assert np.mean(fresh) < 4 * FLAG_QUANTILE / 100  # 12 held-out episodes set it: noisy
     assert all(fam.unfamiliar(fam(z).numpy()) for z in gaussian_episodes(20, 2.0, seed=4))
 
 
@@ -56,13 +56,17 @@ def test_a_frame_phi_does_not_depend_on_its_batch_and_survives_save(tmp_path):
     assert Familiarity.load(tmp_path / "none") is None
 
 
-def test_the_threshold_is_the_chosen_percentile_of_the_held_out_medians():
+def test_the_threshold_is_the_chosen_percentile_of_the_held_out_episodes():
     episodes = gaussian_episodes(60)
-    five, one = Familiarity.fit(episodes), Familiarity.fit(episodes, flag_percent=1.0)
+    five, one = Familiarity.fit(episodes, flag_percent=5.0), Familiarity.fit(episodes, 1.0)
     assert torch.equal(five.held_out, one.held_out)  # the same fit, another percentile
-    med = five.held_out.numpy()
-    assert list(med) == sorted(med) and five.threshold == float(np.percentile(med, 5.0))
-    assert one.threshold == float(np.percentile(med, 1.0)) <= five.threshold
+    held = five.held_out.numpy()
+    assert list(held) == sorted(held) and five.threshold == float(np.percentile(held, 5.0))
+    assert one.threshold == float(np.percentile(held, 1.0)) <= five.threshold
+    # an episode's familiarity is the 90th percentile of its frames' φ_t, NaN left out
+    assert episode_familiarity(np.array([0.0] * 9 + [1.0, np.nan])) == pytest.approx(0.1)
+    assert np.isnan(episode_familiarity(np.array([np.nan])))
+
     with pytest.raises(ValueError, match="flag_percent"):
         Familiarity.fit(episodes, flag_percent=60)
 

@@ -44,7 +44,8 @@ class FrameResult:
     progress: float = math.nan
     # φ_t ∈ [0, 1]: how much the frame looks like the model's training frames (the fraction
     # of held-out training frames less typical); NaN when not ready or none is fitted. An
-    # episode whose median is below ModelInfo.familiarity_threshold is unfamiliar
+    # episode whose familiarity (EpisodeResult.familiarity) is below
+    # ModelInfo.familiarity_threshold is unfamiliar
     familiarity: float = math.nan
     error: str | None = None
     error_code: str | None = None
@@ -63,14 +64,12 @@ class EpisodeResult:
 
     @property
     def familiarity(self) -> float:
-        """The episode's familiarity: the median φ_t of its ready frames (NaN: none)."""
-        phi = sorted(
-            r.familiarity for r in self.results if r.ready and r.familiarity == r.familiarity
-        )
-        if not phi:
-            return math.nan
-        mid = len(phi) // 2
-        return phi[mid] if len(phi) % 2 else (phi[mid - 1] + phi[mid]) / 2
+        """The episode's familiarity: the 90th percentile of its ready frames' φ_t (NaN:
+        none), the server's rule (dream2reward.model.familiarity.episode_familiarity)."""
+        import numpy as np
+
+        phi = [r.familiarity for r in self.results if r.ready and r.familiarity == r.familiarity]
+        return float(np.percentile(np.array(phi, dtype=np.float64), 90.0)) if phi else math.nan
 
 
 class Limits(dict):
@@ -124,8 +123,9 @@ class ModelInfo:
     inference_overrides: dict[str, str] = field(default_factory=dict)
     # what the field was trained on: where its reward is trusted (servers before it: empty)
     training: TrainingScope = field(default_factory=lambda: TrainingScope())
-    # an episode whose median familiarity is below it is outside what the model was trained
-    # on (about 5 % of held-out training episodes are); NaN: the model has none fitted
+    # an episode whose familiarity (EpisodeResult.familiarity) is below it is outside what
+    # the model was trained on (at most about 2.5 % of held-out training episodes are);
+    # NaN: the model has none fitted
     familiarity_threshold: float = math.nan
 
     def unfamiliar(self, episode_familiarity: float) -> bool:

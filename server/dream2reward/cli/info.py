@@ -90,8 +90,8 @@ def run(args: argparse.Namespace) -> int:
     print(
         "familiarity  not fitted (`d2r familiarity`): no frame is flagged"
         if thr is None
-        else f"familiarity  an episode whose median FrameScore.familiarity is below {thr:.3f} "
-        "is flagged as unlike these (another camera or scene)"
+        else "familiarity  an episode whose 90th percentile of FrameScore.familiarity is "
+        f"below {thr:.3f} is flagged as unlike these (another camera or scene)"
     )
     print(f"wordings     {len(info['tasks'])}:")
     for t in info["tasks"]:

@@ -11,10 +11,13 @@ from what the model already computes (the normalised latent n(z_t) of the scored
 μ, Σ (shrunk 10 % towards its diagonal) are fitted on the frames of successful
 demonstrations from the training data (`d2r familiarity`), and F is the empirical CDF of d
 on held-out demonstrations (every fifth episode, never fitted on): φ_t is the fraction of
-held-out training frames less typical than this one. An episode's familiarity is the median
-φ_t of its scored frames; it is *unfamiliar* below `threshold`, the 5th percentile of the
-held-out episodes' familiarity (so about 5 % of episodes like the training ones are flagged;
-`flag_percent` chooses another share, and the held-out medians are kept to show it).
+held-out training frames less typical than this one. An episode's familiarity is the 90th
+percentile of φ_t over its scored frames (even its most typical tenth of frames is unlike the
+training ones when it is low: from a camera placement the model never saw, every frame is at
+φ_t = 0); it is *unfamiliar* below `threshold`, the `flag_percent`-th percentile (2.5) of the
+held-out episodes' familiarity, so at most about 2.5 % of episodes like the training ones are
+flagged (issue 46 asks for at most 5 %). The held-out episodes' values are kept to show it.
+The statistic and the share were chosen on validation sets (docs/research/familiarity).
 
 Row-wise float64 in fixed-size calls (foundations.batch_invariance): a frame's φ_t does not
 depend on what else is in its batch, so streaming and offline scoring agree bitwise.
@@ -35,7 +38,8 @@ from dream2reward.foundations.batch_invariance import fixed_chunks
 FILE = "familiarity.safetensors"
 SHRINK = 0.1  # covariance shrinkage towards its diagonal
 HELD_OUT_EVERY = 5  # every fifth reference episode calibrates F and the threshold
-FLAG_QUANTILE = 5.0  # % of held-out reference episodes flagged
+FLAG_QUANTILE = 2.5  # % of held-out reference episodes flagged
+EPISODE_PERCENTILE = 90.0  # an episode's familiarity: this percentile of its frames' φ_t
 LEVELS = 201  # stored quantiles of F
 
 
@@ -50,9 +54,9 @@ class Familiarity:
     mu: torch.Tensor  # (2C,) float64
     precision: torch.Tensor  # (2C, 2C) float64, Σ⁻¹
     quantiles: torch.Tensor  # (LEVELS,) float64, d at F = 0, 1/(LEVELS−1), …, 1
-    threshold: float  # an episode with median φ_t below it is unfamiliar
+    threshold: float  # an episode whose familiarity (episode_familiarity) is below it is unfamiliar
     reference_episodes: int = 0  # episodes fitted on + held out (what the model card cites)
-    # the held-out reference episodes' median φ_t, ascending (the threshold is a percentile)
+    # the held-out reference episodes' familiarity, ascending (the threshold is a percentile)
     held_out: torch.Tensor = field(default_factory=lambda: torch.zeros(0, dtype=torch.float64))
 
     def distance(self, z: torch.Tensor) -> torch.Tensor:
@@ -70,8 +74,7 @@ class Familiarity:
 
     def unfamiliar(self, phi: np.ndarray) -> bool:
         """An episode (its frames' φ_t, NaN where not scored) is unfamiliar."""
-        phi = phi[np.isfinite(phi)]
-        return bool(len(phi)) and float(np.median(phi)) < self.threshold
+        return bool(episode_familiarity(phi) < self.threshold)  # False for NaN (none scored)
 
     @classmethod
     def fit(
@@ -79,7 +82,7 @@ class Familiarity:
     ) -> Familiarity:
         """From the normalised latents (T, C, h, w) of each reference episode, in a fixed
         order: every HELD_OUT_EVERY-th is held out for F and the threshold, the
-        `flag_percent`-th percentile of their median φ_t."""
+        `flag_percent`-th percentile of their familiarity (episode_familiarity)."""
         if not 0 <= flag_percent < 50:
             raise ValueError(f"flag_percent must be in [0, 50), got {flag_percent}")
         if len(episodes) < 2 * HELD_OUT_EVERY:
@@ -98,7 +101,7 @@ class Familiarity:
         held = [probe.distance(z) for i, z in enumerate(episodes) if not i % HELD_OUT_EVERY]
         levels = torch.linspace(0, 1, LEVELS, dtype=torch.float64)
         quantiles = torch.quantile(torch.cat(held), levels)
-        phi = sorted(float(torch.median(1.0 - cdf(d, quantiles))) for d in held)
+        phi = sorted(episode_familiarity((1.0 - cdf(d, quantiles)).numpy()) for d in held)
         threshold = float(np.percentile(phi, flag_percent))
         medians = torch.tensor(phi, dtype=torch.float64)
         return cls(mu, precision, quantiles, threshold, len(episodes), medians)
@@ -137,6 +140,14 @@ class Familiarity:
             int(meta.get("reference_episodes", "0")),
             t.get("held_out", torch.zeros(0)).double(),
         )
+
+
+def episode_familiarity(phi: np.ndarray) -> float:
+    """An episode's familiarity: the EPISODE_PERCENTILE-th percentile of its frames' φ_t (NaN
+    entries, frames not scored, left out; NaN for none)."""
+    phi = np.asarray(phi, dtype=np.float64)
+    phi = phi[np.isfinite(phi)]
+    return float(np.percentile(phi, EPISODE_PERCENTILE)) if len(phi) else float("nan")
 
 
 def cdf(d: torch.Tensor, quantiles: torch.Tensor) -> torch.Tensor:

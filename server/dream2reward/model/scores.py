@@ -51,9 +51,11 @@ class EpisodeScores:
 
     @property
     def episode_familiarity(self) -> float:
-        """The episode's familiarity: median φ_t over valid steps (NaN without one)."""
-        phi = self.familiarity[self.valid & np.isfinite(self.familiarity)]
-        return float(np.median(phi)) if len(phi) else float("nan")
+        """The episode's familiarity over valid steps (model.familiarity.episode_familiarity:
+        the 90th percentile of φ_t; NaN without one)."""
+        from dream2reward.model.familiarity import episode_familiarity
+
+        return episode_familiarity(self.familiarity[self.valid])
 
     @property
     def mean_raw(self) -> float:

@@ -148,7 +148,7 @@ class ServerMetrics:
         self.unfamiliar = Counter(
             "d2r_unfamiliar_frames",
             "Scored frames whose familiarity is below the model's threshold, per task "
-            "(their fraction: rate of this / rate of d2r_raw_reward_bucket{le=\"+Inf\"})",
+            '(their fraction: rate of this / rate of d2r_raw_reward_bucket{le="+Inf"})',
             ["task"],
             registry=r,
         )
