@@ -195,3 +195,20 @@ def test_the_research_flag_table_counts_each_row_and_the_unions():
     assert t["trained expert"] == {"episodes": 2, "flagged": 0.5}
     assert t["held out expert"] == {"episodes": 2, "flagged": 0.5}
     assert t["corner3 expert"]["flagged"] == 1.0 and t["orbit-far expert"]["flagged"] == 0.0
+
+
+def test_the_default_model_ships_a_familiarity_and_the_sample_clip_is_familiar():
+    """The embedded default carries the familiarity of docs/research/familiarity (fitted on
+    197 corner demonstrations); its own held-out sample clip is not flagged, and the file is
+    not part of the checkpoint's identity (model_version unchanged)."""
+    from dream2reward.model.checkpoint import digest
+    from dream2reward.model.reward_model import default_model_path
+
+    model = RewardModel.load()
+    fam = model.engine.familiarity
+    assert fam is not None and fam.reference_episodes == 197 and len(fam.held_out) == 40
+    assert fam.threshold == pytest.approx(0.2209, abs=1e-4)
+    frames = np.load(default_model_path().parent / "sample_clip.npz")["frames"]
+    s = model.score_episode(frames, "open the door with a revolving joint", fps=80 / 3)
+    assert not fam.unfamiliar(s.familiarity) and s.episode_familiarity > fam.threshold
+    assert digest(default_model_path()) == "93eff7dd40f2"
