@@ -200,3 +200,18 @@ def test_the_steps_per_second_benchmark_runs(server, tmp_path, capsys):
     assert "serial steps/s" in capsys.readouterr().out
     rows = json.loads(out.read_text())["rows"]
     assert [r["envs"] for r in rows] == [1, 2] and all(r["vectorised"] > 0 for r in rows)
+
+
+def test_a_fork_after_a_stream_pool_ran_warns_with_the_spawn_remedy():
+    """gRPC threads and fork do not mix: a fork (AsyncVectorEnv's default) after a pool has
+    run warns, naming context='spawn', rather than leaving a silently hung worker."""
+    import os
+
+    from dream2reward_client.stream_pool import StreamPool
+
+    StreamPool("localhost:1").close()  # no server needed: the pool has started its threads
+    with pytest.warns(RuntimeWarning, match="context='spawn'"):
+        pid = os.fork()
+        if pid == 0:  # the child leaves at once
+            os._exit(0)
+    os.waitpid(pid, 0)

@@ -15,7 +15,10 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
+import os
 import threading
+import warnings
 from collections.abc import Coroutine, Mapping
 from dataclasses import dataclass
 from typing import Any, TypeVar
@@ -27,6 +30,20 @@ from dream2reward_client.aio import AsyncRewardClient, AsyncScoreStream
 from dream2reward_client.types import Episode, FrameResult, ModelInfo, RewardServerError
 
 T = TypeVar("T")
+
+
+FORK_WARNING = (
+    "forking a process in which a dream2reward StreamPool (VectorRewardWrapper, RewardVecEnv) "
+    "has run gRPC threads: the child can hang in a lock those threads held. Make the vector "
+    "env with AsyncVectorEnv(..., context='spawn') or SubprocVecEnv(..., start_method='spawn')"
+)
+
+
+@functools.cache
+def warn_before_fork() -> None:
+    """Once per process, from the first pool on: every fork warns (gymnasium's AsyncVectorEnv
+    forks by default), so a child that hangs is not a silent one."""
+    os.register_at_fork(before=lambda: warnings.warn(FORK_WARNING, RuntimeWarning, stacklevel=2))
 
 
 @dataclass(frozen=True)
@@ -51,6 +68,7 @@ class TurnResult:
 class StreamPool:
     def __init__(self, target: str, **client_options: Any):
         """`client_options`: AsyncRewardClient's (token, tls, encoding, downscale, retry, ...)."""
+        warn_before_fork()
         self._loop = asyncio.new_event_loop()
         self._thread = threading.Thread(
             target=self._loop.run_forever, name="d2r-stream-pool", daemon=True
