@@ -76,7 +76,8 @@ def test_unknown_mode_is_refused():
 
 
 def _meta(mode, protocol="short", task="t0", seed="1"):
-    return {"mode": mode, "protocol": protocol, "camera": "3:224x224", "task": task, "seed": seed}
+    return {"mode": mode, "protocol": protocol, "camera": "3:224x224", "task": task, "seed": seed,
+            "viewpoint": "corner", "wording": "canonical"}  # fmt: skip
 
 
 def test_breakdown_pools_without_post_success_and_pairs_them():
