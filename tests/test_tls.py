@@ -134,15 +134,18 @@ def test_a_wrong_address_or_a_tls_mismatch_fails_fast_and_says_why(tiny_model, p
         running_server(tiny_model, tls_cert=d / "server.pem", tls_key=d / "server.key") as tls,
         running_server(tiny_model) as plain,
     ):
+        # 127.0.0.1, not localhost: gRPC reports only the last address it tried, and an IPv6
+        # "refused" beside the IPv4 server's answer would hide the cause being tested
+        tls_at, plain_at = f"127.0.0.1:{tls.port}", f"127.0.0.1:{plain.port}"
         cases = [  # (client, what the message says, seconds it may take)
-            (RewardClient(f"localhost:{tls.port}", retry=quick), "probably expects TLS", 6),
+            (RewardClient(tls_at, retry=quick), "probably expects TLS", 6),
             (
-                RewardClient(f"localhost:{plain.port}", tls=TLS(root_certificates=pki["ca"])),
+                RewardClient(plain_at, tls=TLS(root_certificates=pki["ca"])),
                 "does not speak TLS",
                 4,
             ),
-            (RewardClient(f"localhost:{tls.port}", tls=TLS()), "certificate is not trusted", 4),
-            (RewardClient(f"localhost:{free_port()}", retry=quick), "nothing listens there", 6),
+            (RewardClient(tls_at, tls=TLS()), "certificate is not trusted", 4),
+            (RewardClient(f"127.0.0.1:{free_port()}", retry=quick), "nothing listens there", 6),
         ]
         for client, says, within in cases:
             t0 = time.monotonic()
