@@ -169,3 +169,28 @@ def test_the_default_model_records_what_its_calibration_measured():
     path = default_model_path()
     assert Calibration.load(path / "calibration.json").measured is not None
     assert why(path) is None
+
+
+def test_a_task_without_its_own_calibration_is_flagged_and_warned(calibrated):
+    """`normalized` for a task the model was not calibrated on uses the pooled statistics: the
+    stream says so (SessionStarted.normalized_pooled -> ScoreStream.normalized_pooled) and warns
+    once; a calibrated task, or a stream not asking for normalized, is not flagged."""
+    import warnings
+
+    from dream2reward_client import PooledNormalizationWarning
+
+    with (
+        running_server(RewardModel.load(calibrated)) as srv,
+        RewardClient(f"localhost:{srv.port}") as c,
+    ):
+        ep = Episode(task="a task never calibrated", normalized=True)
+        with pytest.warns(PooledNormalizationWarning, match="pooled"), c.stream(ep) as s:
+            out = [s.score(f) for f in moving_square(10)]
+        assert s.normalized_pooled and any(r.ready for r in out)
+        assert all(np.isfinite(r.normalized) for r in out if r.ready)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", PooledNormalizationWarning)
+            for ep in (Episode(task=TASK, normalized=True), Episode(task="other")):
+                with c.stream(ep) as s:
+                    s.score(moving_square(1)[0])
+                assert not s.normalized_pooled

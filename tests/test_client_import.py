@@ -28,7 +28,7 @@ def test_a_server_without_history_stride_reads_as_stride_one():
 
 
 def test_the_gymnasium_wrappers_leave_torch_out_too():
-    """RewardWrapper, GridCamera and the gymnasium.vector wrapper need gymnasium only (the
+    """Dream2RewardWrapper, GridCamera and the gymnasium.vector wrapper need gymnasium only (the
     SB3 wrapper, dream2reward_client.sb3, is the one module that brings torch, via SB3)."""
     code = (
         "import sys, dream2reward_client.gym, dream2reward_client.vector; "
@@ -37,3 +37,20 @@ def test_the_gymnasium_wrappers_leave_torch_out_too():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert out.returncode == 0, out.stdout + out.stderr
+
+
+def test_the_wrappers_do_not_take_gymnasiums_class_names():
+    """gymnasium has RewardWrapper and vector.VectorRewardWrapper: ours are named apart, and the
+    old names still import, with a DeprecationWarning naming the new one."""
+    import gymnasium as gym
+    import pytest
+
+    from dream2reward_client import gym as d2r_gym
+    from dream2reward_client import vector
+
+    ours = {d2r_gym.Dream2RewardWrapper.__name__, vector.Dream2RewardVectorWrapper.__name__}
+    assert ours.isdisjoint({gym.RewardWrapper.__name__, gym.vector.VectorRewardWrapper.__name__})
+    with pytest.warns(DeprecationWarning, match="Dream2RewardWrapper"):
+        assert d2r_gym.RewardWrapper is d2r_gym.Dream2RewardWrapper
+    with pytest.warns(DeprecationWarning, match="Dream2RewardVectorWrapper"):
+        assert vector.VectorRewardWrapper is vector.Dream2RewardVectorWrapper

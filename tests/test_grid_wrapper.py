@@ -15,7 +15,7 @@ from conftest import moving_square, running_server
 from dream2reward.model.grid import GridClock
 from dream2reward_client import RewardClient, RewardServerError
 from dream2reward_client.grid import StepGrid
-from dream2reward_client.gym import RewardWrapper
+from dream2reward_client.gym import Dream2RewardWrapper
 from dream2reward_client.types import ViewMismatchError
 from dream2reward_client.view import TrainingView, View
 
@@ -87,12 +87,12 @@ def test_metaworld_rate_renders_every_third_step_on_the_default_grid():
 
 
 def test_the_wrappers_take_an_address_like_the_vector_ones_and_limits_read_as_attributes(server):
-    """RewardWrapper(env, "host:port", task) and GridCamera(env, "host:port") as the vector
+    """Dream2RewardWrapper(env, "host:port", task) and GridCamera(env, "host:port") as the vector
     and SB3 wrappers take an address (issue 45); info().limits.max_sessions like info().fps."""
     from dream2reward_client.camera import GridCamera
 
     addr = f"localhost:{server.port}"
-    w = RewardWrapper(Slide(), addr, TASK, use="raw")
+    w = Dream2RewardWrapper(Slide(), addr, TASK, use="raw")
     w.reset()
     w.step(0)
     assert w.client.target == addr and w._owned
@@ -108,7 +108,7 @@ def test_the_wrappers_take_an_address_like_the_vector_ones_and_limits_read_as_at
 @pytest.mark.parametrize("between", ["hold", "spread"])
 def test_wrapper_renders_grid_frames_only_and_rewards_equal_offline(client, tiny_model, between):
     env = Slide()
-    w = RewardWrapper(env, client, TASK, use="raw", between=between)
+    w = Dream2RewardWrapper(env, client, TASK, use="raw", between=between)
     _, info = w.reset()
     assert not info["d2r"]["ready"] and info["d2r"]["fresh"]
     rewards, infos, done = [], [], False
@@ -129,7 +129,7 @@ def test_wrapper_renders_grid_frames_only_and_rewards_equal_offline(client, tiny
 
 def test_normalized_is_the_default_and_needs_a_calibrated_model(client, tiny_ckpt, tmp_path):
     with pytest.raises(RewardServerError, match=r"not calibrated.*use=.raw."):
-        RewardWrapper(Slide(), client, TASK)
+        Dream2RewardWrapper(Slide(), client, TASK)
     ckpt = tmp_path / "calibrated"
     shutil.copytree(tiny_ckpt, ckpt)
     (ckpt / "calibration.json").write_text(json.dumps({"*": {"mu": 0.1, "sigma": 0.5}}))
@@ -137,7 +137,7 @@ def test_normalized_is_the_default_and_needs_a_calibrated_model(client, tiny_ckp
 
     model = RewardModel.load(ckpt)
     with running_server(model) as srv, RewardClient(f"localhost:{srv.port}") as c:
-        w = RewardWrapper(Slide(dt=0.1, steps=8), c, TASK, mode="add", scale=2.0)
+        w = Dream2RewardWrapper(Slide(dt=0.1, steps=8), c, TASK, mode="add", scale=2.0)
         w.reset()
         rewards = [w.step(0)[1] for _ in range(8)]
         w.close()
@@ -171,7 +171,7 @@ def test_small_frames_are_refused_on_reset(client):
         def render(self):
             return FRAMES[0][:32, :32]
 
-    w = RewardWrapper(Tiny(), client, TASK, use="raw")
+    w = Dream2RewardWrapper(Tiny(), client, TASK, use="raw")
     with pytest.raises(ViewMismatchError, match="smaller than the model's 64 px"):
         w.reset()
 
@@ -205,14 +205,14 @@ def test_metaworld_renders_grid_frames_only_flipped_and_checked(client, tiny_mod
         ({}, None, "camera_name='corner'"),
         ({"camera_name": "corner"}, False, "upside down"),
     ]:
-        w = RewardWrapper(
+        w = Dream2RewardWrapper(
             make(width=64, height=64, **kw), client, TASK, use="raw", flip=flip, expect=expect
         )
         with pytest.raises(ViewMismatchError, match=message):
             w.reset(seed=0)
         w.close()
     env = make(camera_name="corner", width=64, height=64)
-    w = RewardWrapper(env, client, TASK, use="raw", expect=expect)
+    w = Dream2RewardWrapper(env, client, TASK, use="raw", expect=expect)
     assert w.env.d2r_view == View("corner", True)
     w.reset(seed=0)
     rewards = [w.step(env.action_space.sample())[1] for _ in range(24)]

@@ -83,7 +83,8 @@ def test_steps_round_trip_through_the_dataset_and_are_checked(tmp_path):
 )
 def test_step_rewards_are_what_the_online_wrapper_gives(frames, h, between, seed):
     """Meta-World's 80 Hz steps on the default 26.7 fps grid: the offline rule gives every env
-    step exactly the reward `RewardWrapper` returns online (client.step_reward.StepRewards)."""
+    step exactly the reward `Dream2RewardWrapper` returns online
+    (client.step_reward.StepRewards)."""
     grid = StepGrid(dt=0.0125, fps=80 / 3)
     n_steps = 3 * (frames - 1) + int(np.random.default_rng(seed).integers(0, 3))
     values = np.random.default_rng(seed).normal(size=frames)

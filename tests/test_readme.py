@@ -81,6 +81,8 @@ PLAN: dict[str, Step] = {
                        "--port {port:50051} --metrics-port {free}",
                        until="python examples/online_sac/run.py"),
     "python examples/online_sac/run.py": Step("tiny", "~25 min", RL_SAC, needs="osmesa"),
+    "python examples/async_vector_env.py": Step("tiny", "~20 s", "--steps 12 --size 128",
+                                                needs="osmesa"),
     "d2r data sample": Step("run"),
     "d2r data folder videos/": Step("run"),
     "d2r data hdf5 demos.hdf5": Step("run"),
@@ -133,8 +135,8 @@ PLAN: dict[str, Step] = {
 PYTHON_CHECKS = (
     ("print(client.info().fps", "exact"),
     ("score_many(frames[:12])", "exact"),
-    ("RewardWrapper(env, client", "shape"),  # Meta-World: a new goal on every reset
-    ("VectorRewardWrapper(SyncVectorEnv", "shape"),
+    ("Dream2RewardWrapper(env, client", "shape"),  # Meta-World: a new goal on every reset
+    ("Dream2RewardVectorWrapper(SyncVectorEnv", "shape"),
     ("RewardModel.load()", "exact"),
 )
 
@@ -168,6 +170,13 @@ def test_readme_outputs_splices_only_the_output_blocks():
     new = splice(text, bs, [*printed[:-1], (i, b, got + "one more line\n")])
     start, end = bs[i + 1].span
     assert new == text[:start] + got + "one more line\n" + text[end:]
+
+
+def test_the_readme_is_short():
+    """The README is user documentation a newcomer reads in ten minutes: at most 300 lines
+    (details in docs/guide/, the model's history in docs/research/)."""
+    lines = (rb.ROOT / "README.md").read_text().count("\n")
+    assert lines <= 300, f"README.md has {lines} lines: move details to docs/guide/"
 
 
 def test_every_block_is_accounted_for():

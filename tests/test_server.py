@@ -69,6 +69,7 @@ def test_model_info_handshake(client, tiny_model):
     assert info.motion_floor == motion_floor(tiny_model.meta) == 0.25
     # where the reward is trusted: a checkpoint from before the record was trained on `corner`
     assert info.training.viewpoints == ("corner",) and info.training.tasks == ()
+    assert info.tasks is info.training.tasks  # the known tasks, at the top too
 
 
 @pytest.mark.parametrize("fmt", ["png", "raw"])
@@ -587,7 +588,7 @@ def test_rpc_errors_and_frame_errors_are_counted_apart(tiny_model):
 def test_gymnasium_wrapper(server, tiny_model):
     import gymnasium as gym
 
-    from dream2reward_client.gym import RewardWrapper
+    from dream2reward_client.gym import Dream2RewardWrapper
 
     class Slide(gym.Env):  # a tiny env whose render is the moving square
         metadata: typing.ClassVar[dict] = {"render_modes": ["rgb_array"]}
@@ -608,7 +609,7 @@ def test_gymnasium_wrapper(server, tiny_model):
             return FRAMES[self.t]
 
     client = RewardClient(f"localhost:{server.port}")
-    env = RewardWrapper(Slide(), client, "push the square", mode="add", scale=2.0, use="raw")
+    env = Dream2RewardWrapper(Slide(), client, "push the square", mode="add", scale=2.0, use="raw")
     _, info = env.reset()
     assert not info["d2r"]["ready"]
     rewards, infos = [], []

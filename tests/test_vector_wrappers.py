@@ -17,8 +17,8 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv
 from conftest import EngineWrapper, moving_square, running_server, with_engine
 from dream2reward_client import RewardClient
 from dream2reward_client.camera import FRAME, GridCamera
-from dream2reward_client.gym import RewardWrapper
-from dream2reward_client.vector import VectorRewardWrapper
+from dream2reward_client.gym import Dream2RewardWrapper
+from dream2reward_client.vector import Dream2RewardVectorWrapper
 
 TASK = "push the square"
 FPS = 10.0  # the tiny model's grid; the envs run at 30 Hz: a grid frame every 3 steps
@@ -77,7 +77,7 @@ def server(tiny_model):
 @pytest.mark.parametrize("autoreset", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
 def test_gymnasium_vector_rewards_are_each_envs_own(server, tiny_model, autoreset):
     envs = SyncVectorEnv(make_envs(), autoreset_mode=autoreset)
-    w = VectorRewardWrapper(envs, f"localhost:{server.port}", TASK, use="raw")
+    w = Dream2RewardVectorWrapper(envs, f"localhost:{server.port}", TASK, use="raw")
     _, infos = w.reset()
     assert FRAME not in infos and not infos["d2r"]["ready"].any() and infos["d2r"]["fresh"].all()
     rewards, fresh = [], []
@@ -134,7 +134,7 @@ def test_a_reset_info_drops_its_frame_at_the_next_step():
 def test_sub_envs_without_grid_camera_are_refused(server):
     envs = SyncVectorEnv([lambda: Slide(9, seed=0)])
     with pytest.raises(ValueError, match="GridCamera"):
-        VectorRewardWrapper(envs, f"localhost:{server.port}", TASK, use="raw")
+        Dream2RewardVectorWrapper(envs, f"localhost:{server.port}", TASK, use="raw")
 
 
 class SlowEncoder(EngineWrapper):
@@ -160,7 +160,9 @@ def test_n_envs_cost_about_one_round_trip_not_n(tiny_model):
     with running_server(with_engine(tiny_model, slow)) as srv:
         target = f"localhost:{srv.port}"
         with RewardClient(target) as client:
-            serial = [RewardWrapper(Slide(40, seed=i), client, TASK, use="raw") for i in range(4)]
+            serial = [
+                Dream2RewardWrapper(Slide(40, seed=i), client, TASK, use="raw") for i in range(4)
+            ]
             for w in serial:
                 w.reset()
             slow.sizes.clear()
@@ -173,7 +175,7 @@ def test_n_envs_cost_about_one_round_trip_not_n(tiny_model):
             for w in serial:
                 w.close()
         envs = SyncVectorEnv(make_envs((40,) * 4))
-        w = VectorRewardWrapper(envs, target, TASK, use="raw")
+        w = Dream2RewardVectorWrapper(envs, target, TASK, use="raw")
         w.reset()
         slow.sizes.clear()
         t0 = time.perf_counter()
@@ -188,7 +190,7 @@ def test_n_envs_cost_about_one_round_trip_not_n(tiny_model):
 def test_a_grid_camera_for_another_grid_rate_is_refused(server):
     envs = SyncVectorEnv([lambda: GridCamera(Slide(9, seed=0), fps=26.7)])
     with pytest.raises(ValueError, match=r"26.7 fps grid.*10 fps.*client.info\(\).fps"):
-        VectorRewardWrapper(envs, f"localhost:{server.port}", TASK, use="raw")
+        Dream2RewardVectorWrapper(envs, f"localhost:{server.port}", TASK, use="raw")
 
 
 def test_the_steps_per_second_benchmark_runs(server, tmp_path, capsys):

@@ -102,6 +102,12 @@ class AsyncScoreStream:
         return self._core.session_id
 
     @property
+    def normalized_pooled(self) -> bool:
+        """True when `normalized` uses statistics pooled over the model's calibrated tasks (this
+        task has none of its own; a PooledNormalizationWarning was issued on opening)."""
+        return self._core.normalized_pooled
+
+    @property
     def owner_token(self) -> str:
         """As ScoreStream.owner_token."""
         return self._core.token

@@ -9,7 +9,7 @@ whose offscreen frames come upside down), converts it to H×W×3 uint8 and puts 
     info["d2r_frame"]  the frame             info["d2r_time"]  simulated seconds since reset
     info["d2r_span"]   env steps until the next grid frame
 
-Other steps render nothing. The reward wrappers (`gym.RewardWrapper`, `vector`, `sb3`) read
+Other steps render nothing. The reward wrappers (`gym.Dream2RewardWrapper`, `vector`, `sb3`) read
 these keys; inside a vector env each sub-env renders in its own worker, and a terminal frame is
 rendered before the vector env resets the sub-env.
 """

@@ -194,6 +194,12 @@ class ScoreStream:
         return self._core.session_id
 
     @property
+    def normalized_pooled(self) -> bool:
+        """True when `normalized` uses statistics pooled over the model's calibrated tasks (this
+        task has none of its own; a PooledNormalizationWarning was issued on opening)."""
+        return self._core.normalized_pooled
+
+    @property
     def owner_token(self) -> str:
         """This stream's claim on its session: another client object continues the session
         (after this one's connection dropped) only with it, `Episode(owner_token=...)`."""

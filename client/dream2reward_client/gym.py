@@ -1,6 +1,6 @@
-"""`RewardWrapper`: a Gymnasium wrapper that rewards an env with a Dream2Reward server.
+"""`Dream2RewardWrapper`: a Gymnasium wrapper that rewards an env with a Dream2Reward server.
 
-    env = RewardWrapper(gym.make(..., render_mode="rgb_array"), RewardClient(...), task="...")
+    env = Dream2RewardWrapper(gym.make(..., render_mode="rgb_array"), RewardClient(...), task="...")
 
 Only the env steps that land on the model's grid are rendered and scored (`camera.GridCamera`;
 for Meta-World at 80 Hz on the 26.7 fps grid: every 3rd step), so the rewards are exactly those
@@ -8,8 +8,9 @@ of offline scoring of the same frames. The steps between grid frames get the las
 (`between="hold"`) or a share of it (`"spread"`, see `step_reward`). `use="normalized"` (the
 default, the model card's choice for RL) needs a calibrated model; `use="raw"` does not.
 `mode="replace"` returns the Dream2Reward reward, `mode="add"` env reward + scale · reward.
-`info["d2r"]` holds the latest grid frame's result, `ready` (a reward exists yet) and `fresh`
-(scored this step). The first frame is checked against the model's training view (camera,
+`info["d2r"]` holds the latest grid frame's result, `ready` (a reward exists yet), `fresh`
+(scored this step) and `normalized_pooled` (the task has no calibration of its own: see
+`PooledNormalizationWarning`). The first frame is checked against the model's training view (camera,
 orientation, size; `view.TrainingView`).
 """
 
@@ -29,7 +30,7 @@ from dream2reward_client.types import Episode, ModelInfo, RewardServerError
 from dream2reward_client.view import TrainingView
 
 
-class RewardWrapper(gym.Wrapper):
+class Dream2RewardWrapper(gym.Wrapper):
     def __init__(
         self,
         env: gym.Env,
@@ -90,6 +91,7 @@ class RewardWrapper(gym.Wrapper):
             frame, ts, span = info.pop(FRAME), info.pop(TIME), info.pop(SPAN)
             self._rewards.scored(self._stream.score(frame, ts), span)
         info["d2r"] = self._rewards.info(fresh)
+        info["d2r"]["normalized_pooled"] = self._stream.normalized_pooled
         return info
 
     def _close_stream(self) -> None:
@@ -130,3 +132,18 @@ def training_view(expect: object, info: ModelInfo) -> TrainingView | None:
     if expect is not None and not isinstance(expect, TrainingView):
         raise ValueError(f"expect must be a TrainingView, 'model' or None, got {expect!r}")
     return expect
+
+
+def __getattr__(name: str):
+    """`RewardWrapper`, the old name (it shadowed `gymnasium.RewardWrapper`), still imports."""
+    if name == "RewardWrapper":
+        import warnings
+
+        warnings.warn(
+            "dream2reward_client.gym.RewardWrapper is now Dream2RewardWrapper (the old name "
+            "shadowed gymnasium.RewardWrapper)",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return Dream2RewardWrapper
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -52,8 +52,9 @@ class Retry:
     attempts: int | None = None
     # Before the client has reached its server once: how long an unreachable address is
     # waited for (a server starting beside its clients binds its port within seconds) before
-    # the failure is raised with its cause. A TLS mismatch is raised at once.
-    connect_budget_s: float = 10.0
+    # the failure is raised with its cause. A TLS mismatch is raised at once. Clients started
+    # with a server that is still loading its model: Retry(connect_budget_s=30).
+    connect_budget_s: float = 5.0
 
     def waits(self) -> Iterator[float]:
         """Seconds to sleep before each retry; ends when the budget or the attempts are spent."""

@@ -11,7 +11,7 @@ Each sub-env is wrapped in a `GridCamera` (outermost, as `wrapper_class` puts it
 its own grid frames, in its worker process under SubprocVecEnv, and the terminal frame before
 SB3 resets it. `infos[i]["d2r"]` holds env i's latest grid result (raw, angular, ...), `ready`,
 `fresh` and `reward`; `infos[i]["env_reward"]` the env's own. Options as for
-`gym.RewardWrapper`; `client_options` (a dict) go to the AsyncRewardClient.
+`gym.Dream2RewardWrapper`; `client_options` (a dict) go to the AsyncRewardClient.
 """
 
 from __future__ import annotations

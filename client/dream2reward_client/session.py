@@ -16,6 +16,7 @@ that names the same session while this one is attached (ALREADY_EXISTS, never re
 from __future__ import annotations
 
 import uuid
+import warnings
 from collections import OrderedDict, deque
 from dataclasses import dataclass
 
@@ -30,6 +31,7 @@ from dream2reward_client.types import (
     FrameResult,
     InvalidFrameError,
     ModelInfo,
+    PooledNormalizationWarning,
     RewardServerError,
 )
 
@@ -67,6 +69,8 @@ class StreamCore:
         self.replaying: set[int] = set()
         self.last_time = float("-inf")
         self.servers: list[str] = []  # replicas that served this stream, in order (server_id)
+        # `normalized` uses statistics pooled over the calibrated tasks: this task has none
+        self.normalized_pooled = False
 
     # -- requests -------------------------------------------------------------------------
     def start_request(self, resume: bool) -> pb.ScoreRequest:
@@ -127,6 +131,15 @@ class StreamCore:
                 f"answers up to {answered - 1}: rebuilt as session {self.session_id!r} from "
                 "this stream's own frames",
             )
+        if st.normalized_pooled and not self.normalized_pooled:
+            warnings.warn(
+                f"the served model has no calibration for task {self.episode.task!r}: "
+                "'normalized' uses the statistics pooled over its calibrated tasks (a rougher "
+                "scale). Calibrate it on episodes of this task (d2r calibrate), or use raw.",
+                PooledNormalizationWarning,
+                stacklevel=4,
+            )
+        self.normalized_pooled = st.normalized_pooled
         if st.resumed and self.next_index == 0 and st.next_index > 0:
             # a new client object resuming a session another one started: continue after it
             self.next_index = st.next_index

@@ -29,8 +29,8 @@ MODES = ("replace", "add")
 
 @dataclass(frozen=True)
 class RewardSettings:
-    """What every reward wrapper (RewardWrapper, VectorRewardWrapper, RewardVecEnv) gives the
-    agent: one definition of each option, passed to the wrappers as keywords."""
+    """What every reward wrapper (Dream2RewardWrapper, Dream2RewardVectorWrapper, RewardVecEnv)
+    gives the agent: one definition of each option, passed to the wrappers as keywords."""
 
     # "replace": the Dream2Reward reward; "add": env reward + scale · Dream2Reward reward.
     mode: str = "replace"

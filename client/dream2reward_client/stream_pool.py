@@ -33,9 +33,10 @@ T = TypeVar("T")
 
 
 FORK_WARNING = (
-    "forking a process in which a dream2reward StreamPool (VectorRewardWrapper, RewardVecEnv) "
-    "has run gRPC threads: the child can hang in a lock those threads held. Make the vector "
-    "env with AsyncVectorEnv(..., context='spawn') or SubprocVecEnv(..., start_method='spawn')"
+    "forking a process in which a dream2reward StreamPool (Dream2RewardVectorWrapper, "
+    "RewardVecEnv) has run gRPC threads: the child can hang in a lock those threads held. "
+    "Make the vector env with AsyncVectorEnv(..., context='spawn') or "
+    "SubprocVecEnv(..., start_method='spawn')"
 )
 
 

@@ -134,6 +134,11 @@ class ModelInfo:
         return episode_familiarity < self.familiarity_threshold  # False for NaN
 
     @property
+    def tasks(self) -> tuple[str, ...]:
+        """The instruction texts the served field was trained on (every wording)."""
+        return self.training.tasks
+
+    @property
     def context_span(self) -> int:
         """Grid frames a stream must keep to rebuild a session: (H - 1)·s + h + 1."""
         return (self.history - 1) * self.history_stride + self.horizon + 1
@@ -169,6 +174,11 @@ class InvalidFrameError(RewardServerError, ValueError):
 
     def __init__(self, message: str):
         super().__init__(grpc.StatusCode.INVALID_ARGUMENT, message)
+
+
+class PooledNormalizationWarning(UserWarning):
+    """A stream asked for `normalized` on a task the model has no calibration of its own for:
+    the statistics pooled over its calibrated tasks are used (`ScoreStream.normalized_pooled`)."""
 
 
 class ViewMismatchError(InvalidFrameError):

@@ -1,16 +1,16 @@
-"""`VectorRewardWrapper`: Dream2Reward rewards for a `gymnasium.vector` env, N envs scored in
+"""`Dream2RewardVectorWrapper`: Dream2Reward rewards for a `gymnasium.vector` env, N envs scored in
 one concurrent round per step (`fleet.RewardFleet`, `stream_pool.StreamPool`).
 
     fps = RewardClient("localhost:50051").info().fps
     envs = gym.vector.SyncVectorEnv([lambda: GridCamera(make_env(), fps) for _ in range(16)])
-    envs = VectorRewardWrapper(envs, "localhost:50051", task="open the door")
+    envs = Dream2RewardVectorWrapper(envs, "localhost:50051", task="open the door")
 
 Each sub-env is wrapped in a `GridCamera` (it renders its own grid frames, in its worker for an
 AsyncVectorEnv); this wrapper scores them. Autoreset modes NEXT_STEP (the default: the step
 after an episode ends resets that env, its reward is 0) and SAME_STEP (the terminal frame is
 in `final_info`) are supported. `infos["d2r"]` holds (N,) arrays: reward, ready, fresh, and the
 latest grid result's raw, angular, magnitude, normalized; `infos["env_reward"]` the env's own.
-Options as for `gym.RewardWrapper`; `client_options` (a dict) go to the AsyncRewardClient.
+Options as for `gym.Dream2RewardWrapper`; `client_options` (a dict) go to the AsyncRewardClient.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from dream2reward_client.fleet import FleetStep, GridFrame, RewardFleet
 KEYS = (FRAME, TIME, SPAN)
 
 
-class VectorRewardWrapper(gym.vector.VectorWrapper):
+class Dream2RewardVectorWrapper(gym.vector.VectorWrapper):
     def __init__(
         self,
         env: gym.vector.VectorEnv,
@@ -122,3 +122,18 @@ def _with_d2r(infos: dict, out: FleetStep, env_reward) -> dict:
     infos["d2r"] = {"reward": out.reward, "ready": out.ready, "fresh": out.fresh, **out.results}
     infos["env_reward"] = np.asarray(env_reward, np.float64)
     return infos
+
+
+def __getattr__(name: str):
+    """`VectorRewardWrapper`, the old name (it shadowed gymnasium's), still imports."""
+    if name == "VectorRewardWrapper":
+        import warnings
+
+        warnings.warn(
+            "dream2reward_client.vector.VectorRewardWrapper is now Dream2RewardVectorWrapper "
+            "(the old name shadowed gymnasium.vector.VectorRewardWrapper)",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return Dream2RewardVectorWrapper
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -1,5 +1,5 @@
-"""Env steps per second for N envs rewarded by a running server: N serial `RewardWrapper`s
-(one blocking round trip per env and grid frame) against one `VectorRewardWrapper` (the N
+"""Env steps per second for N envs rewarded by a running server: N serial `Dream2RewardWrapper`s
+(one blocking round trip per env and grid frame) against one `Dream2RewardVectorWrapper` (the N
 frames of a step in one concurrent round).
 
 The env is synthetic and cheap (a moving pattern, precomputed, at the model's input size),
@@ -23,8 +23,8 @@ import numpy as np
 
 from dream2reward_client import RewardClient
 from dream2reward_client.camera import GridCamera
-from dream2reward_client.gym import RewardWrapper
-from dream2reward_client.vector import VectorRewardWrapper
+from dream2reward_client.gym import Dream2RewardWrapper
+from dream2reward_client.vector import Dream2RewardVectorWrapper
 
 TASK = "open the door with a revolving joint"
 
@@ -60,10 +60,10 @@ class Pattern(gym.Env):
 
 
 def serial(target: str, n: int, steps: int, dt: float, size: int, fps: float) -> float:
-    """Env steps/s of n RewardWrappers stepped one after another."""
+    """Env steps/s of n Dream2RewardWrappers stepped one after another."""
     with RewardClient(target) as client:
         envs = [
-            RewardWrapper(Pattern(dt, size, i), client, TASK, use="raw", expect=None)
+            Dream2RewardWrapper(Pattern(dt, size, i), client, TASK, use="raw", expect=None)
             for i in range(n)
         ]
         for e in envs:
@@ -79,9 +79,9 @@ def serial(target: str, n: int, steps: int, dt: float, size: int, fps: float) ->
 
 
 def vectorised(target: str, n: int, steps: int, dt: float, size: int, fps: float) -> float:
-    """Env steps/s of one VectorRewardWrapper over n envs."""
+    """Env steps/s of one Dream2RewardVectorWrapper over n envs."""
     makers = [lambda i=i: GridCamera(Pattern(dt, size, i), fps) for i in range(n)]
-    envs = VectorRewardWrapper(
+    envs = Dream2RewardVectorWrapper(
         gym.vector.SyncVectorEnv(makers), target, TASK, use="raw", expect=None
     )
     envs.reset()

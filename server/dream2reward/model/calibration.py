@@ -35,6 +35,10 @@ class Calibration:
     def lookup(self, task: str) -> tuple[float, float] | None:
         return self.stats.get(task) or self.stats.get(POOLED)
 
+    def pooled_for(self, task: str) -> bool:
+        """Whether `task` has no statistics of its own and falls back to the pooled ones."""
+        return task not in self.stats and POOLED in self.stats
+
     def apply(self, task: str, raw: np.ndarray) -> np.ndarray:
         ms = self.lookup(task)
         raw = np.asarray(raw, dtype=np.float64)

@@ -241,6 +241,8 @@ class RewardServicer(pb_grpc.RewardServiceServicer):
             next_index=session.next_index,
             last_grid_step=position.last_step,
             server_id=self.info.server_id,
+            normalized_pooled=session.normalized
+            and self.engine.calibration.pooled_for(session.task),
         )
         if position.origin is not None:
             out.origin_timestamp = position.origin

@@ -81,20 +81,22 @@ class ScoreRequest(_message.Message):
     def __init__(self, start: _Optional[_Union[EpisodeStart, _Mapping]] = ..., frame: _Optional[_Union[Frame, _Mapping]] = ..., end: _Optional[_Union[EpisodeEnd, _Mapping]] = ...) -> None: ...
 
 class SessionStarted(_message.Message):
-    __slots__ = ("session_id", "resumed", "next_index", "last_grid_step", "origin_timestamp", "server_id")
+    __slots__ = ("session_id", "resumed", "next_index", "last_grid_step", "origin_timestamp", "server_id", "normalized_pooled")
     SESSION_ID_FIELD_NUMBER: _ClassVar[int]
     RESUMED_FIELD_NUMBER: _ClassVar[int]
     NEXT_INDEX_FIELD_NUMBER: _ClassVar[int]
     LAST_GRID_STEP_FIELD_NUMBER: _ClassVar[int]
     ORIGIN_TIMESTAMP_FIELD_NUMBER: _ClassVar[int]
     SERVER_ID_FIELD_NUMBER: _ClassVar[int]
+    NORMALIZED_POOLED_FIELD_NUMBER: _ClassVar[int]
     session_id: str
     resumed: bool
     next_index: int
     last_grid_step: int
     origin_timestamp: float
     server_id: str
-    def __init__(self, session_id: _Optional[str] = ..., resumed: _Optional[bool] = ..., next_index: _Optional[int] = ..., last_grid_step: _Optional[int] = ..., origin_timestamp: _Optional[float] = ..., server_id: _Optional[str] = ...) -> None: ...
+    normalized_pooled: bool
+    def __init__(self, session_id: _Optional[str] = ..., resumed: _Optional[bool] = ..., next_index: _Optional[int] = ..., last_grid_step: _Optional[int] = ..., origin_timestamp: _Optional[float] = ..., server_id: _Optional[str] = ..., normalized_pooled: _Optional[bool] = ...) -> None: ...
 
 class FrameError(_message.Message):
     __slots__ = ("code", "message")
