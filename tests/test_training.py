@@ -560,3 +560,13 @@ def test_adapt_fine_tunes_replaces_the_heads_calibrates_and_compares(tmp_path, c
     assert main(bad) == 2
     assert "successful demonstrations only" in capsys.readouterr().err
     assert not (tmp_path / "c").exists()
+
+
+def test_adapt_s_ema_follows_a_short_fine_tune():
+    """The served field is the EMA: at training's 0.999, 600 steps would keep 55 % of the start's
+    weights. adapt's default window is a tenth of the run (the start forgotten by its end)."""
+    from dream2reward.cli.adapt import ema_decay
+
+    assert ema_decay(600) == pytest.approx(1 - 1 / 60) and 0.999**600 > 0.5
+    assert ema_decay(600) ** 600 < 1e-4 and ema_decay(100_000) == 0.999
+    assert 0 < ema_decay(2) < 1  # tiny test runs stay a moving average

@@ -38,6 +38,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--steps", type=int, default=2000, help="field fine-tuning steps")
     p.add_argument("--lr", type=float, default=1e-4, help="field fine-tuning learning rate")
     p.add_argument(
+        "--ema-decay",
+        type=float,
+        default=None,
+        help="EMA decay of the served field (default: 1 - 10/steps, at most 0.999, so the "
+        "served weights follow a short fine-tune instead of staying near the start)",
+    )
+    p.add_argument(
         "--heads",
         choices=["train", "drop"],
         default="train",
@@ -83,7 +90,13 @@ def run(args: argparse.Namespace) -> int:
     records = positive_episodes(args.data)  # refuses a failure before any work
     stages = []
     with Stage("fine-tune the field") as st:
-        cfg = TrainConfig(steps=args.steps, lr=args.lr, init=str(start), val_fraction=0.0)
+        cfg = TrainConfig(
+            steps=args.steps,
+            lr=args.lr,
+            init=str(start),
+            val_fraction=0.0,
+            ema_decay=ema_decay(args.steps) if args.ema_decay is None else args.ema_decay,
+        )
         field = train(args.data, args.out / "field", base, cfg)
     stages.append(st)
     model = args.out / "model"
@@ -127,6 +140,13 @@ def run(args: argparse.Namespace) -> int:
         compare_on(args.val, start, model, args.out)
     print(f"serve it: d2r serve --model {model}")
     return 0
+
+
+def ema_decay(steps: int) -> float:
+    """The served field's EMA decay for a fine-tune of `steps`: its window (1 / (1 - decay))
+    a tenth of the run, so the start's weights are forgotten by the end (0.999^600 keeps 55 %
+    of them; (1 - 10/600)^600 keeps 0.004 %), and at most training's 0.999."""
+    return min(0.999, 1.0 - 10.0 / max(steps, 20))
 
 
 def compare_on(val: Path, before: Path, after: Path, out: Path) -> None:
