@@ -36,26 +36,33 @@ def union(parts: list[dict]) -> dict:
     return out
 
 
-which = sys.argv[1]
-ep = union([v5(f"reports/{r}", w) for r, w in SETS[which]])
-cal = Calibration.load(CAL).stats
-mu = np.array([cal[t][0] for t in ep["task"]])
-sigma = np.array([cal[t][1] for t in ep["task"]])
-means = {
-    "normalised": (ep["means"] - mu) / sigma,
-    "raw": ep["means"],
-    "centred (not eligible)": ep["means"] - mu,
-}
-subsets = {"pooled": np.arange(len(ep["id"]))}
-subsets |= {q: np.flatnonzero(np.array(ep["protocol"]) == q) for q in ("short", "fixed")}
-pairs = [("normalised", "raw"), ("centred (not eligible)", "raw")]
-print(
-    f"{which}: {len(ep['id'])} episodes ({int((~ep['success']).sum())} failed), "
-    f"{len(set(ep['task']))} tasks; v5 as served, shipped calibration"
-)
-print("\n".join(interval_tables(auc_intervals(means, ep["success"], ep["task"], subsets, pairs))))
-print("\npooled normalised − raw, lower bound by bootstrap seed:")
-for seed in range(6):
-    d = auc_intervals(means, ep["success"], ep["task"], subsets, pairs[:1], seed=seed)
-    d = d["difference"]["pooled"]["normalised − raw"]
-    print(f"  seed {seed}: {d['value']:+.4f} [{d['low']:+.5f}, {d['high']:+.4f}]")
+def main() -> None:
+    which = sys.argv[1]
+    ep = union([v5(f"reports/{r}", w) for r, w in SETS[which]])
+    cal = Calibration.load(CAL).stats
+    mu = np.array([cal[t][0] for t in ep["task"]])
+    sigma = np.array([cal[t][1] for t in ep["task"]])
+    means = {
+        "normalised": (ep["means"] - mu) / sigma,
+        "raw": ep["means"],
+        "centred (not eligible)": ep["means"] - mu,
+    }
+    subsets = {"pooled": np.arange(len(ep["id"]))}
+    subsets |= {q: np.flatnonzero(np.array(ep["protocol"]) == q) for q in ("short", "fixed")}
+    pairs = [("normalised", "raw"), ("centred (not eligible)", "raw")]
+    print(
+        f"{which}: {len(ep['id'])} episodes ({int((~ep['success']).sum())} failed), "
+        f"{len(set(ep['task']))} tasks; v5 as served, shipped calibration"
+    )
+    print(
+        "\n".join(interval_tables(auc_intervals(means, ep["success"], ep["task"], subsets, pairs)))
+    )
+    print("\npooled normalised − raw, lower bound by bootstrap seed:")
+    for seed in range(6):
+        d = auc_intervals(means, ep["success"], ep["task"], subsets, pairs[:1], seed=seed)
+        d = d["difference"]["pooled"]["normalised − raw"]
+        print(f"  seed {seed}: {d['value']:+.4f} [{d['low']:+.5f}, {d['high']:+.4f}]")
+
+
+if __name__ == "__main__":
+    main()

@@ -3,7 +3,7 @@ transition. Prints the best of N rounds, in microseconds a frame. To time anothe
 from the repository root:
 
     git worktree add /tmp/old-1f43968 1f43968
-    PYTHONPATH=/tmp/old-1f43968/server .venv/bin/python docs/bench/session11/state_bench.py 15
+    PYTHONPATH=/tmp/old-1f43968/server .venv/bin/python -m research.state_bench 15
 """
 
 import sys
@@ -14,14 +14,13 @@ import torch
 from dream2reward.model.config import ModelConfig
 from dream2reward.model.episode_state import EpisodeState
 
-CFG = ModelConfig(horizon=8)  # v2.2 scores at h = 8
 FRAMES, EPISODES = 300, 10
 
 
-def episode(latents: list[torch.Tensor], goal: torch.Tensor) -> None:
-    st = EpisodeState(CFG, goal)
+def episode(cfg: ModelConfig, latents: list[torch.Tensor], goal: torch.Tensor) -> None:
+    st = EpisodeState(cfg, goal, progress_history=0)
     for k in range(FRAMES):
-        new = st.push(st.place(k / CFG.fps), latents[k % len(latents)])
+        new = st.push(st.place(k / cfg.fps), latents[k % len(latents)])
         for t in st.ahead_targets(new):
             st.keep_prediction(t, st.context(t).history[-1])
         if st.needs_prediction(k):
@@ -31,13 +30,14 @@ def episode(latents: list[torch.Tensor], goal: torch.Tensor) -> None:
 
 
 def main(rounds: int) -> float:
+    cfg = ModelConfig(horizon=8)  # v2.2 scores at h = 8
     latents = [torch.randn(112, 8, 8) for _ in range(64)]
     goal = torch.zeros(384)
     best = float("inf")
     for _ in range(rounds):
         t0 = time.perf_counter()
         for _ in range(EPISODES):
-            episode(latents, goal)
+            episode(cfg, latents, goal)
         best = min(best, (time.perf_counter() - t0) / (FRAMES * EPISODES) * 1e6)
     return best
 

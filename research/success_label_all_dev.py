@@ -31,29 +31,34 @@ def subsets(ep: dict) -> dict:
     return out | {q: np.flatnonzero(np.array(ep["protocol"]) == q) for q in ("short", "fixed")}
 
 
-sets = [("dev2", 0.5), ("dev3", 0.5), ("dev2b", 1.0), ("dev3b", 1.0)]
-s1 = union([s1_at_1(f"reports/{d}-S1", w) for d, w in sets])
-v4 = union([read_streams(f"reports/{d}-v4", "Dream2Reward") for d, _ in sets])
-assert s1["id"] == v4["id"] and np.array_equal(s1["success"], v4["success"])
-means = {"S1 w=1": s1["means"], "v4": v4["means"]}
-iv = auc_intervals(means, v4["success"], v4["task"], subsets(v4), [("S1 w=1", "v4")])
-print(f"all four dev sets: {len(v4['id'])} episodes, {len(set(v4['task']))} tasks")
-print("\n".join(interval_tables(iv)))
+def main() -> None:
+    sets = [("dev2", 0.5), ("dev3", 0.5), ("dev2b", 1.0), ("dev3b", 1.0)]
+    s1 = union([s1_at_1(f"reports/{d}-S1", w) for d, w in sets])
+    v4 = union([read_streams(f"reports/{d}-v4", "Dream2Reward") for d, _ in sets])
+    assert s1["id"] == v4["id"] and np.array_equal(s1["success"], v4["success"])
+    means = {"S1 w=1": s1["means"], "v4": v4["means"]}
+    iv = auc_intervals(means, v4["success"], v4["task"], subsets(v4), [("S1 w=1", "v4")])
+    print(f"all four dev sets: {len(v4['id'])} episodes, {len(set(v4['task']))} tasks")
+    print("\n".join(interval_tables(iv)))
 
-fresh = [
-    read_streams(f"reports/{d}-{m}", "Dream2Reward")
-    for m in ("S1", "v4")
-    for d in ("dev2b", "dev3b")
-]
-a, b = union(fresh[:2]), union(fresh[2:])
-print("\nthird step (mw-dev2b + mw-dev3b), pooled S1 w=1 - v4 lower bound by bootstrap seed:")
-for seed in range(6):
-    d = auc_intervals(
-        {"S1": a["means"], "v4": b["means"]},
-        b["success"],
-        b["task"],
-        subsets(b),
-        [("S1", "v4")],
-        seed=seed,
-    )["difference"]["pooled"]["S1 − v4"]
-    print(f"  seed {seed}: {d['value']:+.4f} [{d['low']:+.5f}, {d['high']:+.4f}]")
+    fresh = [
+        read_streams(f"reports/{d}-{m}", "Dream2Reward")
+        for m in ("S1", "v4")
+        for d in ("dev2b", "dev3b")
+    ]
+    a, b = union(fresh[:2]), union(fresh[2:])
+    print("\nthird step (mw-dev2b + mw-dev3b), pooled S1 w=1 - v4 lower bound by bootstrap seed:")
+    for seed in range(6):
+        d = auc_intervals(
+            {"S1": a["means"], "v4": b["means"]},
+            b["success"],
+            b["task"],
+            subsets(b),
+            [("S1", "v4")],
+            seed=seed,
+        )["difference"]["pooled"]["S1 − v4"]
+        print(f"  seed {seed}: {d['value']:+.4f} [{d['low']:+.5f}, {d['high']:+.4f}]")
+
+
+if __name__ == "__main__":
+    main()

@@ -39,37 +39,52 @@ def aucs(ep, x) -> dict:
     return out
 
 
-dev2, dev3, dev3_v4 = sys.argv[1:4]
-ep2, prod2 = products(dev2)
-print("choice on mw-dev2: S1's r + w·p")
-best = None
-for w in WEIGHTS:
-    a = aucs(ep2, prod2[w])
-    print(f"  w = {w:<4g} pooled {a['pooled']:.3f}  short {a['short']:.3f}  fixed {a['fixed']:.3f}")
-    if best is None or a["pooled"] > best[1]:
-        best = (w, a["pooled"])
-w_star = best[0]
-print(f"w* = {w_star:g}")
+def main() -> None:
+    dev2, dev3, dev3_v4 = sys.argv[1:4]
+    ep2, prod2 = products(dev2)
+    print("choice on mw-dev2: S1's r + w·p")
+    best = None
+    for w in WEIGHTS:
+        a = aucs(ep2, prod2[w])
+        print(
+            f"  w = {w:<4g} pooled {a['pooled']:.3f}  short {a['short']:.3f}  "
+            f"fixed {a['fixed']:.3f}"
+        )
+        if best is None or a["pooled"] > best[1]:
+            best = (w, a["pooled"])
+    w_star = best[0]
+    print(f"w* = {w_star:g}")
 
-ep3, prod3 = products(dev3)
-v4 = read_streams(dev3_v4, "Dream2Reward")
-assert v4["id"] == ep3["id"] and np.array_equal(v4["success"], ep3["success"])
-n = len(ep3["id"])
-subsets = {"pooled": np.arange(n)}
-subsets |= {q: np.flatnonzero(np.array(ep3["protocol"]) == q) for q in ("short", "fixed")}
-name = f"S1 w={w_star:g}"
-iv = auc_intervals(
-    {name: prod3[w_star], "v4": v4["means"]}, ep3["success"], ep3["task"], subsets, [(name, "v4")]
-)
-failed, tasks = int((~ep3["success"]).sum()), len(set(ep3["task"]))
-print(f"\njudged on mw-dev3 ({n} episodes, {failed} failed, {tasks} tasks)")
-print("\n".join(interval_tables(iv)))
-d = iv["difference"]
-ok = d["pooled"][f"{name} − v4"]["low"] > 0 and all(
-    d[q][f"{name} − v4"]["value"] >= -0.01 for q in ("short", "fixed")
-)
-print(f"\nrule met: {ok}")
-print("\nfor the record, mw-dev3 at every w (not used for the choice):")
-for w in WEIGHTS:
-    a = aucs(ep3, prod3[w])
-    print(f"  w = {w:<4g} pooled {a['pooled']:.3f}  short {a['short']:.3f}  fixed {a['fixed']:.3f}")
+    ep3, prod3 = products(dev3)
+    v4 = read_streams(dev3_v4, "Dream2Reward")
+    assert v4["id"] == ep3["id"] and np.array_equal(v4["success"], ep3["success"])
+    n = len(ep3["id"])
+    subsets = {"pooled": np.arange(n)}
+    subsets |= {q: np.flatnonzero(np.array(ep3["protocol"]) == q) for q in ("short", "fixed")}
+    name = f"S1 w={w_star:g}"
+    iv = auc_intervals(
+        {name: prod3[w_star], "v4": v4["means"]},
+        ep3["success"],
+        ep3["task"],
+        subsets,
+        [(name, "v4")],
+    )
+    failed, tasks = int((~ep3["success"]).sum()), len(set(ep3["task"]))
+    print(f"\njudged on mw-dev3 ({n} episodes, {failed} failed, {tasks} tasks)")
+    print("\n".join(interval_tables(iv)))
+    d = iv["difference"]
+    ok = d["pooled"][f"{name} − v4"]["low"] > 0 and all(
+        d[q][f"{name} − v4"]["value"] >= -0.01 for q in ("short", "fixed")
+    )
+    print(f"\nrule met: {ok}")
+    print("\nfor the record, mw-dev3 at every w (not used for the choice):")
+    for w in WEIGHTS:
+        a = aucs(ep3, prod3[w])
+        print(
+            f"  w = {w:<4g} pooled {a['pooled']:.3f}  short {a['short']:.3f}  "
+            f"fixed {a['fixed']:.3f}"
+        )
+
+
+if __name__ == "__main__":
+    main()
