@@ -4,7 +4,9 @@ The hostile client cycles through every attack of issue #12 (grid gaps by timest
 fps and milliseconds; out-of-range and non-finite timestamps and origins; a session id that
 belongs to a good stream; a JPEG whose fill byte hides its size; huge task texts and session
 ids; ScoreEpisode with frames that decode large; a stream that never starts; an index resent
-with another image) and hypothesis-made malformed frames and timestamps. Meanwhile the good
+with another image), those of issue #42 (a session-table flood under another token, resuming a
+good stream's session without its owner token, a burst of streams past `max_streams`) and
+hypothesis-made malformed frames and timestamps. Meanwhile the good
 streams' rewards are bitwise the offline ones, none of them sees an error or a stall, the
 server's RSS stays within a fixed bound, Health says SERVING throughout (and the server is
 serving), and /metrics stays small. The short run is a default test; `-m slow` soaks.
@@ -30,6 +32,10 @@ from dream2reward_client.image import encode_png
 from dream2reward_client.proto import pb, pb_grpc
 
 GOOD = 4
+# the siege's server: bearer tokens (a client's session share is per token), a share the hostile
+# client's own attacks stay under and the flood goes past, and a cap on concurrent streams
+TOKENS = ("good", "hostile", "flood")
+PER_CLIENT, MAX_STREAMS = 64, 32
 # the server's RSS may grow by at most this over its warmed-up size, whatever the attacks
 RSS_BOUND_MB = 300
 TYPED = {
@@ -39,6 +45,7 @@ TYPED = {
     grpc.StatusCode.ALREADY_EXISTS,
     grpc.StatusCode.RESOURCE_EXHAUSTED,
     grpc.StatusCode.DEADLINE_EXCEEDED,
+    grpc.StatusCode.PERMISSION_DENIED,
 }
 
 
@@ -68,6 +75,7 @@ class Hostile:
     def __init__(self, port: int, victims: dict[int, str]):
         self.target = f"localhost:{port}"
         self.stub = pb_grpc.RewardServiceStub(grpc.insecure_channel(self.target))
+        self.auth = (("authorization", "Bearer hostile"),)
         self.victims = victims  # good stream -> the session id of its episode in progress
         self.seen: dict[str, int] = {}  # what the server answered, by code
 
@@ -76,7 +84,8 @@ class Hostile:
 
     def stream(self, reqs, expect_frames: tuple[str, ...] = ()) -> list[pb.FrameScore]:
         try:
-            out = [r.score for r in self.stub.Score(iter(reqs), timeout=60) if r.HasField("score")]
+            calls = self.stub.Score(iter(reqs), timeout=60, metadata=self.auth)
+            out = [r.score for r in calls if r.HasField("score")]
         except grpc.RpcError as e:
             assert e.code() in TYPED, (e.code(), e.details())
             assert "Traceback" not in (e.details() or "")
@@ -143,18 +152,67 @@ class Hostile:
         )
         yield "ScoreEpisode far ahead", lambda: self.episode([PNG, PNG], [0.0, 1e5])
         yield "ScoreEpisode of large frames", lambda: self.episode([big_png] * 30, None)
+        yield "session-table flood", self.flood
+        yield "resume a good session without its owner token", self.takeover
+        yield "a burst of streams past max_streams", self.burst
         yield "hypothesis frames", self.fuzz
 
-    def steal(self) -> None:
-        """Open the good streams' sessions; the camera-paced one early in its episode, so it
-        is surely attached (a finished episode's id is free to take: a fresh session)."""
-        c = RewardClient(self.target)
+    def flood(self, sessions: int = 2 * PER_CLIENT) -> None:
+        """Issue 42: open session after session and leave each (detached) under one token, so
+        the table fills; past its share the server says which limit was hit."""
+        stub = pb_grpc.RewardServiceStub(grpc.insecure_channel(self.target))
+        auth = (("authorization", "Bearer flood"),)
+        for i in range(sessions):
+            try:
+                list(stub.Score(iter([_start(task=f"flood {i}")]), timeout=30, metadata=auth))
+                self._note("OK")
+            except grpc.RpcError as e:
+                assert e.code() == grpc.StatusCode.RESOURCE_EXHAUSTED, (e.code(), e.details())
+                assert "max_sessions_per_client" in e.details()
+                self._note("FLOOD_REFUSED")
+
+    def takeover(self) -> None:
+        """Issue 42: resume a good stream's session by its id alone (another owner token)."""
+        refused = (grpc.StatusCode.ALREADY_EXISTS, grpc.StatusCode.PERMISSION_DENIED)
+        self._camera_stream_just_started()
+        for sid, _ in list(self.victims.values()):
+            start = _start(session_id=sid, resume=True, owner_token="a guess")
+            try:
+                out = list(self.stub.Score(iter([start, _frame(10**6, 10**4)]), metadata=self.auth))
+            except grpc.RpcError as e:
+                # held by its owner: refused; the episode already over: nothing to resume
+                assert e.code() in (*refused, grpc.StatusCode.NOT_FOUND), (e.code(), e.details())
+                self._note("TAKEOVER_" + e.code().name)
+                continue
+            raise AssertionError(f"resumed {sid!r} without its owner token: {out}")
+
+    def burst(self, streams: int = MAX_STREAMS + 16) -> None:
+        """Issue 42: more streams at once than the server takes, each flat out; those past
+        max_streams are refused at their start, RESOURCE_EXHAUSTED."""
+        frames = [_frame(i) for i in range(4)]
+        threads = [
+            threading.Thread(target=self.stream, args=([_start(), *frames],))
+            for _ in range(streams)
+        ]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(120)
+
+    def _camera_stream_just_started(self) -> None:
+        """Wait until the camera-paced good stream is early in an episode (surely attached)."""
         deadline = time.monotonic() + 30
         while time.monotonic() < deadline:
             _, since = self.victims.get(0, ("", -1e9))
             if time.monotonic() - since < 0.5:
-                break
+                return
             time.sleep(0.05)
+
+    def steal(self) -> None:
+        """Open the good streams' sessions; the camera-paced one early in its episode, so it
+        is surely attached (a finished episode's id is free to take: a fresh session)."""
+        c = RewardClient(self.target, token="hostile")
+        self._camera_stream_just_started()
         for sid, _ in list(self.victims.values()):
             try:
                 with c.stream(Episode(task="hostile", session_id=sid)) as s:
@@ -175,7 +233,7 @@ class Hostile:
                 yield pb.ScoreEpisodeRequest(frame=f)
 
         try:
-            self.stub.ScoreEpisode(reqs(), timeout=120)
+            self.stub.ScoreEpisode(reqs(), timeout=120, metadata=self.auth)
             self._note("OK")
         except grpc.RpcError as e:
             assert e.code() in TYPED, (e.code(), e.details())
@@ -213,7 +271,7 @@ class Hostile:
 def _good_stream(target, i, clips, offline, stop, errors, latencies, current):
     """Episode after episode, each under its own session id, published once it is open (the
     hostile client then tries to take it). Stream 0 is paced like a camera (10 fps)."""
-    client = RewardClient(target)
+    client = RewardClient(target, token="good")
     try:
         for episode in range(10**6):
             if stop.is_set():
@@ -243,14 +301,16 @@ def _siege(tiny_ckpt, tiny_model, tmp_path, rounds: int | None, soak_s: float = 
     port, mport = free_port(), free_port()
     proc = d2r_serve(
         tiny_ckpt, port, tmp_path / "server.log", "--metrics-port", str(mport),
-        "--start-timeout-s", "2",
+        "--start-timeout-s", "2", "--auth-tokens", ",".join(TOKENS),
+        "--max-sessions-per-client", str(PER_CLIENT), "--max-streams", str(MAX_STREAMS),
     )  # fmt: skip
     target = f"localhost:{port}"
     clips = {i: moving_square(30 if i == 0 else 12, seed=i) for i in range(GOOD)}
     offline = {i: tiny_model.score_episode(clips[i], f"good task {i % 2}").raw for i in clips}
     health = health_pb2_grpc.HealthStub(grpc.insecure_channel(target))
     try:
-        warm = RewardClient(target)  # warm up allocator and caches before the baseline
+        # warm up allocator and caches before the baseline
+        warm = RewardClient(target, token="good")
         for i in clips:
             with warm.stream(Episode(task=f"good task {i % 2}")) as s:
                 [s.score(f) for f in clips[i]]
@@ -306,6 +366,11 @@ def _siege(tiny_ckpt, tiny_model, tmp_path, rounds: int | None, soak_s: float = 
         assert hostile.seen.get(code), code
     for code in ("INVALID_ARGUMENT", "ALREADY_EXISTS", "DEADLINE_EXCEEDED"):
         assert hostile.seen.get(code), code
+    # issue 42: the flood got its share, then was told; the burst past max_streams was refused
+    assert hostile.seen.get("FLOOD_REFUSED", 0) >= PER_CLIENT, hostile.seen
+    assert hostile.seen.get("RESOURCE_EXHAUSTED"), hostile.seen
+    taken = {k for k in hostile.seen if k.startswith("TAKEOVER_")}
+    assert taken and taken != {"TAKEOVER_NOT_FOUND"}, hostile.seen  # one was tried while held
     assert "INTERNAL" not in hostile.seen
 
 
