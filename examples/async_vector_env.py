@@ -25,14 +25,8 @@ def make_env(task: str, fps: float, size: int):
 
     from dream2reward_client.camera import GridCamera
 
-    env = gym.make(
-        "Meta-World/MT1",
-        env_name=task,
-        render_mode="rgb_array",
-        camera_name="corner",
-        width=size,
-        height=size,
-    )
+    view = {"camera_name": "corner", "width": size, "height": size}  # the training camera
+    env = gym.make("Meta-World/MT1", env_name=task, render_mode="rgb_array", **view)
     return GridCamera(env, fps)
 
 
