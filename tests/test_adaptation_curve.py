@@ -34,6 +34,7 @@ def metrics(served: float) -> dict:
             "Dream2Reward": {"auc": 0.22},
             "paper's reward (w=0)": {"auc": 0.93},
             "angle-only": {"auc": 0.33},
+            "env reward (privileged)": {"auc": 0.83},
         },
         "direction": {"Dream2Reward": {"auc": 0.97}, "angle-only": {"auc": 0.44}},
     }
@@ -55,7 +56,35 @@ def test_the_curve_reads_the_served_rows_and_the_adapt_totals(tmp_path):
     assert rows[1]["paper"] == 0.93 and rows[1]["reversal"] == 0.97
     assert rows[0]["cpu_min"] == 0.0 and rows[1]["cpu_min"] == 11.5
     lines = table(rows)
-    assert lines[2] == "| 0 | 0.620 [0.570, 0.640] | 0.930 | 0.970 | — |"
-    assert lines[3] == "| 10 | 0.960 [0.910, 0.980] | 0.930 | 0.970 | 11.5 (6.0) |"
+    assert rows[0]["env"] == 0.83
+    assert lines[2] == "| 0 | 0.620 [0.570, 0.640] | nan | 0.930 | 0.970 | — |"
+    assert lines[3] == "| 10 | 0.960 [0.910, 0.980] | nan | 0.930 | 0.970 | 11.5 (6.0) |"
     with pytest.raises(ValueError, match="CPU min in all"):
         adapt_minutes(LOG.rsplit("\n", 2)[0])  # a run that did not finish
+
+
+def test_experts_vs_failed_leaves_out_the_failure_modes_that_succeeded(tmp_path):
+    """Experts against failed episodes: a noise rollout that reached success is neither."""
+    import numpy as np
+
+    from research.adaptation_curve import experts_vs_failed
+
+    ids = ["e0", "e1", "n-ok", "f0", "f1"]
+    means = [1.0, 0.9, 0.1, 0.5, 0.95]  # the successful noise rollout scores lowest
+    np.savez(
+        tmp_path / "streams.npz",
+        **{f"episode/{k}": v for k, v in episode_columns(ids).items()},
+        success=np.array([1, 1, 1, 0, 0]),
+        **{f"Dream2Reward/{i}": np.array([m]) for i, m in enumerate(means)},
+    )
+    modes = {"e0": "expert", "e1": "expert", "n-ok": "noise", "f0": "stall", "f1": "undo"}
+    # pairs (expert, failed): (1.0 > 0.5), (1.0 > 0.95), (0.9 > 0.5), (0.9 < 0.95): 3 of 4
+    assert experts_vs_failed(tmp_path, modes) == 0.75
+
+
+def episode_columns(ids: list[str]) -> dict:
+    from dream2reward.evaluation.comparison import EPISODE_KEYS
+
+    cols = {k: ["x"] * len(ids) for k in EPISODE_KEYS}
+    cols["id"] = ids
+    return cols
