@@ -79,6 +79,8 @@ def _summary(lat: list[float], frames: int, wall: float) -> dict:
         "throughput_fps": frames / wall if wall else 0.0,
         "p50_ms": float(np.percentile(a, 50)),
         "p99_ms": float(np.percentile(a, 99)),
+        "max_ms": float(np.max(a)),
+        "over_2s": int(np.sum(a > 2000.0)),  # frames answered after more than 2 s
     }
 
 

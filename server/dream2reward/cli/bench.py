@@ -114,13 +114,14 @@ def _target(args: argparse.Namespace, cfg) -> int:
     from dream2reward.benchmarks.bench import load_run
 
     print(
-        f"{'streams':>8} {'frames/s':>9} {'p50 ms':>8} {'p99 ms':>8} {'errors':>6}  ({args.target})"
+        f"{'streams':>8} {'frames/s':>9} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8} {'> 2 s':>6} "
+        f"{'errors':>6}  ({args.target})"
     )
     for c in cfg.concurrency:
         r = load_run(args.target, c, cfg)
         print(
             f"{c:>8} {r['throughput_fps']:>9.1f} {r['p50_ms']:>8.1f} {r['p99_ms']:>8.1f} "
-            f"{r['errors']:>6}",
+            f"{r['max_ms']:>8.1f} {r['over_2s']:>6} {r['errors']:>6}",
             flush=True,
         )
     return 0
