@@ -35,8 +35,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--model", default="default", help="checkpoint to start from (default: embedded)"
     )
-    p.add_argument("--steps", type=int, default=2000, help="field fine-tuning steps")
-    p.add_argument("--lr", type=float, default=1e-4, help="field fine-tuning learning rate")
+    # the recipe's defaults, chosen on a validation set (docs/research/adaptation): about 15
+    # CPU minutes on a 2-core machine for 10 demonstrations per task of 12 tasks
+    p.add_argument("--steps", type=int, default=1200, help="field fine-tuning steps")
+    p.add_argument("--lr", type=float, default=3e-4, help="field fine-tuning learning rate")
     p.add_argument(
         "--ema-decay",
         type=float,
@@ -50,7 +52,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         default="train",
         help="train: a new progress head on the demos; drop: serve the paper's reward alone",
     )
-    p.add_argument("--head-steps", type=int, default=4000, help="progress head training steps")
+    p.add_argument("--head-steps", type=int, default=2000, help="progress head training steps")
+    p.add_argument(
+        "--calibrate-per-task",
+        type=int,
+        default=5,
+        help="demonstrations per task the calibration (mu, sigma) is estimated on",
+    )
     p.add_argument(
         "--val", type=Path, default=None, help="labelled rollouts: print before / after figures"
     )
@@ -125,7 +133,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         update_config(model, progress_weight=0.0)
     with Stage("calibrate") as st:
-        calibrate(model, args.data)
+        calibrate(model, args.data, max_per_task=args.calibrate_per_task)
     stages.append(st)
     (model / FAMILIARITY).unlink(missing_ok=True)  # the old camera's frames
     if len(records) >= 2 * HELD_OUT_EVERY:
