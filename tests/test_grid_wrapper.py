@@ -103,6 +103,9 @@ def test_the_wrappers_take_an_address_like_the_vector_ones_and_limits_read_as_at
         assert info.limits.max_sessions == info.limits["max_sessions"] > 0
         with pytest.raises(AttributeError, match="no limit 'max_sesions'"):
             _ = info.limits.max_sesions
+        assert info.reward.eps_num == info.reward["eps_num"] > 0  # typed like the limits
+        with pytest.raises(AttributeError, match="no reward constant 'tau'"):
+            _ = info.reward.tau
 
 
 @pytest.mark.parametrize("between", ["hold", "spread"])

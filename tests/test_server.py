@@ -99,7 +99,7 @@ def test_streamed_equals_offline_with_the_default_models_readout(tmp_path):
     assert offline.valid.sum() == len(FRAMES) - 8
     with running_server(model) as srv, RewardClient(f"localhost:{srv.port}") as c:
         info = c.info()
-        assert info.horizon == 8 and info.reward["eps_rest"] == 3.0
+        assert info.horizon == 8 and info.reward["eps_rest"] == info.reward.eps_rest == 3.0
         with c.stream(Episode(task="push the square")) as s:
             results = list(s.score_many(FRAMES))
     assert [r.ready for r in results] == list(offline.valid)

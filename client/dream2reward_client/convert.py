@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 
 from dream2reward_client.proto import pb
-from dream2reward_client.types import FrameResult, Limits, ModelInfo, TrainingScope
+from dream2reward_client.types import FrameResult, Limits, ModelInfo, RewardConstants, TrainingScope
 
 
 def frame_result(s: pb.FrameScore) -> FrameResult:
@@ -52,7 +52,9 @@ def model_info(m: pb.ModelInfo) -> ModelInfo:
         encoder_call_sizes=(m.encoder_call_sizes.lo, m.encoder_call_sizes.hi),
         torch_version=m.torch_version,
         limits=Limits({f.name: getattr(lim, f.name) for f in lim.DESCRIPTOR.fields}),
-        reward={f.name: getattr(m.reward, f.name) for f in m.reward.DESCRIPTOR.fields},
+        reward=RewardConstants(
+            {f.name: getattr(m.reward, f.name) for f in m.reward.DESCRIPTOR.fields}
+        ),
         motion_floor=m.motion_floor,
         flow_target=m.flow_target,
         server_id=m.server_id,

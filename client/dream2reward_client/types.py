@@ -72,15 +72,31 @@ class EpisodeResult:
         return float(np.percentile(np.array(phi, dtype=np.float64), 90.0)) if phi else math.nan
 
 
-class Limits(dict):
-    """The server's limits by setting name (`max_sessions`, `max_frame_bytes`, ...): a dict, and
-    each limit an attribute too (`info.limits.max_sessions`), like the rest of ModelInfo."""
+class _Named(dict):
+    """A dict of the server's named values whose keys are attributes too."""
+
+    what = "value"
 
     def __getattr__(self, name: str):
         try:
             return self[name]
         except KeyError:
-            raise AttributeError(f"no limit {name!r}; the server's: {', '.join(self)}") from None
+            known = ", ".join(self)
+            raise AttributeError(f"no {self.what} {name!r}; the server's: {known}") from None
+
+
+class Limits(_Named):
+    """The server's limits by setting name (`max_sessions`, `max_frame_bytes`, ...): a dict, and
+    each limit an attribute too (`info.limits.max_sessions`), like the rest of ModelInfo."""
+
+    what = "limit"
+
+
+class RewardConstants(_Named):
+    """The reward's constants as served, by the paper's names: `eps_num` (ε_num), `tau_m` (τ_m),
+    `lambda_pen` (λ_pen), `eps_rest` (ε_rest); a dict, and each an attribute too."""
+
+    what = "reward constant"
 
 
 @dataclass(frozen=True)
@@ -108,7 +124,7 @@ class ModelInfo:
     torch_version: str = ""
     # the reward's constants as served: eps_num (ε_num), tau_m (τ_m), lambda_pen (λ_pen),
     # eps_rest (ε_rest, the cosine's rest coordinate; 0 = the paper's cosine)
-    reward: dict = field(default_factory=dict)
+    reward: RewardConstants = field(default_factory=lambda: RewardConstants())
     # 5th percentile of training displacement norms (normalised latents); 0 if not stored
     motion_floor: float = 0.0
     flow_target: str = ""  # "endpoint" (the paper) or "displacement"
