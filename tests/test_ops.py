@@ -326,7 +326,9 @@ def test_sigkill_and_sigterm_then_restart_with_the_client_defaults(tiny_ckpt, ti
     for i, (raws, reconnects) in results.items():
         off = tiny_model.score_episode(clips[i], f"task {i % 2}").raw
         assert np.array_equal(np.array(raws), off, equal_nan=True), (i, raws)
-        assert reconnects >= 2
+        # the SIGKILL always costs a reconnect; after SIGTERM the drain lets a stream that is
+        # nearly done finish on the old server (flaky in CI when counted as a second one)
+        assert reconnects >= 1
 
 
 def test_a_port_in_use_is_one_line_before_the_model_loads(tiny_model, tmp_path):
