@@ -136,7 +136,7 @@ PYTHON_CHECKS = (
     ("print(client.info().fps", "exact"),
     ("score_many(frames[:12])", "exact"),
     ("Dream2RewardWrapper(env, client", "shape"),  # Meta-World: a new goal on every reset
-    ("Dream2RewardVectorWrapper(SyncVectorEnv", "shape"),
+    ("SyncVectorEnv([lambda: GridCamera(make_door(), fps)] * 4)", "shape"),
     ("RewardModel.load()", "exact"),
 )
 
