@@ -570,3 +570,13 @@ def test_adapt_s_ema_follows_a_short_fine_tune():
     assert ema_decay(600) == pytest.approx(1 - 1 / 60) and 0.999**600 > 0.5
     assert ema_decay(600) ** 600 < 1e-4 and ema_decay(100_000) == 0.999
     assert 0 < ema_decay(2) < 1  # tiny test runs stay a moving average
+
+
+def test_adapt_refuses_an_ema_decay_or_calibration_count_out_of_range(tmp_path, capsys):
+    from dream2reward.cli.main import main
+
+    out = ["adapt", "--data", str(tmp_path / "d"), "--out", str(tmp_path / "a")]
+    for bad, says in ((["--ema-decay", "1.5"], "in (0, 1)"), (["--calibrate-per-task", "0"], "1")):
+        assert main([*out, *bad]) == 2
+        assert says in capsys.readouterr().err
+    assert not (tmp_path / "a").exists()

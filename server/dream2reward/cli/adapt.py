@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import shutil
+import sys
 import time
 from pathlib import Path
 
@@ -93,6 +94,12 @@ def run(args: argparse.Namespace) -> int:
     from dream2reward.model.reward_model import default_model_path
     from dream2reward.training.trainer import TrainConfig, positive_episodes, train
 
+    if args.ema_decay is not None and not 0.0 < args.ema_decay < 1.0:
+        print(f"d2r adapt: --ema-decay {args.ema_decay}: pass a decay in (0, 1)", file=sys.stderr)
+        return 2
+    if args.calibrate_per_task < 1:
+        print("d2r adapt: --calibrate-per-task must be at least 1", file=sys.stderr)
+        return 2
     start = default_model_path() if args.model == "default" else Path(args.model)
     base = load_weights(start).config
     records = positive_episodes(args.data)  # refuses a failure before any work
