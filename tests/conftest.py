@@ -64,6 +64,12 @@ def write_tiny_checkpoint(path, cfg: ModelConfig | None = None, seed: int = 0, m
     return save_model(path, cfg, field, norm, frozen_noise(cfg), target=target, meta=meta)
 
 
+def onnx_checkpoint(path):
+    """The tiny checkpoint as the default model is served: encoder on ONNX Runtime, 1 step."""
+    vision = EncoderSpec(TINY_VISION.id, options={**TINY_VISION.options, "runtime": "onnxruntime"})
+    return write_tiny_checkpoint(path, tiny_config(vision=vision, ode_steps=1))
+
+
 def add_progress_head(ckpt, weight: float = 0.5, seed: int = 0, reads: int = 4, **meta_changes):
     """Give checkpoint `ckpt` a random progress head (model.progress_head) on its encoders and
     grid, written as `d2r train-baseline` writes one, reading the `reads` newest latents, and
@@ -133,11 +139,12 @@ def tiny_model(tiny_ckpt):
     return RewardModel.load(tiny_ckpt)
 
 
-@pytest.fixture(scope="session", params=["endpoint", "displacement", "strided"])
+@pytest.fixture(scope="session", params=["endpoint", "displacement", "strided", "onnx-1step"])
 def any_model(request, tmp_path_factory):
     """The tiny model in both flow spaces (displacement: also a scaled start noise, and the
     default model's kind of readout: a longer horizon and the rest coordinate at a floor),
-    and with a spaced-out history (history stride 3)."""
+    with a spaced-out history (history stride 3), and as the default is served (its encoder
+    run by ONNX Runtime, a one-step distilled field)."""
     from dream2reward import RewardModel
     from dream2reward.model.reward import RewardParams
     from dream2reward.model.target import TargetSpace
@@ -147,6 +154,8 @@ def any_model(request, tmp_path_factory):
     if request.param == "strided":
         cfg = tiny_config(history_stride=3)
         return RewardModel.load(write_tiny_checkpoint(tmp_path_factory.mktemp("hs") / "s", cfg))
+    if request.param == "onnx-1step":
+        return RewardModel.load(onnx_checkpoint(tmp_path_factory.mktemp("ort") / "o"))
     cfg = tiny_config(
         target=TargetSpace.DISPLACEMENT,
         noise_scale=0.5,

@@ -229,3 +229,24 @@ def test_a_missing_weights_package_is_a_worded_error(monkeypatch):
     monkeypatch.setitem(efficientnet.WEIGHTS, "efficientnet-lite0", ("no_such_pkg_d2r", "X"))
     with pytest.raises(MissingExtraError, match="no-such-pkg-d2r is missing; reinstall"):
         build_visual(EncoderSpec("efficientnet-lite0"))
+
+
+def test_onnx_runtime_encoder_matches_torch_is_batch_invariant_and_is_its_own_identity():
+    """runtime=onnxruntime: the same network exported in memory, within float error of the
+    torch path, bitwise the same latent at every verified call size, and another identity (a
+    latent cache or calibration of one runtime is never read for the other)."""
+    from dream2reward.foundations.batch_invariance import FrameEncoder
+
+    opts = {**TINY_VISION.options, "crop": "center"}
+    a = build_visual(EncoderSpec(TINY_VISION.id, options=opts))
+    b = build_visual(EncoderSpec(TINY_VISION.id, options={**opts, "runtime": "onnxruntime"}))
+    assert a.spec.identity() != b.spec.identity() and not b.traceable
+    frames = [f for f in moving_square(7, size=80)]
+    za, zb = encode_frames(a, frames), encode_frames(b, frames)
+    assert za.shape == zb.shape and torch.allclose(za, zb, atol=1e-4, rtol=1e-4)
+    sizes = FrameEncoder.of(b).sizes()
+    assert sizes.hi > sizes.lo  # the probe found a range on ONNX Runtime's kernels
+    alone = torch.cat([encode_frames(b, [f]) for f in frames])
+    assert torch.equal(alone, zb)
+    with pytest.raises(InputError, match="runtime must be one of"):
+        build_visual(EncoderSpec(TINY_VISION.id, options={**opts, "runtime": "tensorrt"}))

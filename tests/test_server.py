@@ -107,6 +107,23 @@ def test_streamed_equals_offline_with_the_default_models_readout(tmp_path):
     assert same([r.angular for r in results], offline.angular)
 
 
+def test_streamed_equals_offline_on_onnx_runtime_with_a_one_step_field(tmp_path):
+    """The default model's numerics (its encoder on ONNX Runtime, a distilled one-step field)
+    keep the contract: every frame streamed is bitwise the frame scored offline."""
+    from conftest import onnx_checkpoint
+    from dream2reward import RewardModel
+
+    model = RewardModel.load(onnx_checkpoint(tmp_path / "m"))
+    offline = model.score_episode(FRAMES, "push the square")
+    with running_server(model) as srv, RewardClient(f"localhost:{srv.port}") as c:
+        s = c.stream(Episode(task="push the square"))
+        with s:
+            results = list(s.score_many(FRAMES))
+    assert [r.ready for r in results] == list(offline.valid)
+    assert same([r.raw for r in results], offline.raw)
+    assert same([r.magnitude for r in results], offline.magnitude)
+
+
 def test_a_spaced_out_history_streams_and_resumes_as_offline(tmp_path):
     """A model whose context latents are 3 grid steps apart: the handshake reports the
     stride, and a session rebuilt on a fresh server from the client's kept frames (it must

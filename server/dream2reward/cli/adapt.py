@@ -69,19 +69,20 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 class Stage:
     """Wall and CPU seconds of one stage (CPU: every thread of this process)."""
 
-    def __init__(self, name: str):
-        self.name = name
+    def __init__(self, name: str, command: str = "adapt"):
+        self.name, self.command = name, command
 
     def __enter__(self) -> Stage:
         self.wall, self.cpu = time.perf_counter(), time.process_time()
-        print(f"[adapt] {self.name} ...", flush=True)
+        print(f"[{self.command}] {self.name} ...", flush=True)
         return self
 
     def __exit__(self, *exc) -> None:
         self.wall = time.perf_counter() - self.wall
         self.cpu = time.process_time() - self.cpu
         if exc[0] is None:
-            print(f"[adapt] {self.name}: {self.wall / 60:.1f} min, {self.cpu / 60:.1f} CPU min")
+            took = f"{self.wall / 60:.1f} min, {self.cpu / 60:.1f} CPU min"
+            print(f"[{self.command}] {self.name}: {took}")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -164,12 +165,14 @@ def ema_decay(steps: int) -> float:
     return min(0.999, 1.0 - 10.0 / max(steps, 20))
 
 
-def compare_on(val: Path, before: Path, after: Path, out: Path) -> None:
-    """Print the before / after figures of two models on the user's labelled rollouts."""
+def compare_on(
+    val: Path, before: Path, after: Path, out: Path, names: tuple[str, str] = ("before", "after")
+) -> None:
+    """Print the figures of two models (before / after) on the user's labelled rollouts."""
     from dream2reward.evaluation.runner import PAPER, evaluate
 
     rows = []
-    for name, m in (("before", before), ("after", after)):
+    for name, m in zip(names, (before, after), strict=True):
         r = evaluate(m, val, out / f"eval-{name}", quick=True, progress=True)
         methods, d = r["methods"], r.get("direction", {}).get("Dream2Reward", {})
         paper = methods.get(PAPER, methods["Dream2Reward"])["auc"]

@@ -7,6 +7,7 @@
     d2r data metaworld --out DIR               render Meta-World demonstrations / rollouts
     d2r train --data DIR --out RUN             train a field on positive demonstrations
     d2r adapt --data MY_DEMOS --out RUN        the model adapted to your camera (few demos)
+    d2r distill --data DEMOS --out RUN         a field that takes fewer Euler steps (faster)
     d2r calibrate --model CKPT --data DIR      per-task (μ, σ) of the raw reward
     d2r familiarity --model CKPT --data DIR    fit the familiarity signal (per frame)
     d2r label --model CKPT --data DIR --out D  per-step rewards for a whole dataset (--ray: on Ray)
@@ -33,6 +34,7 @@ from dream2reward.cli import (
     cluster,
     compare,
     data,
+    distill,
     evaluate,
     familiarity,
     info,
@@ -52,6 +54,7 @@ COMMANDS = (
     data,
     train,
     adapt,
+    distill,
     calibrate,
     familiarity,
     baseline,

@@ -46,6 +46,8 @@ WEIGHTS = {
 LAYERS = ("stage3", "stage4", "stage5", "stage6", "stage7", "head")
 DEFAULT_OPTIONS = {"image_size": 128, "layer": "stage5", "pool": 1}
 CROPS = ("none", "center")  # `crop` is recorded only when given (older specs: "none")
+# who runs the network (encoders.onnx_graph); recorded only when given (older specs: torch)
+RUNTIMES = ("torch", "onnxruntime")
 IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32)
 IMAGENET_STD = np.array([0.229, 0.224, 0.225], dtype=np.float32)
 CL = torch.channels_last
@@ -115,6 +117,16 @@ class EfficientNetLiteEncoder(VisualEncoder):
         side = -(-self.image_size // stages[layers[0]][2]) // self.pool
         self.latent_shape = (sum(stages[k][1] for k in layers), side, side)
         self.freeze()
+        runtime = opts.get("runtime", "torch")
+        if runtime not in RUNTIMES:
+            raise InputError(f"{spec.id} runtime must be one of {RUNTIMES}, got {runtime!r}")
+        self._onnx = None
+        if runtime == "onnxruntime":  # an ONNX Runtime session cannot be traced by torch
+            from dream2reward.encoders.onnx_graph import OnnxGraph
+
+            self.traceable = False
+            example = self.preprocess([np.zeros((self.image_size,) * 2 + (3,), np.uint8)])
+            self._onnx = OnnxGraph(_TorchFeatures(self), example)
 
     def preprocess(self, frames: Sequence[np.ndarray]) -> torch.Tensor:
         s = self.image_size
@@ -132,6 +144,11 @@ class EfficientNetLiteEncoder(VisualEncoder):
         return torch.from_numpy(out).permute(0, 3, 1, 2).contiguous(memory_format=CL)
 
     def features(self, pixels: torch.Tensor) -> torch.Tensor:
+        if self._onnx is not None:
+            return self._onnx(pixels)
+        return self.torch_features(pixels)
+
+    def torch_features(self, pixels: torch.Tensor) -> torch.Tensor:
         net = self.net
         x = pixels.contiguous(memory_format=CL)
         x = net._swish(net._bn0(net._conv_stem(x)))
@@ -149,3 +166,14 @@ class EfficientNetLiteEncoder(VisualEncoder):
         if self.pool > 1:
             x = torch.nn.functional.avg_pool2d(x, self.pool)
         return x.contiguous()  # (N, C, h, w), plain layout for everything downstream
+
+
+class _TorchFeatures(torch.nn.Module):
+    """The torch path of an encoder's features as a module's forward (what ONNX exports)."""
+
+    def __init__(self, encoder: EfficientNetLiteEncoder):
+        super().__init__()
+        self.encoder = encoder
+
+    def forward(self, pixels: torch.Tensor) -> torch.Tensor:
+        return self.encoder.torch_features(pixels)

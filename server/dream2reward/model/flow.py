@@ -52,16 +52,35 @@ def euler_times(steps: int) -> list[float]:
     return [k * dt for k in range(steps)]
 
 
-@torch.no_grad()
 def euler_integrate(
     velocity: Callable[[torch.Tensor, int], torch.Tensor], x0: torch.Tensor, steps: int
 ) -> torch.Tensor:
-    """x ← x + Δτ · velocity(x, k) for k = 0 .. steps-1, from x0 -> x_1 (velocity at τ_k)."""
+    """x ← x + Δτ · velocity(x, k) for k = 0 .. steps-1, from x0 -> x_1 (velocity at τ_k).
+    Differentiable (training.distill backpropagates through it); samplers call it under
+    no_grad."""
     x = x0
     dt = 1.0 / steps
     for k in range(steps):
         x = x + dt * velocity(x, k)
     return x
+
+
+def euler_flow(
+    field: VelocityField,
+    x0: torch.Tensor,
+    history: torch.Tensor,
+    kappa: torch.Tensor,
+    goal: torch.Tensor,
+    steps: int,
+) -> torch.Tensor:
+    """Integrate dx/dτ = v_θ(x, τ | c) from x0 (N, C, h, w) at τ=0 to τ=1 -> x_1, with the
+    field in its own mode (differentiable: training.distill trains through it)."""
+    taus = euler_times(steps)
+
+    def velocity(x: torch.Tensor, k: int) -> torch.Tensor:
+        return field(x, torch.full((len(x),), taus[k]), history, kappa, goal)
+
+    return euler_integrate(velocity, x0, steps)
 
 
 @torch.no_grad()
@@ -73,10 +92,5 @@ def euler_sample(
     goal: torch.Tensor,
     steps: int,
 ) -> torch.Tensor:
-    """Integrate dx/dτ = v_θ(x, τ | c) from x0 (N, C, h, w) at τ=0 to τ=1 -> x_1."""
-    taus = euler_times(steps)
-
-    def velocity(x: torch.Tensor, k: int) -> torch.Tensor:
-        return field(x, torch.full((len(x),), taus[k]), history, kappa, goal)
-
-    return euler_integrate(velocity, x0, steps)
+    """The sampler: euler_flow without gradients."""
+    return euler_flow(field, x0, history, kappa, goal, steps)

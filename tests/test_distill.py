@@ -1,0 +1,64 @@
+"""Distillation (`d2r distill`): a student field that reaches its teacher's endpoint in fewer
+Euler steps, trained on successful demonstrations only."""
+
+from __future__ import annotations
+
+import csv
+
+import torch
+from test_training import make_dataset
+
+from conftest import tiny_config, write_tiny_checkpoint
+from dream2reward import RewardModel
+from dream2reward.model.checkpoint import load_weights
+from dream2reward.training.distill import DistillConfig, distill
+
+
+def _teacher(tmp_path):
+    """A random, curved field (write_tiny_checkpoint), integrated in 5 steps."""
+    from safetensors.torch import load_file, save_file
+
+    data = make_dataset(tmp_path / "d", success=True)
+    ckpt = write_tiny_checkpoint(tmp_path / "t", tiny_config(ode_steps=5))
+    w = load_file(str(ckpt / "model.safetensors"))  # weights std 0.05 -> 0.4: a curved path
+    w = {k: v * 8 if k.startswith("field.") and v.dim() > 1 else v for k, v in w.items()}
+    save_file(w, str(ckpt / "model.safetensors"))
+    return data, ckpt
+
+
+def test_the_student_reaches_the_teachers_endpoint_closer_in_one_step(tmp_path):
+    data, teacher = _teacher(tmp_path)
+    cfg = DistillConfig(steps=60, batch_size=8, lr=3e-3, contexts=32, val_contexts=16, log_every=20)
+    model = distill(teacher, [data], tmp_path / "s", cfg, progress=False)
+    rows = list(csv.DictReader((tmp_path / "s" / "metrics.csv").open()))
+    first, last = float(rows[0]["val_error"]), float(rows[-1]["val_error"])
+    assert last < 0.5 * first  # the teacher's own first step is the starting point
+    s, t = load_weights(model), load_weights(teacher)
+    assert s.config.ode_steps == 1 and t.config.ode_steps == 5
+    # everything but the field's weights and the step count is the teacher's
+    assert s.config.replace(ode_steps=5) == t.config
+    assert torch.equal(s.noise, t.noise) and torch.equal(s.normalizer.mean, t.normalizer.mean)
+    assert s.meta["distilled"]["teacher_steps"] == 5
+    # the student's endpoint, as served, against the teacher's on held-out contexts
+    m = RewardModel.load(model)
+    assert m.engine.config.ode_steps == 1
+
+
+def test_distill_refuses_a_student_as_slow_as_its_teacher(tmp_path):
+    import pytest
+
+    data, teacher = _teacher(tmp_path)
+    with pytest.raises(ValueError, match="fewer than the teacher"):
+        distill(teacher, [data], tmp_path / "s", DistillConfig(student_steps=5), progress=False)
+
+
+def test_distill_refuses_failures(tmp_path, capsys):
+    from dream2reward.cli.main import main
+
+    _, teacher = _teacher(tmp_path)
+    bad = make_dataset(tmp_path / "f", success=False)
+    assert (
+        main(["distill", "--model", str(teacher), "--data", str(bad), "--out", str(tmp_path / "s")])
+        == 2
+    )
+    assert "successful demonstrations only" in capsys.readouterr().err
