@@ -22,6 +22,10 @@ same vertical field of view, so its central square is the view a square camera s
 squashes the whole frame, as models before this option did); then resize with area
 interpolation to `image_size`², scale to [0, 1], normalise with ImageNet mean/std (the
 package's own reference preprocessing). BatchNorm runs in eval mode with ImageNet statistics.
+
+Runtime (option `runtime`, recorded only when given): "torch" (channels-last, TorchScript
+traces) or "onnxruntime", the same network exported in memory and run by ONNX Runtime
+(encoders.onnx_graph): 2-4× less time a frame here, other last bits, its own identity.
 """
 
 from __future__ import annotations
