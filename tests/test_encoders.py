@@ -250,3 +250,18 @@ def test_onnx_runtime_encoder_matches_torch_is_batch_invariant_and_is_its_own_id
     assert torch.equal(alone, zb)
     with pytest.raises(InputError, match="runtime must be one of"):
         build_visual(EncoderSpec(TINY_VISION.id, options={**opts, "runtime": "tensorrt"}))
+
+
+def test_a_progress_head_on_torch_latents_reads_the_onnx_runtimes(tmp_path):
+    """The runtime decides the last bits, not the latent space: a head trained on the torch
+    path's latents serves beside the same encoder on ONNX Runtime; another layer is refused."""
+    from conftest import add_progress_head, onnx_checkpoint
+
+    ckpt = onnx_checkpoint(tmp_path / "o")
+    torch_opts = dict(TINY_VISION.options)
+    add_progress_head(ckpt, vision={"id": TINY_VISION.id, "path": None, "options": torch_opts})
+    assert RewardModel.load(ckpt).engine.progress_history == 4
+    other = {**torch_opts, "layer": "stage4"}
+    add_progress_head(ckpt, vision={"id": TINY_VISION.id, "path": None, "options": other})
+    with pytest.raises(CheckpointError, match="progress head must be"):
+        RewardModel.load(ckpt)

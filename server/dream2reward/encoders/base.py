@@ -36,6 +36,12 @@ class EncoderSpec:
     def from_dict(cls, d: dict[str, Any]) -> EncoderSpec:
         return cls(id=d["id"], path=d.get("path"), options=dict(d.get("options") or {}))
 
+    def latent_options(self) -> dict[str, Any]:
+        """The options the latent space depends on: all but `runtime`, which decides only the
+        last bits (encoders.onnx_graph). A network trained on one runtime's latents (a
+        progress head) reads the other's."""
+        return {k: v for k, v in self.options.items() if k != "runtime"}
+
     def identity(self) -> str:
         """What must match between a checkpoint and the encoder it is loaded with (not the path)."""
         return json.dumps({"id": self.id, "options": self.options}, sort_keys=True)

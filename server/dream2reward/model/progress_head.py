@@ -19,6 +19,7 @@ import torch.nn.functional as F
 from safetensors.torch import load_file
 from torch import nn
 
+from dream2reward.encoders.base import EncoderSpec
 from dream2reward.foundations.errors import CheckpointError
 from dream2reward.model.context import context_span
 from dream2reward.model.field import FiLMBlock, RowLinear
@@ -140,7 +141,8 @@ def load_progress_head(path: Path, config, field_norm: LatentNormalizer) -> Prog
         "fps": meta.get("fps"),
     }
     options = (vision.get("options"), language.get("options"))
-    if theirs != mine or options != (config.vision.options, config.language.options):
+    space = (EncoderSpec.from_dict(vision).latent_options(), language.get("options"))
+    if theirs != mine or space != (config.vision.latent_options(), config.language.options):
         raise CheckpointError(
             f"{d}: a progress head must be a `d2r train-baseline --kind progress` checkpoint on "
             f"the model's encoders and grid ({mine}, encoder options "
