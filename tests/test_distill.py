@@ -19,7 +19,15 @@ def _teacher(tmp_path):
     from safetensors.torch import load_file, save_file
 
     data = make_dataset(tmp_path / "d", success=True)
-    ckpt = write_tiny_checkpoint(tmp_path / "t", tiny_config(ode_steps=5))
+    from dream2reward.encoders import EncoderSpec
+
+    # the encoders' specs with every option spelled out, as `d2r train` records them
+    vision = EncoderSpec(
+        "efficientnet-lite0", options={"image_size": 64, "layer": "stage5", "pool": 1}
+    )
+    language = EncoderSpec("minilm", options={"pooling": "mean", "max_length": 64})
+    cfg = tiny_config(ode_steps=5, vision=vision, language=language)
+    ckpt = write_tiny_checkpoint(tmp_path / "t", cfg)
     w = load_file(str(ckpt / "model.safetensors"))  # weights std 0.05 -> 0.4: a curved path
     w = {k: v * 8 if k.startswith("field.") and v.dim() > 1 else v for k, v in w.items()}
     save_file(w, str(ckpt / "model.safetensors"))
@@ -62,3 +70,18 @@ def test_distill_refuses_failures(tmp_path, capsys):
         == 2
     )
     assert "successful demonstrations only" in capsys.readouterr().err
+
+
+def test_adapting_a_distilled_model_integrates_the_fine_tuned_flow_with_the_teachers_steps(
+    tmp_path,
+):
+    """`d2r adapt` trains a flow again (flow matching at every τ): a one-step student's
+    fine-tune is served with its teacher's Euler steps, not the student's one."""
+    from dream2reward.cli.main import main
+
+    data, teacher = _teacher(tmp_path)
+    cfg = DistillConfig(steps=2, batch_size=4, contexts=8, val_contexts=4, log_every=1)
+    student = distill(teacher, [data], tmp_path / "s", cfg, progress=False)
+    run = ["adapt", "--model", str(student), "--data", str(data), "--steps", "2"]
+    assert main([*run, "--out", str(tmp_path / "a"), "--heads", "drop"]) == 0
+    assert load_weights(tmp_path / "a" / "model").config.ode_steps == 5

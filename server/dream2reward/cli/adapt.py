@@ -2,7 +2,9 @@
 a handful of your successful demonstrations, in one command.
 
 1. The field, warm-started from `--model` (default: the embedded model), is fine-tuned on the
-   demonstrations (`d2r train --init`; successful demonstrations only, as always).
+   demonstrations (`d2r train --init`; successful demonstrations only, as always). A start
+   distilled to fewer Euler steps (`d2r distill`) is fine-tuned as a flow again, so the
+   adapted field is integrated with its teacher's steps (`d2r distill` it again for speed).
 2. The progress term: `--heads train` fits a new progress head on the same demonstrations
    (label `success` where the episodes recorded the env's success flag, else `time`) and
    serves it at weight 1; `--heads drop` serves without one (progress_weight 0: the paper's
@@ -102,7 +104,11 @@ def run(args: argparse.Namespace) -> int:
         print("d2r adapt: --calibrate-per-task must be at least 1", file=sys.stderr)
         return 2
     start = default_model_path() if args.model == "default" else Path(args.model)
-    base = load_weights(start).config
+    weights = load_weights(start)
+    base = weights.config
+    distilled = weights.meta.get("distilled")
+    if distilled:  # fine-tuning trains a flow again: integrate it as the teacher was
+        base = base.replace(ode_steps=int(distilled["teacher_steps"]))
     records = positive_episodes(args.data)  # refuses a failure before any work
     stages = []
     with Stage("fine-tune the field") as st:
