@@ -211,4 +211,4 @@ def test_the_default_model_ships_a_familiarity_and_the_sample_clip_is_familiar()
     frames = np.load(default_model_path().parent / "sample_clip.npz")["frames"]
     s = model.score_episode(frames, "open the door with a revolving joint", fps=80 / 3)
     assert not fam.unfamiliar(s.familiarity) and s.episode_familiarity > fam.threshold
-    assert digest(default_model_path()) == "93eff7dd40f2"
+    assert digest(default_model_path()) == "75107bc177ab"

@@ -1,6 +1,6 @@
 """What the model's training frames looked like, and the check the wrappers make against it.
 
-The default model (`metaworld-mt50-v7`) was trained on Meta-World's `corner` camera, 224×224
+The default model (`metaworld-mt50-v8`, as v7 before it) was trained on Meta-World's `corner` camera, 224×224
 renders, flipped upright (MuJoCo's offscreen frames come upside down), shrunk to its 128 px
 input. A frame from another camera, upside down, or of another shape is not what the reward was
 learned on, and its rewards mean little; the wrappers say so on the first frame of each env
