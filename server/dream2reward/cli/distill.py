@@ -13,12 +13,19 @@ import argparse
 import sys
 from pathlib import Path
 
+HELP = "a field that reaches its teacher in fewer Euler steps"
+
+
+def add_stub(sub: argparse._SubParsersAction) -> None:
+    """The command's name and help alone: its flags' defaults load torch (DistillConfig)."""
+    sub.add_parser("distill", help=HELP)
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     from dream2reward.training.distill import DistillConfig
 
     d = DistillConfig()
-    p = sub.add_parser("distill", help="a field that reaches its teacher in fewer Euler steps")
+    p = sub.add_parser("distill", help=HELP)
     p.add_argument(
         "--data", type=Path, action="append", required=True, help="successful demos (repeatable)"
     )
