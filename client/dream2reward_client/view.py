@@ -1,12 +1,13 @@
 """What the model's training frames looked like, and the check the wrappers make against it.
 
-The default model (`metaworld-mt50-v8`, as v7 before it) was trained on Meta-World's `corner` camera, 224×224
-renders, flipped upright (MuJoCo's offscreen frames come upside down), shrunk to its 128 px
-input. A frame from another camera, upside down, or of another shape is not what the reward was
-learned on, and its rewards mean little; the wrappers say so on the first frame of each env
-(`on_mismatch`: "raise", the default, "warn" or "ignore"). For the default model the camera,
-the orientation and a side of at least its input size are checked; the 224 px training size is
-not (larger renders score as well: docs/eval-hard-test, AUC by camera; they cost more to render).
+The default model (`metaworld-mt50-v8`, as v7 before it) was trained on Meta-World's `corner`
+camera, 224×224 renders, flipped upright (MuJoCo's offscreen frames come upside down), shrunk
+to its 128 px input. A frame from another camera, upside down, or of another shape is not what
+the reward was learned on, and its rewards mean little; the wrappers say so on the first frame
+of each env (`on_mismatch`: "raise", the default, "warn" or "ignore"). For the default model
+the camera, the orientation and a side of at least its input size are checked; the 224 px
+training size is not (larger renders score as well: docs/eval-hard-test, AUC by camera; they
+cost more to render).
 
 ModelInfo does not (yet) carry the training view, so `TrainingView.for_model` knows the
 embedded Meta-World models by name and checks only the input size of any other model; pass
