@@ -83,14 +83,5 @@ def euler_flow(
     return euler_integrate(velocity, x0, steps)
 
 
-@torch.no_grad()
-def euler_sample(
-    field: VelocityField,
-    x0: torch.Tensor,
-    history: torch.Tensor,
-    kappa: torch.Tensor,
-    goal: torch.Tensor,
-    steps: int,
-) -> torch.Tensor:
-    """The sampler: euler_flow without gradients."""
-    return euler_flow(field, x0, history, kappa, goal, steps)
+# The sampler: euler_flow without gradients.
+euler_sample = torch.no_grad()(euler_flow)
