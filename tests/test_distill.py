@@ -70,6 +70,9 @@ def test_distill_refuses_failures(tmp_path, capsys):
         == 2
     )
     assert "successful demonstrations only" in capsys.readouterr().err
+    slow = ["distill", "--model", str(teacher), "--data", str(bad), "--out", str(tmp_path / "t")]
+    assert main([*slow, "--student-steps", "5"]) == 2  # one line naming the range, no traceback
+    assert "student_steps must be in 1..4" in capsys.readouterr().err
 
 
 def test_adapting_a_distilled_model_integrates_the_fine_tuned_flow_with_the_teachers_steps(

@@ -33,6 +33,7 @@ import torch
 
 from dream2reward.encoders import build_visual
 from dream2reward.encoders.base import EncoderSpec
+from dream2reward.foundations.errors import InputError
 from dream2reward.model.checkpoint import CALIBRATION, load_weights, save_model
 from dream2reward.model.flow import euler_flow, euler_sample
 from dream2reward.model.update import EMA
@@ -97,7 +98,7 @@ def distill(
     teacher = load_weights(teacher_dir)
     mc = teacher.config
     if not 1 <= cfg.student_steps < mc.ode_steps:
-        raise ValueError(
+        raise InputError(
             f"student_steps must be in 1..{mc.ode_steps - 1} (fewer than the teacher's "
             f"{mc.ode_steps} Euler steps), got {cfg.student_steps}"
         )
