@@ -23,22 +23,27 @@ TERMS = ("paper's reward (w=0)", "Dream2Reward")
 def per_frame(report: Path, term: str) -> tuple[list[str], list[np.ndarray]]:
     z = np.load(report / "streams.npz", allow_pickle=False)
     n = len(z["success"])
+    if f"{term}/0" not in z:
+        raise SystemExit(f"{report} has no {term!r} streams: score both with the same d2r eval")
     return [str(x) for x in z["episode/id"]], [
         np.asarray(z[f"{term}/{i}"], float) for i in range(n)
     ]
 
 
 def agreement(teacher: list[np.ndarray], student: list[np.ndarray]) -> dict[str, float]:
-    """Frame and episode-mean agreement of two lists of per-frame rewards (NaN: not scored)."""
-    a = np.concatenate(teacher)
-    b = np.concatenate(student)
-    ok = np.isfinite(a) & np.isfinite(b)
-    a, b = a[ok], b[ok]
-    ma = np.array([np.nanmean(x) for x in teacher])
-    mb = np.array([np.nanmean(x) for x in student])
+    """Frame and episode-mean agreement of two lists of per-frame rewards, over the frames
+    both scored (NaN: not scored)."""
+    if [len(x) for x in teacher] != [len(x) for x in student]:
+        raise SystemExit("the reports scored other frame counts: compare like with like")
+    ok = [np.isfinite(t) & np.isfinite(s) for t, s in zip(teacher, student, strict=True)]
+    a = np.concatenate([t[m] for t, m in zip(teacher, ok, strict=True)])
+    b = np.concatenate([s[m] for s, m in zip(student, ok, strict=True)])
+    kept = [m.any() for m in ok]
+    ma = np.array([t[m].mean() for t, m, k in zip(teacher, ok, kept, strict=True) if k])
+    mb = np.array([s[m].mean() for s, m, k in zip(student, ok, kept, strict=True) if k])
     d = np.abs(b - a)
     return {
-        "frames": int(ok.sum()),
+        "frames": len(a),
         "frame_r": float(np.corrcoef(a, b)[0, 1]),
         "frame_mean_abs_diff": float(d.mean()),
         "frame_p99_abs_diff": float(np.percentile(d, 99)),

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 
+import pytest
 import torch
 from test_training import make_dataset
 
@@ -36,19 +37,28 @@ def _teacher(tmp_path):
 
 def test_the_student_reaches_the_teachers_endpoint_closer_in_one_step(tmp_path):
     data, teacher = _teacher(tmp_path)
-    cfg = DistillConfig(steps=60, batch_size=8, lr=3e-3, contexts=32, val_contexts=16, log_every=20)
+    cfg = DistillConfig(
+        steps=60,
+        batch_size=8,
+        lr=3e-3,
+        contexts=32,
+        val_contexts=16,
+        log_every=20,
+        runtime="onnxruntime",
+    )
     model = distill(teacher, [data], tmp_path / "s", cfg, progress=False)
     rows = list(csv.DictReader((tmp_path / "s" / "metrics.csv").open()))
     first, last = float(rows[0]["val_error"]), float(rows[-1]["val_error"])
     assert last < 0.5 * first  # the teacher's own first step is the starting point
     s, t = load_weights(model), load_weights(teacher)
     assert s.config.ode_steps == 1 and t.config.ode_steps == 5
-    # everything but the field's weights and the step count is the teacher's
-    assert s.config.replace(ode_steps=5) == t.config
+    # everything but the field's weights, the step count and the encoder's runtime is the
+    # teacher's
+    assert s.config.vision.options["runtime"] == "onnxruntime"
+    assert s.config.replace(ode_steps=5, vision=t.config.vision) == t.config
     assert torch.equal(s.noise, t.noise) and torch.equal(s.normalizer.mean, t.normalizer.mean)
     assert s.meta["distilled"]["teacher_steps"] == 5
-    # the student's endpoint, as served, against the teacher's on held-out contexts
-    m = RewardModel.load(model)
+    m = RewardModel.load(model)  # loads and serves as a checkpoint
     assert m.engine.config.ode_steps == 1
 
 
@@ -88,3 +98,15 @@ def test_adapting_a_distilled_model_integrates_the_fine_tuned_flow_with_the_teac
     run = ["adapt", "--model", str(student), "--data", str(data), "--steps", "2"]
     assert main([*run, "--out", str(tmp_path / "a"), "--heads", "drop"]) == 0
     assert load_weights(tmp_path / "a" / "model").config.ode_steps == 5
+
+
+def test_only_the_embedded_encoders_take_a_runtime():
+    from dream2reward.encoders import EncoderSpec
+    from dream2reward.foundations.errors import InputError
+    from dream2reward.training.distill import served_runtime
+
+    lite = EncoderSpec("efficientnet-lite0", options={"image_size": 64})
+    assert served_runtime(lite, None) is None and served_runtime(lite, "torch") is None
+    assert served_runtime(lite, "onnxruntime") == "onnxruntime"
+    with pytest.raises(InputError, match="has no runtime"):
+        served_runtime(EncoderSpec("hf-vision", path="/models/dinov2"), "onnxruntime")

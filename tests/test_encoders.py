@@ -244,8 +244,8 @@ def test_onnx_runtime_encoder_matches_torch_is_batch_invariant_and_is_its_own_id
     frames = [f for f in moving_square(7, size=80)]
     za, zb = encode_frames(a, frames), encode_frames(b, frames)
     assert za.shape == zb.shape and torch.allclose(za, zb, atol=1e-4, rtol=1e-4)
-    sizes = FrameEncoder.of(b).sizes()
-    assert sizes.hi > sizes.lo  # the probe found a range on ONNX Runtime's kernels
+    sizes = FrameEncoder.of(b).sizes()  # probed on ONNX Runtime's kernels (pairs if no range)
+    assert 1 <= sizes.lo <= sizes.hi
     alone = torch.cat([encode_frames(b, [f]) for f in frames])
     assert torch.equal(alone, zb)
     with pytest.raises(InputError, match="runtime must be one of"):

@@ -70,11 +70,16 @@ def run(args: argparse.Namespace) -> int:
     from dream2reward.model.reward_model import default_model_path
     from dream2reward.training.distill import DistillConfig, distill
 
-    if args.calibrate_per_task < 1 or args.steps < 1 or args.contexts < 1:
+    if args.calibrate_per_task < 1 or args.steps < 1 or args.contexts < 1 or args.lr <= 0:
         print(
-            "d2r distill: --steps, --contexts and --calibrate-per-task must be at least 1",
+            "d2r distill: --steps, --contexts and --calibrate-per-task must be at least 1, "
+            "--lr above 0",
             file=sys.stderr,
         )
+        return 2
+    missing = [p for p in [args.val, *(args.calibration_data or [])] if p and not p.exists()]
+    if missing:  # before the run, not after it
+        print(f"d2r distill: no dataset at {missing[0]}", file=sys.stderr)
         return 2
     teacher = default_model_path() if args.model == "default" else Path(args.model)
     cfg = DistillConfig(

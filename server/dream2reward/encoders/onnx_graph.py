@@ -23,7 +23,7 @@ import warnings
 import numpy as np
 import torch
 
-from dream2reward.foundations.errors import MissingExtraError
+from dream2reward.foundations.errors import CheckpointError, MissingExtraError
 
 
 class OnnxGraph:
@@ -42,16 +42,13 @@ class OnnxGraph:
         buf = io.BytesIO()
         with warnings.catch_warnings(), torch.no_grad():
             warnings.simplefilter("ignore")  # the exporter's deprecation notices and hints
-            torch.onnx.export(
-                module,
-                (example.contiguous(),),
-                buf,
-                input_names=["x"],
-                output_names=["y"],
-                dynamic_axes={"x": {0: "n"}, "y": {0: "n"}},
-                opset_version=17,
-                dynamo=False,
-            )
+            try:
+                _export(module, example, buf)
+            except Exception as e:  # the exporter is torch's, deprecated in 2.13
+                raise CheckpointError(
+                    f"could not export the encoder for ONNX Runtime ({type(e).__name__}: {e}); "
+                    "use the encoder option runtime=torch"
+                ) from None
         self.model = buf.getvalue()
         self._sessions: dict[int, object] = {}
         self._lock = threading.Lock()
@@ -69,6 +66,8 @@ class OnnxGraph:
                     opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
                     opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
                     opts.log_severity_level = 3
+                    # threads > 1: no busy-waiting pool beside torch's between calls
+                    opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
                     s = ort.InferenceSession(self.model, opts, providers=["CPUExecutionProvider"])
                     self._sessions[threads] = s
         return s
@@ -77,3 +76,17 @@ class OnnxGraph:
         rows = np.ascontiguousarray(x.detach().numpy(), dtype=np.float32)
         (y,) = self.session(torch.get_num_threads()).run(None, {"x": rows})
         return torch.from_numpy(y)
+
+
+def _export(module: torch.nn.Module, example: torch.Tensor, buf: io.BytesIO) -> None:
+    """The module as ONNX (opset 17) into `buf`, with a dynamic row count."""
+    torch.onnx.export(
+        module,
+        (example.contiguous(),),
+        buf,
+        input_names=["x"],
+        output_names=["y"],
+        dynamic_axes={"x": {0: "n"}, "y": {0: "n"}},
+        opset_version=17,
+        dynamo=False,
+    )

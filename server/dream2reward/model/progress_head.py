@@ -141,7 +141,8 @@ def load_progress_head(path: Path, config, field_norm: LatentNormalizer) -> Prog
         "fps": meta.get("fps"),
     }
     options = (vision.get("options"), language.get("options"))
-    space = (EncoderSpec.from_dict(vision).latent_options(), language.get("options"))
+    theirs_vision = EncoderSpec(str(vision.get("id")), options=dict(vision.get("options") or {}))
+    space = (theirs_vision.latent_options(), language.get("options"))
     if theirs != mine or space != (config.vision.latent_options(), config.language.options):
         raise CheckpointError(
             f"{d}: a progress head must be a `d2r train-baseline --kind progress` checkpoint on "

@@ -33,8 +33,8 @@ import torch
 
 from dream2reward.encoders import build_visual
 from dream2reward.encoders.base import EncoderSpec
-from dream2reward.foundations.errors import InputError
-from dream2reward.model.checkpoint import CALIBRATION, load_weights, save_model
+from dream2reward.foundations.errors import DataError, InputError
+from dream2reward.model.checkpoint import CALIBRATION, digest, load_weights, save_model
 from dream2reward.model.flow import euler_flow, euler_sample
 from dream2reward.model.update import EMA
 from dream2reward.training.latent_cache import LatentCache
@@ -56,7 +56,8 @@ class DistillConfig:
     # EMA decay of the served student weights.
     ema_decay: float = 0.99
     # Contexts whose teacher endpoints are computed once before training (the pool a
-    # batch is drawn from), and the held-out ones the logged error is measured on.
+    # batch is drawn from), and further ones the logged error is measured on: drawn from the
+    # same demonstrations, so that error tracks the fit; held-out fidelity is `d2r eval`'s.
     contexts: int = 8192
     val_contexts: int = 256
     seed: int = 0
@@ -64,6 +65,21 @@ class DistillConfig:
     # Who runs the student's visual encoder (encoders.efficientnet RUNTIMES); None: the
     # teacher's. Part of the student's identity, so it is set before it is calibrated.
     runtime: str | None = None
+
+
+def served_runtime(vision: EncoderSpec, runtime: str | None) -> str | None:
+    """The `runtime` option to record for the student (None: keep the teacher's spec as it
+    is); only the embedded EfficientNet-Lite encoders have one."""
+    from dream2reward.encoders.efficientnet import RUNTIMES, WEIGHTS
+
+    if runtime is None or runtime == vision.options.get("runtime", "torch"):
+        return None
+    if vision.id not in WEIGHTS or runtime not in RUNTIMES:
+        raise InputError(
+            f"encoder {vision.id!r} has no runtime {runtime!r}: the runtimes {RUNTIMES} are "
+            f"options of {sorted(WEIGHTS)}"
+        )
+    return runtime
 
 
 def endpoints(field, x0, history, goal, kappa, steps: int, chunk: int = 64) -> torch.Tensor:
@@ -97,14 +113,16 @@ def distill(
     out.mkdir(parents=True, exist_ok=True)
     teacher = load_weights(teacher_dir)
     mc = teacher.config
+    if mc.ode_steps == 1:
+        raise InputError(f"{teacher_dir} already takes one Euler step: nothing to distil")
     if not 1 <= cfg.student_steps < mc.ode_steps:
         raise InputError(
             f"student_steps must be in 1..{mc.ode_steps - 1} (fewer than the teacher's "
             f"{mc.ode_steps} Euler steps), got {cfg.student_steps}"
         )
-    torch.manual_seed(cfg.seed)
+    runtime = served_runtime(mc.vision, cfg.runtime)
+    records = positive_episodes(data)  # refuses a failure before any encoder is built
     vision, language = build_visual(mc.vision), build_language(mc.language)
-    records = positive_episodes(data)
     cache = LatentCache(out.parent / "latent-cache", vision, mc.fps)
     latents = []
     for ds, r in tqdm(records, desc="encode", unit="ep", disable=not progress):
@@ -112,12 +130,21 @@ def distill(
         with torch.no_grad():
             latents.append(teacher.normalizer(z))
     texts = sorted({r.task for _, r in records})
-    with torch.no_grad():
-        embedded = {t: language.embed_one(t) for t in texts}
+    with torch.no_grad():  # zeros without language, as training and the engine give the field
+        embedded = {
+            t: language.embed_one(t) if mc.use_language else torch.zeros(mc.text_dim) for t in texts
+        }
     goals = torch.stack([embedded[r.task] for _, r in records])
-    sampler = TransitionSampler(
-        latents, goals, (mc.horizon,), mc.history, teacher.target, 0.0, mc.history_stride
-    )
+    try:
+        sampler = TransitionSampler(
+            latents, goals, (mc.horizon,), mc.history, teacher.target, 0.0, mc.history_stride
+        )
+    except ValueError:
+        raise DataError(
+            ", ".join(map(str, data)),
+            f"every episode is shorter than the horizon h = {mc.horizon} grid steps: "
+            "distil on full demonstrations",
+        ) from None
     gen = torch.Generator().manual_seed(cfg.seed)
     pool = sampler.sample(cfg.contexts + cfg.val_contexts, gen)
     x0 = (mc.noise_scale * teacher.noise).contiguous()
@@ -173,10 +200,12 @@ def distill(
     with log.open("w", newline="") as f:
         csv.writer(f).writerows(rows)
     model = out / "model"
+    name = teacher.meta.get("name")
     meta = {
         **teacher.meta,
+        **({"name": f"{name}-s{s}"} if name else {}),  # a student is another model
         "distilled": {
-            "teacher": str(Path(teacher_dir).resolve()),
+            "teacher": f"{name or Path(teacher_dir).name}@{digest(teacher_dir)}",
             "teacher_steps": mc.ode_steps,
             "data": [str(Path(d).resolve()) for d in data],
             "episodes": len(records),
@@ -185,8 +214,8 @@ def distill(
         },
     }
     served = mc.replace(ode_steps=s)
-    if cfg.runtime is not None:
-        options = {**mc.vision.options, "runtime": cfg.runtime}
+    if runtime is not None:
+        options = {**mc.vision.options, "runtime": runtime}
         served = served.replace(vision=EncoderSpec(mc.vision.id, mc.vision.path, options))
     save_model(
         model,
