@@ -14,7 +14,7 @@ _spec = importlib.util.spec_from_file_location("offline_rl_report", _path)
 report = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(report)
 
-ALL = ("d2r", "progress", "sparse", "bc", "d2r-top", "progress-top", "sparse-top")
+ALL = tuple(report.LABELS)
 
 
 def _results(out: Path, tasks, methods, seeds=2) -> None:
@@ -38,8 +38,9 @@ def test_report_writes_the_table_and_the_curves(tmp_path, tasks, methods):
     _results(tmp_path, tasks, methods)
     report.write_report(tmp_path)
     table = (tmp_path / "summary.md").read_text()
-    assert "| method | " + " | ".join(sorted(tasks)) + " | mean |" in table
+    assert "| method | " + " | ".join(sorted(tasks)) + " | mean | per seed |" in table
     assert "0.25 of 80" in table and "20 evaluation episodes per seed, after 2 gradient" in table
-    cells = sum(line.count("±") for line in table.splitlines() if line.startswith("| "))
-    assert cells == len(methods) * (len(tasks) + 1)  # every method, every task and the mean
+    rows = [line for line in table.splitlines() if line.startswith("| ") and "±" in line]
+    assert sum(line.count("±") for line in rows) == len(methods) * len(tasks)  # every task
+    assert sum(line.count(" [") for line in rows) == len(methods)  # and the mean's interval
     assert (tmp_path / "curves.png").stat().st_size > 1000

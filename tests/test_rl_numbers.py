@@ -38,8 +38,24 @@ def test_the_report_tabulates_the_final_checkpoint_not_the_best(tmp_path):
     report.write_report(tmp_path)
     table = (tmp_path / "summary.md").read_text()
     row = next(ln for ln in table.splitlines() if ln.startswith("| IQL + Dream2Reward"))
-    assert row == "| IQL + Dream2Reward (normalised) | 0.25 ± 0.25 | 0.25 ± 0.25 |"
+    assert (
+        row == "| IQL + Dream2Reward (normalised) | 0.25 ± 0.25 | 0.25 [0.00, 0.50] | 0.00 0.50 |"
+    )
     assert "after 2 gradient steps" in table
+
+
+def test_the_report_pairs_seeds_across_tasks_whatever_the_row_order(tmp_path):
+    """The mean column averages each seed's tasks: rows of a resumed run come in any order."""
+    final = {("a-v3", 0): 1.0, ("a-v3", 1): 0.0, ("b-v3", 0): 0.5, ("b-v3", 1): 0.0}
+    rows = [
+        {"task": t, "method": "bc", "seed": s, "step": 5, "episodes": 20, "success": v}
+        for (t, s), v in sorted(final.items(), key=lambda kv: (kv[0][1], kv[0][0] == "a-v3"))
+    ]  # seed 0 of b before seed 0 of a, then seed 1
+    (tmp_path / "results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    report.write_report(tmp_path)
+    table = (tmp_path / "summary.md").read_text()
+    row = next(ln for ln in table.splitlines() if ln.startswith("| behaviour cloning"))
+    assert row.endswith("| 0.38 [0.00, 0.75] | 0.75 0.00 |"), row
 
 
 @pytest.mark.parametrize("run", sorted(p.name for p in (ROOT / "docs/rl").glob("offline*")))
@@ -79,6 +95,23 @@ def test_filtered_bc_keeps_the_episodes_with_the_highest_return(run_module):
     top = run_module.top_episodes(data, 0.5)  # 2 of 4 episodes: 2 (return 9) and 0 (2)
     assert sorted(set(top.episode)) == [0, 2] and list(top.obs[:, 0]) == [0, 1, 5]
     assert set(run_module.top_episodes(data, 0.01).episode) == {2}  # at least one
+    # the upper bound: episodes 1 and 3 succeeded, so they come first whatever their return
+    won = np.array([False, True, False, True])
+    assert sorted(set(run_module.top_episodes(data, 0.5, first=won).episode)) == [1, 3]
+    assert set(run_module.top_episodes(data, 0.75, first=won).episode) == {1, 2, 3}
+
+
+def test_the_heads_reward_holds_each_grid_frames_progress_over_its_env_steps():
+    spec = importlib.util.spec_from_file_location("heads_labels", EXAMPLE / "heads_labels.py")
+    heads = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(heads)
+    frame_t = np.array([0.0, 0.1, 0.2, 0.3])  # grid frames; the first has no reward yet
+    p = np.array([np.nan, 0.2, 0.5, 0.9])
+    valid = np.array([False, True, True, True])
+    step_t = np.arange(10) * 0.0375  # observation times: 9 env steps, each ends at the next
+    reward, ready = heads.heads_step_rewards(p, valid, frame_t, step_t)
+    assert list(ready) == [False, False, True, True, True, True, True, True, True]
+    assert np.allclose(reward, [0, 0, 0.2, 0.2, 0.2, 0.5, 0.5, 0.9, 0.9])
 
 
 def test_rewards_are_standardised_per_source(run_module):
@@ -97,3 +130,16 @@ def test_success_rate_counts_the_success_flag_at_any_step(run_module):
     assert run_module.success_rate(expert.get_action, "reach-v3", 3, 0, 150) == 1.0
     still = run_module.success_rate(lambda obs: np.zeros(4), "reach-v3", 3, 0, 150)
     assert still == 0.0
+
+
+def test_each_seed_is_evaluated_on_its_own_configurations(run_module):
+    """Seed k's policies meet the configurations of MT1(task, S + k): other goals per seed."""
+    pytest.importorskip("metaworld")
+    import metaworld
+
+    goals = [
+        [c.data for c in metaworld.MT1("reach-v3", seed=10 + k).train_tasks[:3]] for k in (0, 1)
+    ]
+    assert goals[0] != goals[1]
+    protocol = {"mt1_seed": 10, "horizon": 30}
+    assert [run_module.eval_mt1_seed(protocol, k) for k in (0, 1, 4)] == [10, 11, 14]

@@ -11,30 +11,38 @@ import numpy as np
 
 LABELS = {
     "d2r": "IQL + Dream2Reward (normalised)",
+    "paper": "IQL + the paper's reward alone (progress_weight=0)",
+    "heads": "IQL + the progress heads alone",
     "progress": "IQL + progress regression",
     "sparse": "IQL + sparse success flag",
     "bc": "behaviour cloning, all episodes",
     "d2r-top": "BC on the top 25 % by Dream2Reward",
+    "paper-top": "BC on the top 25 % by the paper's reward",
+    "heads-top": "BC on the top 25 % by the progress heads",
     "progress-top": "BC on the top 25 % by progress",
     "sparse-top": "BC on the top 25 % by success",
+    "success-top": "BC on the top 25 %, successful episodes first (upper bound)",
 }
 PANELS = (
-    ("IQL (TorchRL)", ("d2r", "progress", "sparse", "bc")),
-    ("filtered BC", ("d2r-top", "progress-top", "sparse-top", "bc")),
-)
-STYLES = {"d2r": "-", "progress": "--", "sparse": "-.", "bc": ":"}
+    ("IQL (TorchRL)", ("d2r", "paper", "heads", "progress", "sparse", "bc")),
+    ("filtered BC", ("d2r-top", "paper-top", "heads-top", "progress-top", "sparse-top",
+                     "success-top", "bc")),
+)  # fmt: skip
+STYLES = {"d2r": "-", "paper": (0, (5, 1)), "heads": (0, (1, 1)), "progress": "--"}
+STYLES |= {"sparse": "-.", "bc": ":", "success": (0, (3, 1, 1, 1, 1, 1))}
 STYLES |= {f"{m}-top": s for m, s in STYLES.items()}
+RESAMPLES = 10_000  # bootstrap resamples of the seeds for the mean's interval
 
 
 def write_report(out: Path) -> None:
     rows = [json.loads(x) for x in (out / "results.jsonl").read_text().splitlines() if x]
-    final = defaultdict(list)  # (task, method) -> final success per seed
+    final = defaultdict(dict)  # (task, method) -> seed -> final success
     curve = defaultdict(lambda: defaultdict(list))  # (task, method) -> step -> [success]
     last = max(r["step"] for r in rows)
     for r in rows:
         curve[r["task"], r["method"]][r["step"]].append(r["success"])
         if r["step"] == last:
-            final[r["task"], r["method"]].append(r["success"])
+            final[r["task"], r["method"]][r["seed"]] = r["success"]
     tasks = sorted({t for t, _ in final})
     methods = [m for m in LABELS if any((t, m) in final for t in tasks)]
     stats = json.loads((out / "data.json").read_text()) if (out / "data.json").exists() else {}
@@ -42,15 +50,18 @@ def write_report(out: Path) -> None:
     lines = [
         "Success rate of the learned policies on held-out configurations, mean ± std over "
         f"seeds ({_episodes(rows, last)} evaluation episodes per seed, after {last} gradient "
-        "steps); `mean` averages the tasks per seed.",
+        "steps); `mean` averages the tasks per seed, with a 95 % bootstrap interval over the "
+        "seeds; `per seed` lists those per-seed means.",
         "",
-        "| method | " + " | ".join(tasks) + " | mean |",
-        "|---|" + "---|" * (len(tasks) + 1),
+        "| method | " + " | ".join(tasks) + " | mean | per seed |",
+        "|---|" + "---|" * (len(tasks) + 2),
     ]
     if len(data) == len(tasks):
-        lines.append("| *successful episodes in the data* | " + " | ".join(data) + " | |")
+        lines.append("| *successful episodes in the data* | " + " | ".join(data) + " | | |")
     for m in methods:
-        cells = [_cell(np.array(final[t, m])) for t in tasks] + [_cell(_mean(final, tasks, m))]
+        per_seed = _mean(final, tasks, m)
+        cells = [_cell(np.array(list(final[t, m].values()))) for t in tasks]
+        cells += [_interval(per_seed), " ".join(f"{v:.2f}" for v in per_seed)]
         lines.append(f"| {LABELS[m]} | " + " | ".join(cells) + " |")
     (out / "summary.md").write_text("\n".join(lines) + "\n")
     _plot(out / "curves.png", tasks, methods, curve)
@@ -60,11 +71,20 @@ def _cell(v: np.ndarray) -> str:
     return f"{v.mean():.2f} ± {v.std():.2f}" if len(v) else ""
 
 
+def _interval(v: np.ndarray) -> str:
+    """Mean [2.5 %, 97.5 %] of the mean over `RESAMPLES` bootstrap resamples of `v`."""
+    if not len(v):
+        return ""
+    rng = np.random.default_rng(0)
+    means = v[rng.integers(0, len(v), (RESAMPLES, len(v)))].mean(axis=1)
+    lo, hi = np.percentile(means, [2.5, 97.5])
+    return f"{v.mean():.2f} [{lo:.2f}, {hi:.2f}]"
+
+
 def _mean(final, tasks, m) -> np.ndarray:
-    """The mean over tasks, per seed (seeds that ran on every task)."""
-    per = [final[t, m] for t in tasks]
-    n = min(len(x) for x in per)
-    return np.mean([x[:n] for x in per], axis=0) if n else np.array([])
+    """The mean over tasks, per seed (the seeds that ran on every task, in order)."""
+    seeds = sorted(set.intersection(*(set(final[t, m]) for t in tasks)))
+    return np.array([np.mean([final[t, m][s] for t in tasks]) for s in seeds])
 
 
 def _episodes(rows, step) -> int:
@@ -91,7 +111,7 @@ def _plot(path: Path, tasks, methods, curve) -> None:
                 x = [s for s, _ in pts]
                 mean = np.array([np.mean(v) for _, v in pts])
                 std = np.array([np.std(v) for _, v in pts])
-                ax.plot(x, mean, STYLES[m], label=LABELS[m], lw=2)
+                ax.plot(x, mean, ls=STYLES[m], label=LABELS[m], lw=2)
                 ax.fill_between(x, mean - std, mean + std, alpha=0.12)
             ax.set_title(f"{t}: {name}")
             ax.set_xlabel("gradient steps")

@@ -1,22 +1,33 @@
 """Offline RL on Meta-World with relabelled rewards: the downstream proof (README, "Offline RL").
 
 For each task, the same IQL (TorchRL) is trained on the same transitions (states and actions
-of expert, noisy and failed rollouts) with three rewards, and compared with behaviour cloning:
+of expert, noisy and failed rollouts) with each reward, and compared with behaviour cloning:
 
-    d2r       Dream2Reward's normalised step reward (`d2r label --minari .../{task}/d2r-v0`)
-    progress  the progress-regression baseline's predicted progress (`.../progress-v0`)
+    d2r       Dream2Reward's normalised step reward, as served (`d2r label --minari
+              .../{task}/d2r-v0`)
+    paper     the paper's reward alone: the served model with progress_weight=0, raw
+              (`d2r label --set progress_weight=0 --step-reward raw --minari .../paper-v0`)
+    heads     the served model's progress heads alone: p_t of every frame as the reward
+              (`heads_labels.py` from the d2r labels, `.../heads-v0`)
+    progress  the old progress-regression baseline's predicted progress (`.../progress-v0`;
+              not in the default methods)
     sparse    the env's success flag after each step (infos["success"], no model at all)
     bc        behaviour cloning on every action (no reward)
     X-top     filtered behaviour cloning (%BC): BC on the top 25 % of episodes ranked by their
-              return under reward X (d2r, progress, sparse): how well each reward ranks them
+              return under reward X (d2r, paper, heads, progress, sparse): how well each
+              reward ranks them
+    success-top  BC on the top 25 % with every successful episode first (then by success
+              steps): the ranking's true upper bound, which sparse-top (success steps alone)
+              is not where failures hold the flag for a few steps
 
 The policies act on states only; frames were used only for the rewards. Each is evaluated on
-held-out task configurations (the MT1 seed and horizon of the evaluation env that the data's
-Minari export names, `recover_environment(eval_env=True)`; the data came from other
-configuration seeds) by the benchmark's rule, success if the flag was set at any step, at
-checkpoints during training (the learning curves) and at the end. Results go to
-OUT/results.jsonl (one line per task, method, seed and checkpoint; a rerun skips what is
-there), OUT/summary.md and OUT/curves.png.
+held-out task configurations by the benchmark's rule, success if the flag was set at any
+step, at checkpoints during training (the learning curves) and at the end. Every training
+seed k has its own evaluation configurations: those of `MT1(task, S + k)`, where S is the MT1
+seed of the evaluation env the data's Minari export names (`recover_environment(eval_env=True)`,
+past every MT1 seed the data used), so the spread over seeds includes the configurations'.
+Results go to OUT/results.jsonl (one line per task, method, seed and checkpoint; a rerun
+skips what is there), OUT/summary.md and OUT/curves.png.
 
     python examples/offline_rl/run.py --minari mw-offline --out runs/rl-offline
 """
@@ -39,24 +50,31 @@ sys.path.insert(0, str(Path(__file__).parent))
 from iql import TrainConfig, Transitions, train
 
 TASKS = ("door-open-v3", "drawer-open-v3", "window-open-v3")
-METHODS = ("d2r", "progress", "sparse", "bc", "d2r-top", "progress-top", "sparse-top")
+REWARDS = ("d2r", "paper", "heads", "progress")  # Minari datasets .../{task}/{reward}-v0
+METHODS = (
+    "d2r", "paper", "heads", "sparse", "bc",
+    "d2r-top", "paper-top", "heads-top", "sparse-top", "success-top",
+)  # fmt: skip
 TOP = 0.25  # filtered BC keeps this share of the episodes, ranked by each reward's return
 
 
-def load_task(prefix: str, task: str) -> dict[str, Transitions]:
-    """The task's transitions under each reward (the Minari datasets `d2r label` wrote)."""
+def load_task(prefix: str, task: str, methods: tuple[str, ...] = METHODS) -> dict[str, Transitions]:
+    """The task's transitions under each reward `methods` need (the Minari datasets that
+    `d2r label` and heads_labels.py wrote: the same episodes, only the rewards differ)."""
     import minari
 
     from dream2reward.data.metaworld_tasks import INSTRUCTIONS
     from dream2reward.offline.minari_export import slug
 
     name = slug(INSTRUCTIONS[task])
-    d2r = list(minari.load_dataset(f"{prefix}/{name}/d2r-v0").iterate_episodes())
-    prog = list(minari.load_dataset(f"{prefix}/{name}/progress-v0").iterate_episodes())
-    for a, b in zip(d2r, prog, strict=True):  # the same episodes, only the rewards differ
-        assert np.array_equal(a.actions, b.actions) and np.array_equal(
-            a.observations, b.observations
-        )
+    need = [r for r in REWARDS if r == "d2r" or any(m.split("-")[0] == r for m in methods)]
+    eps = {r: list(minari.load_dataset(f"{prefix}/{name}/{r}-v0").iterate_episodes()) for r in need}
+    d2r = eps["d2r"]
+    for r in need[1:]:
+        for a, b in zip(d2r, eps[r], strict=True):
+            assert np.array_equal(a.actions, b.actions) and np.array_equal(
+                a.observations, b.observations
+            ), f"{prefix}/{name}/{r}-v0 holds other episodes than d2r-v0"
 
     def cat(eps, f):
         return np.concatenate([f(e) for e in eps])
@@ -68,29 +86,35 @@ def load_task(prefix: str, task: str) -> dict[str, Transitions]:
         "next_obs": cat(d2r, lambda e: e.observations[1:]),
         "terminated": cat(d2r, lambda e: e.terminations),
     }
-    rewards = {
-        "d2r": cat(d2r, lambda e: e.rewards),
-        "progress": cat(prog, lambda e: e.rewards),
-        "sparse": cat(d2r, lambda e: e.infos["success"][1:].astype(np.float64)),
-    }
+    rewards = {r: cat(eps[r], lambda e: e.rewards) for r in need}
+    rewards["sparse"] = cat(d2r, lambda e: e.infos["success"][1:].astype(np.float64))
     rewards["bc"] = rewards["sparse"]  # unused by BC
     out = {m: Transitions(reward=r, **base) for m, r in rewards.items()}
-    for m in ("d2r", "progress", "sparse"):  # filtered BC (%BC): the top episodes by return
+    for m in [*need, "sparse"]:  # filtered BC (%BC): the top episodes by return
         out[f"{m}-top"] = top_episodes(out[m], TOP)
+    won = np.array([bool(e.infos["success"].any()) for e in d2r])
+    out["success-top"] = top_episodes(out["sparse"], TOP, first=won)
     return out
 
 
-def top_episodes(data: Transitions, fraction: float) -> Transitions:
-    """The transitions of the `fraction` of episodes with the highest return under `reward`."""
+def top_episodes(
+    data: Transitions, fraction: float, first: np.ndarray | None = None
+) -> Transitions:
+    """The transitions of the `fraction` of episodes with the highest return under `reward`;
+    with `first` (one bool per episode), the episodes where it is True rank above all others
+    (then by return)."""
     returns = np.bincount(data.episode, weights=data.reward)
-    keep = np.argsort(-returns, kind="stable")[: max(1, round(fraction * len(returns)))]
+    order = np.argsort(-returns, kind="stable")
+    if first is not None:
+        order = order[np.argsort(~first[order], kind="stable")]
+    keep = order[: max(1, round(fraction * len(returns)))]
     rows = np.isin(data.episode, keep)
     return Transitions(**{k: getattr(data, k)[rows] for k in data.__dataclass_fields__})
 
 
 def data_stats(prefix: str, task: str) -> dict:
     """Episodes, transitions and the share of successful episodes in a task's data."""
-    d = load_task(prefix, task)["sparse"]
+    d = load_task(prefix, task, ("sparse",))["sparse"]
     import minari
 
     from dream2reward.data.metaworld_tasks import INSTRUCTIONS
@@ -126,9 +150,15 @@ def eval_protocol(prefix: str, task: str) -> dict[str, int]:
     return {"mt1_seed": spec.kwargs["seed"], "horizon": spec.max_episode_steps}
 
 
+def eval_mt1_seed(protocol: dict[str, int], seed: int) -> int:
+    """The MT1 seed whose configurations evaluate training seed `seed`: each seed its own,
+    all past the MT1 seeds the data used (the export's evaluation seed is past them all)."""
+    return protocol["mt1_seed"] + seed
+
+
 def success_rate(policy, task: str, episodes: int, mt1_seed: int, horizon: int) -> float:
-    """Fraction of `episodes` configurations of `MT1(task, mt1_seed)` the policy solves within
-    `horizon` env steps."""
+    """Fraction of the first `episodes` configurations of `MT1(task, mt1_seed)` the policy
+    solves within `horizon` env steps."""
     import metaworld
     from metaworld.env_dict import ALL_V3_ENVIRONMENTS
 
@@ -154,13 +184,17 @@ def run_one(job: tuple) -> list[dict]:
 
     torch.set_num_threads(1)
     warnings.filterwarnings("ignore")
-    data = load_task(prefix, task)[method]
+    data = load_task(prefix, task, (method,))[method]
     rows = []
+    mt1_seed = eval_mt1_seed(protocol, seed)
 
     def evaluate(step, policy):
         n = final_eps if step == cfg.steps else curve_eps
         row = {"task": task, "method": method, "seed": seed, "step": step, "episodes": n}
-        rows.append({**row, "success": success_rate(policy, task, n, **protocol)})
+        row["mt1_seed"] = mt1_seed
+        rows.append(
+            {**row, "success": success_rate(policy, task, n, mt1_seed, protocol["horizon"])}
+        )
 
     algo = "bc" if method == "bc" or method.endswith("-top") else "iql"
     train(data, algo, seed, cfg, every, evaluate)
@@ -172,9 +206,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--minari", default="mw-offline", help="Minari namespace of the datasets")
     p.add_argument("--tasks", default=",".join(TASKS), help="comma-separated Meta-World envs")
     p.add_argument(
-        "--methods", default=",".join(METHODS), help="comma-separated, of d2r,progress,sparse,bc"
+        "--methods",
+        default=",".join(METHODS),
+        help="comma-separated, of " + ",".join(METHODS) + ",progress,progress-top",
     )
-    p.add_argument("--seeds", type=int, default=3, help="training seeds per task and method")
+    p.add_argument("--seeds", type=int, default=5, help="training seeds per task and method")
     p.add_argument("--steps", type=int, default=5000, help="gradient steps per run")
     p.add_argument("--every", type=int, default=1000, help="gradient steps between curve points")
     p.add_argument("--curve-episodes", type=int, default=10, help="eval episodes per curve point")
