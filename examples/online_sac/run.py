@@ -1,16 +1,24 @@
-"""Online RL through the vectorised wrapper: SAC (Stable-Baselines3) on a Meta-World task with
-Dream2Reward's normalised reward from a running `d2r serve` (README, "Online SAC").
+"""Online RL: SAC (Stable-Baselines3) on a Meta-World task, trained on one of three rewards, and
+resumable (README, "Online SAC").
 
-N Meta-World envs in SubprocVecEnv workers, each wrapped in `GridCamera` (renders only the
-grid frames), under `RewardVecEnv` (the N frames of a step scored in one concurrent round).
-The agent sees only Dream2Reward's reward; the env's success flag is logged, never used.
-Two timers around the reward wrapper split the wall time into env (physics + rendering),
-reward (the round trip to the server) and the rest (SAC's updates).
+- `--reward d2r`: Dream2Reward's normalised reward from a running `d2r serve`. N Meta-World envs
+  in SubprocVecEnv workers, each wrapped in `GridCamera` (renders only the grid frames at the
+  model's input size), under `RewardVecEnv` (the N frames of a step scored in one round).
+- `--reward sparse`: the env's success flag at each step (1 or 0); nothing is rendered.
+- `--reward shaped`: Meta-World's own shaped reward (the reference); nothing is rendered.
+
+The agent sees only its reward; the env's success flag and shaped reward are logged, never used
+(except by the reward they are). Every `--chunk` env steps the run saves the model, its replay
+buffer and its episode log under OUT/checkpoint/; started again with the same OUT it goes on
+from there (a run that is killed loses at most one chunk), and once OUT holds `--steps` it only
+rewrites the summary. Chunks are whole episodes of every env, so no episode is cut. A resumed
+run is not bitwise the run that was not stopped (SB3 does not save its random generators).
 
     d2r serve &                                  # the embedded default model on :50051
-    python examples/online_sac/run.py --target localhost:50051 --out docs/rl/online
+    python examples/online_sac/run.py --reward d2r --task reach-v3 --out runs/sac/reach-v3-d2r-0
 
-Writes OUT/episodes.jsonl (one line per finished episode), OUT/summary.json, OUT/curve.png.
+Writes OUT/episodes.jsonl (one line per finished episode), OUT/summary.json (with the
+final-block success rate: the last `--final-block` share of the env steps), OUT/curve.png.
 """
 
 from __future__ import annotations
@@ -18,134 +26,182 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
-from stable_baselines3.common.vec_env import VecEnvWrapper
+
+sys.path.insert(0, str(Path(__file__).parent))
+from episodes import final_block, read_episodes, truncate_episodes
+from wrappers import EnvReward, StepTimer
+
+REWARDS = ("d2r", "sparse", "shaped")
 
 
-class StepTimer(VecEnvWrapper):
-    """Seconds spent in the wrapped VecEnv's reset and step_wait."""
-
-    def __init__(self, venv):
-        super().__init__(venv)
-        self.seconds = 0.0
-
-    def reset(self):
-        t = time.perf_counter()
-        out = self.venv.reset()
-        self.seconds += time.perf_counter() - t
-        return out
-
-    def step_wait(self):
-        t = time.perf_counter()
-        out = self.venv.step_wait()
-        self.seconds += time.perf_counter() - t
-        return out
-
-
-def make_env(task: str, size: int, horizon: int):
+def make_env(task: str, size: int, horizon: int, render: bool):
     import gymnasium as gym
     import metaworld  # noqa: F401 - registers the envs
 
+    view = {"render_mode": "rgb_array", "camera_name": "corner", "width": size, "height": size}
     return gym.make(
         "Meta-World/MT1",
         env_name=task,
-        render_mode="rgb_array",
-        camera_name="corner",
-        width=size,
-        height=size,
         max_episode_steps=horizon,
+        **(view if render else {}),
     )
 
 
-def main(argv: list[str] | None = None) -> int:
+def parse(argv: list[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    p.add_argument("--target", default="localhost:50051", help="the d2r serve address")
+    p.add_argument("--reward", choices=REWARDS, default="d2r", help="what the agent maximises")
+    p.add_argument("--target", default="localhost:50051", help="the d2r serve address (d2r)")
     p.add_argument("--task", default="reach-v3", help="Meta-World env name")
     p.add_argument("--envs", type=int, default=2, help="parallel envs (SubprocVecEnv)")
     p.add_argument("--steps", type=int, default=10_000, help="env steps, summed over the envs")
+    p.add_argument("--chunk", type=int, default=6_000, help="env steps between checkpoints")
     p.add_argument("--horizon", type=int, default=150, help="env steps per episode")
-    p.add_argument("--size", type=int, default=160, help="render size, pixels (square)")
+    p.add_argument("--size", type=int, default=160, help="render size, pixels (square; d2r)")
     p.add_argument("--learning-starts", type=int, default=1000, help="random steps first")
+    p.add_argument("--final-block", type=float, default=0.1, help="share of steps: final block")
     p.add_argument("--seed", type=int, default=0, help="SAC and env seed")
-    p.add_argument(
-        "--out", type=Path, required=True, help="episodes.jsonl, summary.json, curve.png"
-    )
-    args = p.parse_args(argv)
-    os.environ.setdefault("MUJOCO_GL", "osmesa")
-    os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
-    import torch
-    from stable_baselines3 import SAC
-    from stable_baselines3.common.callbacks import BaseCallback
+    p.add_argument("--out", type=Path, required=True, help="the run's folder (resumes from it)")
+    return p.parse_args(argv)
+
+
+def build_env(args):
+    """The VecEnv the agent trains on, and the timer around the env alone (physics + frames)."""
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import SubprocVecEnv
 
+    kwargs = {"task": args.task, "size": args.size, "horizon": args.horizon}
+    common = {"n_envs": args.envs, "seed": args.seed, "vec_env_cls": SubprocVecEnv}
+    if args.reward != "d2r":
+        env = make_vec_env(make_env, env_kwargs={**kwargs, "render": False}, **common)
+        env_timer = StepTimer(env)
+        return StepTimer(EnvReward(env_timer, sparse=args.reward == "sparse")), env_timer
     from dream2reward.data.metaworld_tasks import INSTRUCTIONS
     from dream2reward_client import RewardClient
     from dream2reward_client.camera import GridCamera
     from dream2reward_client.sb3 import RewardVecEnv
 
-    torch.set_num_threads(1)  # SAC's small networks; the cores go to the envs and the server
     with RewardClient(args.target) as c:
         fps = c.info().fps
     venv = make_vec_env(
         make_env,
-        n_envs=args.envs,
-        seed=args.seed,
-        env_kwargs={"task": args.task, "size": args.size, "horizon": args.horizon},
+        env_kwargs={**kwargs, "render": True},
         wrapper_class=GridCamera,
         wrapper_kwargs={"fps": fps},
-        vec_env_cls=SubprocVecEnv,
+        **common,
     )
     env_timer = StepTimer(venv)
-    total_timer = StepTimer(RewardVecEnv(env_timer, args.target, INSTRUCTIONS[args.task]))
+    return StepTimer(RewardVecEnv(env_timer, args.target, INSTRUCTIONS[args.task])), env_timer
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse(argv)
+    os.environ.setdefault("MUJOCO_GL", "osmesa")
+    os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
+    import torch
+    from stable_baselines3 import SAC
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    torch.set_num_threads(1)  # SAC's small networks; the cores go to the envs and the server
+    ckpt = args.out / "checkpoint"
+    state = json.loads((ckpt / "state.json").read_text()) if (ckpt / "state.json").exists() else {}
+    done = state.get("env_steps", 0)
     args.out.mkdir(parents=True, exist_ok=True)
-    log = (args.out / "episodes.jsonl").open("w")
+    episodes = args.out / "episodes.jsonl"
+    truncate_episodes(episodes, done)  # rows a killed chunk wrote after its last checkpoint
+    if done < args.steps:
+        total, env_timer = build_env(args)
+        if done:
+            model = SAC.load(ckpt / "model.zip", env=total, device="cpu")
+            model.load_replay_buffer(ckpt / "replay.pkl")
+            print(f"resuming {args.out} at {done} env steps")
+        else:
+            start = args.learning_starts
+            model = SAC("MlpPolicy", total, learning_starts=start, seed=args.seed, device="cpu")
+        log = episodes.open("a")
 
-    class Episodes(BaseCallback):
-        """One line per finished episode: its Dream2Reward return and the env's success."""
+        class Episodes(BaseCallback):
+            """One line per finished episode: its return, Meta-World's, and the env's success."""
 
-        def _on_training_start(self) -> None:
-            self.ret = np.zeros(args.envs)
-            self.env_ret = np.zeros(args.envs)
-            self.won = np.zeros(args.envs, bool)
+            def _on_training_start(self) -> None:
+                self.ret, self.env_ret = np.zeros(args.envs), np.zeros(args.envs)
+                self.won = np.zeros(args.envs, bool)
 
-        def _on_step(self) -> bool:
-            self.ret += self.locals["rewards"]
-            for i, info in enumerate(self.locals["infos"]):
-                self.env_ret[i] += info["env_reward"]
-                self.won[i] |= bool(info.get("success", 0.0))
-                if self.locals["dones"][i]:
-                    row = {"env_steps": self.num_timesteps, "d2r_return": float(self.ret[i])}
-                    row["env_return"] = float(self.env_ret[i])  # Meta-World's shaped reward
-                    row["success"] = bool(self.won[i])
-                    log.write(json.dumps(row) + "\n")
-                    log.flush()
-                    self.ret[i], self.env_ret[i], self.won[i] = 0.0, 0.0, False
-            return True
+            def _on_step(self) -> bool:
+                self.ret += self.locals["rewards"]
+                for i, info in enumerate(self.locals["infos"]):
+                    self.env_ret[i] += info["env_reward"]
+                    self.won[i] |= bool(info.get("success", 0.0))
+                    if self.locals["dones"][i]:
+                        row = {"env_steps": self.num_timesteps, "return": float(self.ret[i])}
+                        row["env_return"] = float(self.env_ret[i])  # Meta-World's shaped reward
+                        row["success"] = bool(self.won[i])
+                        log.write(json.dumps(row) + "\n")
+                        log.flush()
+                        self.ret[i], self.env_ret[i], self.won[i] = 0.0, 0.0, False
+                return True
 
-    model = SAC("MlpPolicy", total_timer, learning_starts=args.learning_starts, seed=args.seed)
-    t0 = time.perf_counter()
-    model.learn(total_timesteps=args.steps, callback=Episodes())
-    wall = time.perf_counter() - t0
-    total_timer.close()
-    log.close()
-    summary = {
-        "task": args.task,
-        "envs": args.envs,
-        "env_steps": args.steps,
-        "wall_s": round(wall, 1),
-        "env_steps_per_s": round(args.steps / wall, 2),
-        "share_env": round(env_timer.seconds / wall, 3),  # physics + grid-frame rendering
-        "share_reward": round((total_timer.seconds - env_timer.seconds) / wall, 3),
-        "share_sac": round(1 - total_timer.seconds / wall, 3),  # updates, action selection
-    }
+        whole = args.horizon * args.envs  # a chunk of whole episodes of every env
+        chunk = max(whole, -(-args.chunk // whole) * whole)
+        while done < args.steps:
+            t0, env0, tot0 = time.perf_counter(), env_timer.seconds, total.seconds
+            n = min(chunk, args.steps - done)
+            model.learn(total_timesteps=n, callback=Episodes(), reset_num_timesteps=False)
+            done = model.num_timesteps
+            for key, value in (
+                ("wall_s", time.perf_counter() - t0),
+                ("env_s", env_timer.seconds - env0),
+                ("total_s", total.seconds - tot0),
+            ):
+                state[key] = state.get(key, 0.0) + value
+            state["env_steps"] = done
+            save(model, ckpt, state)
+        total.close()
+        log.close()
+    summary = summarise(args, state, read_episodes(episodes))
     (args.out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
     plot(args.out)
     print(json.dumps(summary))
     return 0
+
+
+def save(model, ckpt: Path, state: dict) -> None:
+    """The model, its replay buffer, then the state that names them (the commit point)."""
+    ckpt.mkdir(parents=True, exist_ok=True)
+    model.save(ckpt / "model.tmp.zip")
+    model.save_replay_buffer(ckpt / "replay.tmp.pkl")  # a local file: never on the wire
+    os.replace(ckpt / "model.tmp.zip", ckpt / "model.zip")
+    os.replace(ckpt / "replay.tmp.pkl", ckpt / "replay.pkl")
+    (ckpt / "state.tmp.json").write_text(json.dumps(state))
+    os.replace(ckpt / "state.tmp.json", ckpt / "state.json")
+
+
+def summarise(args, state: dict, rows: list[dict]) -> dict:
+    wall = state.get("wall_s", 0.0) or 1.0
+    steps = state.get("env_steps", 0)
+    block = final_block(rows, steps, args.final_block)
+    return {
+        "task": args.task,
+        "reward": args.reward,
+        "seed": args.seed,
+        "envs": args.envs,
+        "env_steps": steps,
+        "episodes": len(rows),
+        "final_block_from": block["from"],
+        "final_episodes": block["episodes"],
+        "final_success": block["success"],
+        "final_env_return": block["env_return"],
+        "final_return": block["return"],
+        "wall_s": round(wall, 1),
+        "env_steps_per_s": round(steps / wall, 2),
+        "share_env": round(state.get("env_s", 0.0) / wall, 3),  # physics + grid-frame rendering
+        "share_reward": round((state.get("total_s", 0.0) - state.get("env_s", 0.0)) / wall, 3),
+        "share_sac": round(1 - state.get("total_s", 0.0) / wall, 3),  # updates, actions
+    }
 
 
 def plot(out: Path, window: int = 10) -> None:
@@ -154,26 +210,23 @@ def plot(out: Path, window: int = 10) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    rows = [json.loads(x) for x in (out / "episodes.jsonl").read_text().splitlines()]
+    rows = read_episodes(out / "episodes.jsonl")
+    if not rows:
+        return
     x = np.array([r["env_steps"] for r in rows])
-    k = min(window, len(rows)) or 1
+    k = min(window, len(rows))
     panels = [
-        ("d2r_return", "Dream2Reward return\n(what the agent maximises)"),
-        ("env_return", "Meta-World's shaped return\n(not seen by the agent)"),
-        ("success", "success (env flag, any step;\nnot seen by the agent)"),
+        ("return", "its reward's return\n(what the agent maximises)"),
+        ("env_return", "Meta-World's shaped return"),
+        ("success", "success (env flag, any step)"),
     ]
     fig, axes = plt.subplots(1, 3, figsize=(12.5, 3.4))
     for ax, (key, label) in zip(axes, panels, strict=True):
         y = np.array([r[key] for r in rows], float)
         if key != "success":
             ax.plot(x, y, ".", alpha=0.3, label="episode")
-        ax.plot(
-            x[k - 1 :],
-            np.convolve(y, np.ones(k) / k, mode="valid"),
-            "-",
-            lw=2,
-            label=f"mean of last {k} episodes",
-        )
+        smooth = np.convolve(y, np.ones(k) / k, mode="valid")
+        ax.plot(x[k - 1 :], smooth, "-", lw=2, label=f"mean of last {k} episodes")
         ax.set_xlabel("env steps")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)

@@ -1,0 +1,90 @@
+"""The online SAC runs of issue 44: a run resumes from its checkpoint without losing or doubling
+an episode, its summary is the final block (never the best), and the report tabulates it."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+EXAMPLE = ROOT / "examples" / "online_sac"
+
+
+def _module(name: str):
+    spec = importlib.util.spec_from_file_location(f"online_sac_{name}", EXAMPLE / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+episodes = _module("episodes")
+report = _module("report")
+
+
+def _rows(success: list[bool], every: int = 100) -> list[dict]:
+    return [
+        {"env_steps": every * (k + 1), "success": s, "return": float(k), "env_return": 2.0 * k}
+        for k, s in enumerate(success)
+    ]
+
+
+def test_the_final_block_is_the_end_of_the_run_not_its_best():
+    rows = _rows([False, True, True, True, True, True, True, True, False, True])  # 1000 steps
+    block = episodes.final_block(rows, 1000, 0.2)  # episodes ending after step 800
+    assert block == {"from": 800, "episodes": 2, "success": 0.5, "env_return": 17.0, "return": 8.5}
+    assert episodes.final_block([], 1000, 0.2)["success"] is None
+
+
+def test_the_success_curve_is_the_rate_of_the_episodes_ending_in_each_block():
+    rows = _rows([False, True, True, True]) + [{"env_steps": 700, "success": True}]
+    x, y = episodes.success_curve(rows, 200, 800)
+    assert x.tolist() == [200, 400, 600, 800]
+    assert y[:2].tolist() == [0.5, 1.0] and np.isnan(y[2]) and y[3] == 1.0
+
+
+def test_the_report_reads_each_runs_final_block(tmp_path):
+    for seed, final in ((0, 0.5), (1, 1.0)):
+        run = tmp_path / f"reach-v3-d2r-{seed}"
+        run.mkdir()
+        rows = _rows([True] * 8 + [final == 1.0, True])
+        (run / "episodes.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+        summary = {"task": "reach-v3", "reward": "d2r", "seed": seed, "env_steps": 1000}
+        (run / "summary.json").write_text(json.dumps({**summary, "final_success": final}))
+    assert report.main([str(tmp_path)]) == 0
+    table = (tmp_path / "summary.md").read_text()
+    assert "| SAC + Dream2Reward (served) | 0.75 (0.50 1.00; 1k) |" in table
+    assert "sparse" not in table and (tmp_path / "curves.png").stat().st_size > 0
+
+
+@pytest.mark.sim
+def test_a_killed_run_resumes_from_its_checkpoint(tmp_path):
+    """Two chunks, then a longer run on the same folder: it resumes (no third fresh start), the
+    row a killed chunk wrote after the checkpoint is dropped, and every episode is there once."""
+    pytest.importorskip("metaworld")
+    out = tmp_path / "run"
+    flags = ["--reward", "sparse", "--chunk", "40", "--horizon", "20", "--learning-starts", "20"]
+
+    def run(steps: int) -> str:
+        cmd = [sys.executable, str(EXAMPLE / "run.py"), *flags, "--steps", str(steps)]
+        done = subprocess.run([*cmd, "--out", str(out)], capture_output=True, text=True, cwd=ROOT)
+        assert done.returncode == 0, done.stderr[-2000:]
+        return done.stdout
+
+    assert "resuming" not in run(80)
+    state = json.loads((out / "checkpoint" / "state.json").read_text())
+    assert state["env_steps"] == 80
+    with (out / "episodes.jsonl").open("a") as f:  # as if a third chunk died after one episode
+        f.write(json.dumps({"env_steps": 100, "success": False, "return": 0, "env_return": 0}))
+        f.write("\n")
+    assert "resuming" in run(120)
+    rows = episodes.read_episodes(out / "episodes.jsonl")
+    assert [r["env_steps"] for r in rows] == [40, 40, 80, 80, 120, 120]  # 2 envs, 20-step episodes
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["env_steps"] == 120 and summary["reward"] == "sparse"
+    assert "resuming" not in run(120)  # done: only the summary is written again
