@@ -42,7 +42,7 @@ def test_the_final_block_is_the_end_of_the_run_not_its_best():
 
 
 def test_the_success_curve_is_the_rate_of_the_episodes_ending_in_each_block():
-    rows = _rows([False, True, True, True]) + [{"env_steps": 700, "success": True}]
+    rows = [*_rows([False, True, True, True]), {"env_steps": 700, "success": True}]
     x, y = episodes.success_curve(rows, 200, 800)
     assert x.tolist() == [200, 400, 600, 800]
     assert y[:2].tolist() == [0.5, 1.0] and np.isnan(y[2]) and y[3] == 1.0
