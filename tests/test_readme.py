@@ -54,6 +54,8 @@ RL_DATA = "--tasks drawer-open-v3 --seeds-per-task 1 --modes expert,random --epi
 RL_DATA += "--cameras 3:64 --workers 1"
 RL_OFFLINE = "--tasks drawer-open-v3 --seeds 1 --steps 4 --every 2 --curve-episodes 1 "
 RL_OFFLINE += "--eval-episodes 1 --workers 1"
+OFFLINE_METHODS = ("d2r", "paper", "heads", "sparse", "bc", "d2r-top", "paper-top", "heads-top",
+                   "sparse-top", "success-top")  # run.py's default: every method of issue 44
 RL_SAC = "--steps 48 --learning-starts 16 --horizon 12 --size 128"
 INSTALL = "python3 -m venv .venv && .venv/bin/pip install -q -c constraints.txt -e ./client -e "
 # Each README command (by how it starts; the longest match wins) and what the walkthrough does.
@@ -71,16 +73,18 @@ PLAN: dict[str, Step] = {
     "d2r data metaworld --tasks door-open-v3,drawer-open-v3": Step(
         "tiny", "~29 min", RL_DATA, needs="osmesa"),
     "d2r label --data data/rl-offline": Step("run", needs="osmesa"),
-    "d2r label --model examples/offline_rl/progress-v2": Step("run", needs="osmesa"),
+    "d2r label --set progress_weight=0 --step-reward raw --data data/rl-offline": Step(
+        "run", needs="osmesa"),
+    "python examples/offline_rl/heads_labels.py": Step("run", needs="osmesa"),
     "python examples/offline_rl/run.py": Step("tiny", "~40 min", RL_OFFLINE, needs="osmesa"),
-    "mkdir -p runs/rl-offline-v6": Step("run"),
-    "grep -v '\"method\": \"d2r'": Step("run"),  # v3's rows less d2r's: the resumed run's start
+    "python examples/offline_rl/report.py": Step("run", needs="osmesa"),
     "python examples/offline_rl/top_episodes.py": Step(
         "tiny", "~20 s", "--tasks drawer-open-v3", needs="osmesa"),
     "d2r serve": Step("serve", "the default model, for the SAC example",
                        "--port {port:50051} --metrics-port {free}",
                        until="python examples/online_sac/run.py"),
-    "python examples/online_sac/run.py": Step("tiny", "~25 min", RL_SAC, needs="osmesa"),
+    "python examples/online_sac/run.py": Step("tiny", "~75 min", RL_SAC, needs="osmesa"),
+    "python examples/online_sac/report.py": Step("run", needs="osmesa"),
     "python examples/async_vector_env.py": Step("tiny", "~20 s", "--steps 12 --size 128",
                                                 needs="osmesa"),
     "d2r data sample": Step("run"),
@@ -296,22 +300,14 @@ def test_shell_walkthrough(clone, tiny_ckpt, tmp_path):
         walk.close()
     made = ["labels/mine/index.jsonl", "runs/mine/model", "report/report.md"]
     if HAS_OSMESA:
-        made += ["runs/rl-offline/summary.md", "runs/rl-online/summary.json"]
+        made += ["runs/rl-offline/summary.md", "runs/sac/reach-v3-d2r-0/summary.json"]
     for path in made:
         assert (clone / path).exists(), path
     if HAS_OSMESA:  # the RL examples: every method trained and evaluated, the SAC split timed
         rows = (clone / "runs/rl-offline/results.jsonl").read_text().splitlines()
         methods = {json.loads(r)["method"] for r in rows}
-        assert methods == {
-            "d2r",
-            "progress",
-            "sparse",
-            "bc",
-            "d2r-top",
-            "progress-top",
-            "sparse-top",
-        }
-        sac = json.loads((clone / "runs/rl-online/summary.json").read_text())
+        assert methods == set(OFFLINE_METHODS)
+        sac = json.loads((clone / "runs/sac/reach-v3-d2r-0/summary.json").read_text())
         assert sac["env_steps"] == 48 and 0 < sac["share_reward"] < 1
 
 

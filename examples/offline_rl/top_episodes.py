@@ -29,8 +29,9 @@ def breakdown(prefix: str, task: str, records: list[dict]) -> dict[str, dict]:
     if len(flags) != len(won) or not np.array_equal(won, flags):
         raise SystemExit(f"{task}: the Minari episodes are not in the order of episodes.jsonl")
     out = {}
-    for m in ("d2r", "progress", "sparse"):
-        keep = np.unique(top_episodes(data[m], TOP).episode)
+    for m in ("d2r", "paper", "heads", "sparse", "success"):
+        top = data["success-top"] if m == "success" else top_episodes(data[m], TOP)
+        keep = np.unique(top.episode)
         modes = Counter(records[i]["mode"] for i in keep)
         out[m] = {
             "episodes": len(keep),
