@@ -62,6 +62,13 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--chunk", type=int, default=6_000, help="env steps between checkpoints")
     p.add_argument("--horizon", type=int, default=150, help="env steps per episode")
     p.add_argument("--size", type=int, default=160, help="render size, pixels (square; d2r)")
+    p.add_argument(
+        "--buffer-size",
+        type=int,
+        default=100_000,
+        help="replay buffer (a run of ≤ this many "
+        "steps never drops one; a checkpoint saves all of it)",
+    )
     p.add_argument("--learning-starts", type=int, default=1000, help="random steps first")
     p.add_argument("--final-block", type=float, default=0.1, help="share of steps: final block")
     p.add_argument("--seed", type=int, default=0, help="SAC and env seed")
@@ -121,7 +128,14 @@ def main(argv: list[str] | None = None) -> int:
             print(f"resuming {args.out} at {done} env steps")
         else:
             start = args.learning_starts
-            model = SAC("MlpPolicy", total, learning_starts=start, seed=args.seed, device="cpu")
+            model = SAC(
+                "MlpPolicy",
+                total,
+                buffer_size=args.buffer_size,
+                learning_starts=start,
+                seed=args.seed,
+                device="cpu",
+            )
         log = episodes.open("a")
 
         class Episodes(BaseCallback):
