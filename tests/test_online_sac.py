@@ -3,7 +3,6 @@ an episode, its summary is the final block (never the best), and the report tabu
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import subprocess
 import sys
@@ -11,20 +10,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from example_module import example_module
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "examples" / "online_sac"
 
 
-def _module(name: str):
-    spec = importlib.util.spec_from_file_location(f"online_sac_{name}", EXAMPLE / f"{name}.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-episodes = _module("episodes")
-report = _module("report")
+episodes = example_module("online_sac", "episodes")
+report = example_module("online_sac", "report")
 
 
 def _rows(success: list[bool], every: int = 100) -> list[dict]:

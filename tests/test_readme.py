@@ -54,8 +54,18 @@ RL_DATA = "--tasks drawer-open-v3 --seeds-per-task 1 --modes expert,random --epi
 RL_DATA += "--cameras 3:64 --workers 1"
 RL_OFFLINE = "--tasks drawer-open-v3 --seeds 1 --steps 4 --every 2 --curve-episodes 1 "
 RL_OFFLINE += "--eval-episodes 1 --workers 1"
-OFFLINE_METHODS = ("d2r", "paper", "heads", "sparse", "bc", "d2r-top", "paper-top", "heads-top",
-                   "sparse-top", "success-top")  # run.py's default: every method of issue 44
+OFFLINE_METHODS = (
+    "d2r",
+    "paper",
+    "heads",
+    "sparse",
+    "bc",
+    "d2r-top",
+    "paper-top",
+    "heads-top",
+    "sparse-top",
+    "success-top",
+)  # run.py's default: every method of issue 44
 RL_SAC = "--steps 48 --learning-starts 16 --horizon 12 --size 128"
 INSTALL = "python3 -m venv .venv && .venv/bin/pip install -q -c constraints.txt -e ./client -e "
 # Each README command (by how it starts; the longest match wins) and what the walkthrough does.

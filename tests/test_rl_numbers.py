@@ -5,7 +5,6 @@ standardised per source, and success_rate counts the benchmark's success flag.""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import shutil
 import sys
@@ -13,19 +12,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from example_module import example_module
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "examples" / "offline_rl"
 
 
-def _module(name: str):
-    spec = importlib.util.spec_from_file_location(f"offline_rl_{name}", EXAMPLE / f"{name}.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-report = _module("report")
+report = example_module("offline_rl", "report")
 
 
 def test_the_report_tabulates_the_final_checkpoint_not_the_best(tmp_path):
@@ -77,7 +70,7 @@ def run_module():
     pytest.importorskip("torchrl")
     sys.path.insert(0, str(EXAMPLE))  # the example imports its sibling iql.py as a script does
     try:
-        yield _module("run")
+        yield example_module("offline_rl", "run")
     finally:
         sys.path.remove(str(EXAMPLE))
 
@@ -102,9 +95,7 @@ def test_filtered_bc_keeps_the_episodes_with_the_highest_return(run_module):
 
 
 def test_the_heads_reward_holds_each_grid_frames_progress_over_its_env_steps():
-    spec = importlib.util.spec_from_file_location("heads_labels", EXAMPLE / "heads_labels.py")
-    heads = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(heads)
+    heads = example_module("offline_rl", "heads_labels")
     frame_t = np.array([0.0, 0.1, 0.2, 0.3])  # grid frames; the first has no reward yet
     p = np.array([np.nan, 0.2, 0.5, 0.9])
     valid = np.array([False, True, True, True])
