@@ -204,10 +204,21 @@ def test_d2r_cluster_up_serves_until_sigterm(tiny_ckpt, tmp_path):
     assert info.server_id in ("r0", "r1") and info.inference_overrides == {"eps_num": "0.5"}
     proc.send_signal(signal.SIGTERM)
     assert proc.wait(60) == 0
-    time.sleep(0.5)
     for p in (first, first + 1, port):  # replicas and proxy are gone: their ports are free
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", p))
+        _bindable_within(p, 10.0)  # a loaded machine may take a moment to reap them
+
+
+def _bindable_within(port: int, seconds: float) -> None:
+    deadline = time.monotonic() + seconds
+    while True:
+        try:
+            with socket.socket() as s:
+                s.bind(("127.0.0.1", port))
+            return
+        except OSError:
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.2)
 
 
 def test_bench_through_the_proxy_with_one_and_two_replicas(tiny_ckpt, tmp_path, capsys):
