@@ -134,3 +134,30 @@ def test_each_seed_is_evaluated_on_its_own_configurations(run_module):
     assert goals[0] != goals[1]
     protocol = {"mt1_seed": 10, "horizon": 30}
     assert [run_module.eval_mt1_seed(protocol, k) for k in (0, 1, 4)] == [10, 11, 14]
+
+
+def test_heads_labels_replace_the_step_reward_by_p_t_and_refuse_a_missing_label(tmp_path):
+    from conftest import moving_square
+    from dream2reward.data import DatasetWriter, Episode, uniform_timestamps
+    from dream2reward.data.steps import Steps
+
+    heads = example_module("offline_rl", "heads_labels")
+    t = uniform_timestamps(4, 10)  # 4 grid frames at 10 fps, 9 env steps between them
+    step_t = np.arange(10) * (0.3 / 9)
+    steps = Steps(np.zeros((10, 3)), np.zeros((9, 2)), step_t, np.zeros(9, bool), np.zeros(9, bool))
+    w = DatasetWriter(tmp_path / "d")
+    w.add(Episode("e0", "push", moving_square(4), t, success=True, steps=steps), fps=10.0)
+    labels = tmp_path / "labels"
+    labels.mkdir()
+    (labels / "index.jsonl").write_text('{"id": "e0"}\n')
+    p = np.array([np.nan, 0.2, 0.5, 0.9])
+    arrays = {"timestamps": t, "progress": p, "valid": np.isfinite(p), "step_reward": np.ones(9)}
+    np.savez(labels / "e0.npz", **arrays)
+    assert heads.write_heads_labels(tmp_path / "d", labels, tmp_path / "out") == 1
+    with np.load(tmp_path / "out" / "e0.npz") as z:
+        assert np.allclose(z["step_reward"], [0, 0, 0.2, 0.2, 0.2, 0.5, 0.5, 0.5, 0.9])
+        assert np.array_equal(z["progress"], p, equal_nan=True)  # the rest as labelled
+    assert (tmp_path / "out" / "index.jsonl").read_text() == '{"id": "e0"}\n'
+    (labels / "e0.npz").unlink()
+    with pytest.raises(SystemExit, match="no labels for episode 'e0'"):
+        heads.write_heads_labels(tmp_path / "d", labels, tmp_path / "out2")

@@ -20,10 +20,15 @@ import numpy as np
 
 
 def heads_step_rewards(frame_progress, frame_valid, frame_times, step_times):
-    """(step_reward, step_ready): the progress heads' p_t held over the env steps."""
+    """(step_reward, step_ready): the progress heads' p_t over the env steps, by the same
+    default settings `d2r label` maps the served reward with (RewardSettings: "hold", 0)."""
     from dream2reward.offline.step_rewards import step_rewards
+    from dream2reward_client.step_reward import RewardSettings
 
-    return step_rewards(frame_times, frame_progress, frame_valid, step_times, "hold", 0.0)
+    s = RewardSettings()
+    return step_rewards(
+        frame_times, frame_progress, frame_valid, step_times, s.between, s.not_ready_reward
+    )
 
 
 def write_heads_labels(data: Path, labels: Path, out: Path) -> int:
@@ -34,9 +39,11 @@ def write_heads_labels(data: Path, labels: Path, out: Path) -> int:
     out.mkdir(parents=True, exist_ok=True)
     n = 0
     for rec in ds:
-        src = labels / f"{rec.id}.npz"
-        if not rec.env_steps or not src.exists():
+        if not rec.env_steps:  # no env steps, no step reward (d2r label writes none either)
             continue
+        src = labels / f"{rec.id}.npz"
+        if not src.exists():
+            raise SystemExit(f"{src}: no labels for episode {rec.id!r}: run d2r label on {data}")
         with np.load(src, allow_pickle=False) as z:
             arrays = dict(z)
         if not np.isfinite(arrays["progress"][arrays["valid"]]).any():
