@@ -81,3 +81,10 @@ def test_a_killed_run_resumes_from_its_checkpoint(tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["env_steps"] == 120 and summary["reward"] == "sparse"
     assert "resuming" not in run(120)  # done: only the summary is written again
+    assert sorted(f.name for f in (out / "checkpoint").iterdir()) == [
+        "model-120.zip", "replay-120.pkl", "state.json"
+    ]  # fmt: skip
+    flags[1] = "shaped"  # the same folder, another run: refused, not resumed
+    cmd = [sys.executable, str(EXAMPLE / "run.py"), *flags, "--steps", "160", "--out", str(out)]
+    other = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
+    assert other.returncode != 0 and "holds another run" in other.stderr

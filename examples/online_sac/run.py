@@ -37,6 +37,7 @@ from episodes import final_block, read_episodes, truncate_episodes
 from wrappers import EnvReward, StepTimer
 
 REWARDS = ("d2r", "sparse", "shaped")
+RUN = ("reward", "task", "seed", "envs", "horizon", "size", "buffer_size")  # what a resume keeps
 
 
 def make_env(task: str, size: int, horizon: int, render: bool):
@@ -116,6 +117,13 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(1)  # SAC's small networks; the cores go to the envs and the server
     ckpt = args.out / "checkpoint"
     state = json.loads((ckpt / "state.json").read_text()) if (ckpt / "state.json").exists() else {}
+    run = {k: getattr(args, k) for k in RUN}
+    if state and state["run"] != run:
+        raise SystemExit(
+            f"{args.out} holds another run ({state['run']}): resume it with those flags, or "
+            "give a new --out"
+        )
+    state["run"] = run
     done = state.get("env_steps", 0)
     args.out.mkdir(parents=True, exist_ok=True)
     episodes = args.out / "episodes.jsonl"
@@ -123,8 +131,8 @@ def main(argv: list[str] | None = None) -> int:
     if done < args.steps:
         total, env_timer = build_env(args)
         if done:
-            model = SAC.load(ckpt / "model.zip", env=total, device="cpu")
-            model.load_replay_buffer(ckpt / "replay.pkl")
+            model = SAC.load(ckpt / state["model"], env=total, device="cpu")
+            model.load_replay_buffer(ckpt / state["replay"])
             print(f"resuming {args.out} at {done} env steps")
         else:
             start = args.learning_starts
@@ -184,14 +192,19 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def save(model, ckpt: Path, state: dict) -> None:
-    """The model, its replay buffer, then the state that names them (the commit point)."""
+    """The model and its replay buffer under names of their step, then the state that names
+    them (the commit point: a run killed before it resumes from the previous pair), then the
+    previous pair goes."""
     ckpt.mkdir(parents=True, exist_ok=True)
-    model.save(ckpt / "model.tmp.zip")
-    model.save_replay_buffer(ckpt / "replay.tmp.pkl")  # a local file: never on the wire
-    os.replace(ckpt / "model.tmp.zip", ckpt / "model.zip")
-    os.replace(ckpt / "replay.tmp.pkl", ckpt / "replay.pkl")
+    n = state["env_steps"]
+    state["model"], state["replay"] = f"model-{n}.zip", f"replay-{n}.pkl"
+    model.save(ckpt / state["model"])
+    model.save_replay_buffer(ckpt / state["replay"])  # a local file: never on the wire
     (ckpt / "state.tmp.json").write_text(json.dumps(state))
     os.replace(ckpt / "state.tmp.json", ckpt / "state.json")
+    for f in ckpt.iterdir():
+        if f.suffix in (".zip", ".pkl") and f.name not in (state["model"], state["replay"]):
+            f.unlink()
 
 
 def summarise(args, state: dict, rows: list[dict]) -> dict:
