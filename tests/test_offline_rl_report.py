@@ -3,16 +3,13 @@ for a full run, and for a run of a subset of methods (a check or a resumed run).
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
 import pytest
+from example_module import example_module
 
-_path = Path(__file__).resolve().parents[1] / "examples" / "offline_rl" / "report.py"
-_spec = importlib.util.spec_from_file_location("offline_rl_report", _path)
-report = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(report)
+report = example_module("offline_rl", "report")
 
 ALL = tuple(report.LABELS)
 

@@ -65,6 +65,50 @@ def test_each_committed_offline_summary_is_its_final_checkpoint(run, tmp_path):
     assert f"after {last} gradient steps" in (src / "summary.md").read_text()
 
 
+V8 = ROOT / "docs/rl/offline-v8"  # the served default's run (issue 44)
+V8_METHODS = {"d2r", "paper", "heads", "sparse", "bc"}
+V8_METHODS |= {"d2r-top", "paper-top", "heads-top", "sparse-top", "success-top"}
+
+
+def test_the_served_models_run_has_every_method_and_seed_each_on_its_own_configurations():
+    """Issue 44: every method in the same run, 5 seeds on each task, seed k evaluated on
+    MT1(task, S + k) with S the data's evaluation seed."""
+    rows = [json.loads(x) for x in (V8 / "results.jsonl").read_text().splitlines()]
+    tasks = {r["task"] for r in rows}
+    assert tasks == {"door-open-v3", "drawer-open-v3", "window-open-v3"}
+    finals = {(r["task"], r["method"], r["seed"]) for r in rows if r["step"] == 5000}
+    assert finals == {(t, m, s) for t in tasks for m in V8_METHODS for s in range(5)}
+    base = json.loads((V8 / "data.json").read_text())
+    for r in rows:
+        assert r["mt1_seed"] == base[r["task"]]["eval_env"]["mt1_seed"] + r["seed"], r
+
+
+def _mean_cell(summary: str, label: str) -> str:
+    row = next(ln for ln in summary.splitlines() if ln.startswith(f"| {label} |"))
+    return row.split(" | ")[-2]  # "m [lo, hi]"
+
+
+def test_the_readme_quotes_the_served_models_run():
+    """The README's RL figures are the committed v8 run's means (a stale or hand-edited figure
+    fails here)."""
+    summary = (V8 / "summary.md").read_text()
+    readme = " ".join((ROOT / "README.md").read_text().split())
+    quotes = {
+        "by the paper's reward alone {}": "BC on the top 25 % by the paper's reward",
+        "IQL, served reward {}": "IQL + Dream2Reward (normalised)",
+    }
+    short = {
+        "success flag {}, served reward": "BC on the top 25 % by success",
+        "served reward {}, plain BC": "BC on the top 25 % by Dream2Reward",
+        "plain BC {})": "behaviour cloning, all episodes",
+        "(success flag {})": "IQL + sparse success flag",
+    }
+    for text, label in quotes.items():
+        assert text.format(_mean_cell(summary, label)) + " " in readme + " ", text
+    for text, label in short.items():
+        assert text.format(_mean_cell(summary, label).split(" [")[0]) in readme, text
+
+
 @pytest.fixture(scope="module")
 def run_module():
     pytest.importorskip("torchrl")
