@@ -146,8 +146,9 @@ def test_a_wrong_address_or_a_tls_mismatch_fails_fast_and_says_why(tiny_model, p
             ),
             (RewardClient(tls_at, tls=TLS()), "certificate is not trusted", 4),
             (RewardClient(f"127.0.0.1:{free_port()}", retry=quick), "nothing listens there", 6),
-            # the defaults: a wrong port is told within 6 s (Retry.connect_budget_s = 5)
-            (RewardClient(f"127.0.0.1:{free_port()}"), "nothing listens there", 6.5),
+            # the defaults: a wrong port is told after Retry.connect_budget_s = 5 s and one more
+            # try (the last backoff step is cut to the budget), not after 60 s
+            (RewardClient(f"127.0.0.1:{free_port()}"), "nothing listens there", 7.5),
         ]
         for client, says, within in cases:
             t0 = time.monotonic()

@@ -308,6 +308,7 @@ class ScoreStream:
                 if now := self._client._contact.first_failure(e, since, self._client.retry):
                     raise now from None
                 wait = next(waits, None) if e.code in OPEN_RETRYABLE else None
+                wait = self._client._contact.pause(wait, since, self._client.retry)
                 if wait is None:
                     raise gave_up(e, tries, since) from None
             time.sleep(wait)

@@ -125,6 +125,13 @@ class Contact:
                 return None
         return None
 
+    def pause(self, wait: float | None, since: float, retry: Retry) -> float | None:
+        """`wait`, cut so that an unreached server is told after `Retry.connect_budget_s`
+        (plus one try), not after a backoff step more."""
+        if wait is None or self.reached:
+            return wait
+        return max(0.0, min(wait, since + retry.connect_budget_s - time.monotonic()))
+
 
 def server_error(e: Exception) -> RewardServerError:
     """Any failure of a call as a RewardServerError (a gRPC status keeps its code)."""
@@ -161,6 +168,8 @@ def call_with_retry(fn: Callable[[], T], retry: Retry, contact: Contact | None =
         if contact is not None and (now := contact.first_failure(err, since, retry)):
             raise now
         wait = next(waits, None) if err.code in UNARY_RETRYABLE else None
+        if contact is not None:
+            wait = contact.pause(wait, since, retry)
         if wait is None:
             raise gave_up(err, tries, since)
         time.sleep(wait)
@@ -184,6 +193,8 @@ async def acall_with_retry(
         if contact is not None and (now := contact.first_failure(err, since, retry)):
             raise now
         wait = next(waits, None) if err.code in UNARY_RETRYABLE else None
+        if contact is not None:
+            wait = contact.pause(wait, since, retry)
         if wait is None:
             raise gave_up(err, tries, since)
         await asyncio.sleep(wait)
