@@ -55,6 +55,47 @@ def test_the_report_reads_each_runs_final_block(tmp_path):
     assert "sparse" not in table and (tmp_path / "curves.png").stat().st_size > 0
 
 
+def test_the_report_tells_a_running_run_and_a_fast_render_apart(tmp_path):
+    """A run still going shows its steps of its target; fast-render runs get their own row."""
+    for name, extra in (("d2r-0", {"target_steps": 100_000}), ("fast-0", {"fast_render": True})):
+        run = tmp_path / f"reach-v3-{name}"
+        run.mkdir()
+        (run / "episodes.jsonl").write_text("".join(json.dumps(r) + "\n" for r in _rows([True])))
+        summary = {"task": "reach-v3", "reward": "d2r", "seed": 0, "env_steps": 12_000}
+        (run / "summary.json").write_text(json.dumps({**summary, "final_success": 1.0, **extra}))
+    assert report.main([str(tmp_path)]) == 0
+    table = (tmp_path / "summary.md").read_text()
+    assert "| SAC + Dream2Reward (served) | 1.00 (1.00; 12k of 100k) |" in table
+    assert "| SAC + Dream2Reward (served), fast render | 1.00 (1.00; 12k) |" in table
+
+
+def test_one_run_at_a_time_writes_a_folder(tmp_path):
+    run = example_module("online_sac", "run")
+    held = run.hold(tmp_path)
+    with pytest.raises(SystemExit, match="being written by another run"):
+        run.hold(tmp_path)
+    held.close()  # the first run ended: the folder is free again
+    run.hold(tmp_path).close()
+
+
+@pytest.mark.sim
+def test_a_fast_render_drops_shadows_and_reflections_only_when_asked():
+    pytest.importorskip("metaworld")
+    import mujoco
+
+    run = example_module("online_sac", "run")
+    frames = []
+    for fast in (False, True):
+        env = run.make_env("reach-v3", 64, 10, render=True, fast_render=fast)
+        env.reset(seed=0)
+        flags = env.unwrapped.mujoco_renderer._get_viewer("rgb_array").scn.flags
+        assert flags[mujoco.mjtRndFlag.mjRND_SHADOW] == (not fast)
+        frames.append(env.render().astype(int))
+        env.close()
+    assert frames[0].shape == frames[1].shape == (64, 64, 3)
+    assert np.abs(frames[0] - frames[1]).mean() > 1  # another lighting, the same scene
+
+
 @pytest.mark.sim
 def test_a_killed_run_resumes_from_its_checkpoint(tmp_path):
     """Two chunks, then a longer run on the same folder: it resumes (no third fresh start), the

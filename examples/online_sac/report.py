@@ -19,11 +19,23 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).parent))
 from episodes import read_episodes, success_curve
 
+# (reward, fast render): the row's label
 LABELS = {
-    "d2r": "SAC + Dream2Reward (served)",
-    "sparse": "SAC + success flag (sparse)",
-    "shaped": "SAC + Meta-World's shaped reward (reference)",
+    ("d2r", False): "SAC + Dream2Reward (served)",
+    ("d2r", True): "SAC + Dream2Reward (served), fast render",
+    ("sparse", False): "SAC + success flag (sparse)",
+    ("shaped", False): "SAC + Meta-World's shaped reward (reference)",
 }
+
+
+def kind(run: dict) -> tuple[str, bool]:
+    return run["reward"], bool(run.get("fast_render", False))
+
+
+def steps(run: dict) -> str:
+    """`100k`, or `12k of 100k` for a run still going (its summary is its last checkpoint's)."""
+    done, target = run["env_steps"], run.get("target_steps", run["env_steps"])
+    return f"{done / 1000:g}k" + (f" of {target / 1000:g}k" if done < target else "")
 
 
 def load(runs: Path) -> list[dict]:
@@ -38,11 +50,11 @@ def table(runs: list[dict]) -> str:
     tasks = sorted({r["task"] for r in runs})
     head = "| reward | " + " | ".join(tasks) + " |"
     lines = [head, "|" + " --- |" * (len(tasks) + 1)]
-    for reward, label in LABELS.items():
+    for key, label in LABELS.items():
         cells = []
         for task in tasks:
             mine = sorted(
-                (r for r in runs if r["task"] == task and r["reward"] == reward),
+                (r for r in runs if r["task"] == task and kind(r) == key),
                 key=lambda r: r["seed"],
             )
             if not mine:
@@ -50,8 +62,8 @@ def table(runs: list[dict]) -> str:
                 continue
             values = [r["final_success"] for r in mine]
             seeds = " ".join(f"{v:.2f}" for v in values)
-            steps = "/".join(sorted({f"{r['env_steps'] / 1000:g}k" for r in mine}))
-            cells.append(f"{np.mean(values):.2f} ({seeds}; {steps})")
+            at = "/".join(sorted({steps(r) for r in mine}))
+            cells.append(f"{np.mean(values):.2f} ({seeds}; {at})")
         if any(c != "—" for c in cells):
             lines.append(f"| {label} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
@@ -66,8 +78,8 @@ def plot(runs: list[dict], out: Path, blocks: int = 10) -> None:
     tasks = sorted({r["task"] for r in runs})
     fig, axes = plt.subplots(1, len(tasks), figsize=(4.2 * len(tasks), 3.4), squeeze=False)
     for ax, task in zip(axes[0], tasks, strict=True):
-        for k, (reward, label) in enumerate(LABELS.items()):
-            mine = [r for r in runs if r["task"] == task and r["reward"] == reward]
+        for k, (key, label) in enumerate(LABELS.items()):
+            mine = [r for r in runs if r["task"] == task and kind(r) == key]
             for r in mine:
                 block = max(1, r["env_steps"] // blocks)
                 x, y = success_curve(r["rows"], block, r["env_steps"])
@@ -90,7 +102,10 @@ def main(argv: list[str] | None = None) -> int:
     runs = load(args.runs)
     if not runs:
         raise SystemExit(f"{args.runs}: no */summary.json; run examples/online_sac/run.py first")
-    text = "Final-block success rate (mean over seeds; each seed; env steps)\n\n" + table(runs)
+    text = (
+        "Final-block success rate (mean over seeds; each seed; env steps: `12k of 100k` is a "
+        "run still going, as of its last checkpoint)\n\n" + table(runs)
+    )
     (args.runs / "summary.md").write_text(text)
     plot(runs, args.runs / "curves.png")
     print(text, end="")

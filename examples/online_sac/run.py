@@ -18,7 +18,9 @@ run is not bitwise the run that was not stopped (SB3 does not save its random ge
     python examples/online_sac/run.py --reward d2r --task reach-v3 --out runs/sac/reach-v3-d2r-0
 
 Writes OUT/episodes.jsonl (one line per finished episode), OUT/summary.json (with the
-final-block success rate: the last `--final-block` share of the env steps), OUT/curve.png.
+final-block success rate: the last `--final-block` share of the env steps) and OUT/curve.png,
+both rewritten at every checkpoint. One run.py at a time writes an OUT (a lock file).
+`examples/online_sac/grid.sh` runs (and resumes) the tasks × seeds × rewards grid.
 """
 
 from __future__ import annotations
@@ -37,20 +39,39 @@ from episodes import final_block, read_episodes, truncate_episodes
 from wrappers import EnvReward, StepTimer
 
 REWARDS = ("d2r", "sparse", "shaped")
-RUN = ("reward", "task", "seed", "envs", "horizon", "size", "buffer_size")  # what a resume keeps
+# what a resume keeps (a run from before a key existed had its default)
+RUN = {
+    "reward": None,
+    "task": None,
+    "seed": None,
+    "envs": None,
+    "horizon": None,
+    "size": None,
+    "buffer_size": None,
+    "fast_render": False,
+}
 
 
-def make_env(task: str, size: int, horizon: int, render: bool):
+def make_env(task: str, size: int, horizon: int, render: bool, fast_render: bool = False):
     import gymnasium as gym
     import metaworld  # noqa: F401 - registers the envs
 
     view = {"render_mode": "rgb_array", "camera_name": "corner", "width": size, "height": size}
-    return gym.make(
+    env = gym.make(
         "Meta-World/MT1",
         env_name=task,
         max_episode_steps=horizon,
         **(view if render else {}),
     )
+    if render and fast_render:
+        import mujoco
+
+        # shadows and reflections are most of OSMesa's time (docs/guide/rl.md, "Online SAC");
+        # the frames are not the ones the model was trained on: its rewards shift
+        scene = env.unwrapped.mujoco_renderer._get_viewer("rgb_array").scn
+        scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
+        scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
+    return env
 
 
 def parse(argv: list[str] | None) -> argparse.Namespace:
@@ -63,6 +84,12 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--chunk", type=int, default=6_000, help="env steps between checkpoints")
     p.add_argument("--horizon", type=int, default=150, help="env steps per episode")
     p.add_argument("--size", type=int, default=160, help="render size, pixels (square; d2r)")
+    p.add_argument(
+        "--fast-render",
+        action="store_true",
+        help="d2r: render without shadows and reflections (about 4x faster frames; the rewards "
+        "shift, as from another lighting)",
+    )
     p.add_argument(
         "--buffer-size",
         type=int,
@@ -83,6 +110,7 @@ def build_env(args):
     from stable_baselines3.common.vec_env import SubprocVecEnv
 
     kwargs = {"task": args.task, "size": args.size, "horizon": args.horizon}
+    kwargs["fast_render"] = args.fast_render
     common = {"n_envs": args.envs, "seed": args.seed, "vec_env_cls": SubprocVecEnv}
     if args.reward != "d2r":
         env = make_vec_env(make_env, env_kwargs={**kwargs, "render": False}, **common)
@@ -115,17 +143,18 @@ def main(argv: list[str] | None = None) -> int:
     from stable_baselines3.common.callbacks import BaseCallback
 
     torch.set_num_threads(1)  # SAC's small networks; the cores go to the envs and the server
+    args.out.mkdir(parents=True, exist_ok=True)
+    lock = hold(args.out)  # noqa: F841 - held until the process ends
     ckpt = args.out / "checkpoint"
     state = json.loads((ckpt / "state.json").read_text()) if (ckpt / "state.json").exists() else {}
     run = {k: getattr(args, k) for k in RUN}
-    if state and state["run"] != run:
+    if state and {**RUN, **state["run"]} != run:
         raise SystemExit(
             f"{args.out} holds another run ({state['run']}): resume it with those flags, or "
             "give a new --out"
         )
     state["run"] = run
     done = state.get("env_steps", 0)
-    args.out.mkdir(parents=True, exist_ok=True)
     episodes = args.out / "episodes.jsonl"
     truncate_episodes(episodes, done)  # rows a killed chunk wrote after its last checkpoint
     if done < args.steps:
@@ -182,13 +211,33 @@ def main(argv: list[str] | None = None) -> int:
                 state[key] = state.get(key, 0.0) + value
             state["env_steps"] = done
             save(model, ckpt, state)
+            report(args, state, episodes)  # a run in progress shows in report.py as it goes
         total.close()
         log.close()
+    print(json.dumps(report(args, state, episodes)))
+    return 0
+
+
+def hold(out: Path):
+    """An exclusive lock on OUT: a second run.py on the same folder is refused, not interleaved."""
+    import fcntl
+
+    f = (out / ".lock").open("w")
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        raise SystemExit(
+            f"{out} is being written by another run.py: wait for it, or stop it"
+        ) from None
+    return f
+
+
+def report(args, state: dict, episodes: Path) -> dict:
+    """OUT/summary.json and OUT/curve.png as of the last checkpoint."""
     summary = summarise(args, state, read_episodes(episodes))
     (args.out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
     plot(args.out)
-    print(json.dumps(summary))
-    return 0
+    return summary
 
 
 def save(model, ckpt: Path, state: dict) -> None:
@@ -216,6 +265,8 @@ def summarise(args, state: dict, rows: list[dict]) -> dict:
         "reward": args.reward,
         "seed": args.seed,
         "envs": args.envs,
+        "fast_render": args.fast_render,
+        "target_steps": args.steps,
         "env_steps": steps,
         "episodes": len(rows),
         "final_block_from": block["from"],
