@@ -52,7 +52,9 @@ RUN = {
 }
 
 
-def make_env(task: str, size: int, horizon: int, render: bool, fast_render: bool = False):
+def make_env(
+    task: str, size: int, horizon: int, render: bool, fast_render: bool = False, seed: int = 0
+):
     import gymnasium as gym
     import metaworld  # noqa: F401 - registers the envs
 
@@ -60,6 +62,7 @@ def make_env(task: str, size: int, horizon: int, render: bool, fast_render: bool
     env = gym.make(
         "Meta-World/MT1",
         env_name=task,
+        seed=seed,  # MT1's 50 training configurations: the same set for a seed, resumed or not
         max_episode_steps=horizon,
         **(view if render else {}),
     )
@@ -110,7 +113,7 @@ def build_env(args):
     from stable_baselines3.common.vec_env import SubprocVecEnv
 
     kwargs = {"task": args.task, "size": args.size, "horizon": args.horizon}
-    kwargs["fast_render"] = args.fast_render
+    kwargs |= {"fast_render": args.fast_render, "seed": args.seed}
     common = {"n_envs": args.envs, "seed": args.seed, "vec_env_cls": SubprocVecEnv}
     if args.reward != "d2r":
         env = make_vec_env(make_env, env_kwargs={**kwargs, "render": False}, **common)
