@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The online SAC grid: every task × seed × reward, each run resumed from its checkpoint, so the
 # same command goes on where a stopped one left off. Per task and seed the d2r run and the two
-# cheap ones (sparse, then shaped: nothing rendered) go side by side. The d2r runs need a
+# cheap ones (sparse, then shaped: nothing rendered) go side by side, the cheap ones at a lower
+# priority (on 2 cores they would otherwise halve the d2r run's pace). The d2r runs need a
 # `d2r serve` at $TARGET.
 #
 #   d2r serve &
@@ -28,7 +29,11 @@ run() {  # reward task seed [flags]: one run, its log beside it; a failure is to
 for task in $TASKS; do
   for seed in $SEEDS; do
     run d2r "$task" "$seed" --target "$TARGET" &
-    { run sparse "$task" "$seed"; run shaped "$task" "$seed"; } &
+    {
+      renice -n 10 -p "$BASHPID" >/dev/null
+      run sparse "$task" "$seed"
+      run shaped "$task" "$seed"
+    } &
     wait
     echo "grid: $task seed $seed done"
   done
