@@ -129,3 +129,37 @@ def test_a_killed_run_resumes_from_its_checkpoint(tmp_path):
     cmd = [sys.executable, str(EXAMPLE / "run.py"), *flags, "--steps", "160", "--out", str(out)]
     other = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
     assert other.returncode != 0 and "holds another run" in other.stderr
+
+
+@pytest.mark.sim
+def test_the_grid_runs_every_reward_and_goes_on_where_it_stopped(tiny_model, tmp_path):
+    """grid.sh with tiny flags against a real server: a run per reward, then the report; run
+    again, every run is found done (resumed, not restarted) and the table is the same."""
+    pytest.importorskip("metaworld")
+    import os
+
+    from conftest import running_server
+
+    flags = "--chunk 40 --horizon 20 --learning-starts 20 --size 64 --use raw"  # uncalibrated
+    with running_server(tiny_model) as srv:
+        env = {
+            **os.environ,
+            "TASKS": "reach-v3",
+            "SEEDS": "0",
+            "STEPS": "40",
+            "OUT": str(tmp_path),
+            "TARGET": f"127.0.0.1:{srv.port}",
+            "EXTRA": flags,
+            "PATH": f"{Path(sys.executable).parent}:{os.environ['PATH']}",
+        }
+        cmd = ["bash", str(EXAMPLE / "grid.sh")]
+        first = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=ROOT)
+        assert first.returncode == 0 and "failed" not in first.stdout, first.stdout[-3000:]
+        table = (tmp_path / "summary.md").read_text()
+        again = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=ROOT)
+    assert again.returncode == 0 and (tmp_path / "summary.md").read_text() == table
+    for reward in ("d2r", "sparse", "shaped"):
+        summary = json.loads((tmp_path / f"reach-v3-{reward}-0" / "summary.json").read_text())
+        assert summary["env_steps"] == 40 and summary["reward"] == reward
+        assert "resuming" not in (tmp_path / f"reach-v3-{reward}-0" / "log.txt").read_text()
+    assert "Dream2Reward (served) |" in table and "success flag (sparse) |" in table

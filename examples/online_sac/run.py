@@ -1,9 +1,10 @@
 """Online RL: SAC (Stable-Baselines3) on a Meta-World task, trained on one of three rewards, and
 resumable (README, "Online SAC").
 
-- `--reward d2r`: Dream2Reward's normalised reward from a running `d2r serve`. N Meta-World envs
-  in SubprocVecEnv workers, each wrapped in `GridCamera` (renders only the grid frames at the
-  model's input size), under `RewardVecEnv` (the N frames of a step scored in one round).
+- `--reward d2r`: Dream2Reward's normalised reward (`--use raw` for an uncalibrated model) from
+  a running `d2r serve`. N Meta-World envs in SubprocVecEnv workers, each wrapped in
+  `GridCamera` (renders only the grid frames), under `RewardVecEnv` (the N frames of a step
+  scored in one round).
 - `--reward sparse`: the env's success flag at each step (1 or 0); nothing is rendered.
 - `--reward shaped`: Meta-World's own shaped reward (the reference); nothing is rendered.
 
@@ -49,6 +50,7 @@ RUN = {
     "size": None,
     "buffer_size": None,
     "fast_render": False,
+    "use": "normalized",
 }
 
 
@@ -81,6 +83,12 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--reward", choices=REWARDS, default="d2r", help="what the agent maximises")
     p.add_argument("--target", default="localhost:50051", help="the d2r serve address (d2r)")
+    p.add_argument(
+        "--use",
+        choices=("normalized", "raw"),
+        default="normalized",
+        help="d2r: the per-task normalised reward (a calibrated model), or raw",
+    )
     p.add_argument("--task", default="reach-v3", help="Meta-World env name")
     p.add_argument("--envs", type=int, default=2, help="parallel envs (SubprocVecEnv)")
     p.add_argument("--steps", type=int, default=10_000, help="env steps, summed over the envs")
@@ -134,7 +142,8 @@ def build_env(args):
         **common,
     )
     env_timer = StepTimer(venv)
-    return StepTimer(RewardVecEnv(env_timer, args.target, INSTRUCTIONS[args.task])), env_timer
+    reward = RewardVecEnv(env_timer, args.target, INSTRUCTIONS[args.task], use=args.use)
+    return StepTimer(reward), env_timer
 
 
 def main(argv: list[str] | None = None) -> int:
