@@ -95,6 +95,8 @@ PLAN: dict[str, Step] = {
                        until="python examples/online_sac/run.py"),
     "python examples/online_sac/run.py": Step("tiny", "~75 min", RL_SAC, needs="osmesa"),
     "python examples/online_sac/report.py": Step("run", needs="osmesa"),
+    "bash examples/online_sac/grid.sh": Step(
+        "skip", "tests/test_online_sac.py runs it with tiny flags against a real server"),
     "python examples/async_vector_env.py": Step("tiny", "~20 s", "--steps 12 --size 128",
                                                 needs="osmesa"),
     "d2r data sample": Step("run"),
