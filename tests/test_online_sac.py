@@ -69,6 +69,20 @@ def test_the_report_tells_a_running_run_and_a_fast_render_apart(tmp_path):
     assert "| SAC + Dream2Reward (served), fast render | 1.00 (1.00; 12k) |" in table
 
 
+def test_publish_copies_each_runs_logs_up_to_its_checkpoint_and_never_the_checkpoint(tmp_path):
+    run = tmp_path / "runs" / "reach-v3-d2r-0"
+    (run / "checkpoint").mkdir(parents=True)
+    (run / "checkpoint" / "model-200.zip").write_bytes(b"model")
+    (run / "episodes.jsonl").write_text("".join(json.dumps(r) + "\n" for r in _rows([True] * 3)))
+    summary = {"task": "reach-v3", "reward": "d2r", "seed": 0, "env_steps": 200}
+    (run / "summary.json").write_text(json.dumps({**summary, "final_success": 1.0}))
+    assert report.main([str(tmp_path / "runs"), "--publish", str(tmp_path / "pub")]) == 0
+    copied = tmp_path / "pub" / "runs" / "reach-v3-d2r-0"
+    assert sorted(f.name for f in copied.iterdir()) == ["episodes.jsonl", "summary.json"]
+    assert [r["env_steps"] for r in episodes.read_episodes(copied / "episodes.jsonl")] == [100, 200]
+    assert (tmp_path / "pub" / "summary.md").exists() and (tmp_path / "pub" / "curves.png").exists()
+
+
 def test_one_run_at_a_time_writes_a_folder(tmp_path):
     run = example_module("online_sac", "run")
     held = run.hold(tmp_path)
@@ -163,3 +177,18 @@ def test_the_grid_runs_every_reward_and_goes_on_where_it_stopped(tiny_model, tmp
         assert summary["env_steps"] == 40 and summary["reward"] == reward
         assert "resuming" not in (tmp_path / f"reach-v3-{reward}-0" / "log.txt").read_text()
     assert "Dream2Reward (served) |" in table and "success flag (sparse) |" in table
+
+
+ONLINE = ROOT / "docs" / "rl" / "online-v8"
+
+
+def test_the_committed_online_table_is_its_runs_final_blocks(tmp_path):
+    """docs/rl/online-v8/summary.md is report.py's table of the committed runs: each run's
+    summary is its episodes' final block, and the table is those summaries."""
+    runs = report.load(ONLINE / "runs")
+    assert runs, "no committed online runs"
+    for r in runs:
+        block = episodes.final_block(r["rows"], r["env_steps"], 0.1)
+        assert block["success"] == r["final_success"], r["task"]
+        assert block["episodes"] == r["final_episodes"]
+    assert report.table(runs) in (ONLINE / "summary.md").read_text()

@@ -2,6 +2,10 @@
 each written by run.py): RUNS/summary.md and RUNS/curves.png.
 
     python examples/online_sac/report.py runs/sac
+    python examples/online_sac/report.py runs/sac --publish docs/rl/online-v8   # to commit
+
+`--publish DIR` copies each run's summary.json, episodes.jsonl (up to its last checkpoint) and
+curve.png, never its checkpoint, to DIR/runs/NAME, and writes the table and curves to DIR.
 
 The table is each run's final block (the last share of its env steps, as run.py's summary has
 it), never its best: per task and reward, the mean over seeds and every seed's value.
@@ -11,13 +15,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import sys
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-from episodes import read_episodes, success_curve
+from episodes import read_episodes, success_curve, truncate_episodes
 
 # (reward, fast render): the row's label
 LABELS = {
@@ -98,16 +103,28 @@ def plot(runs: list[dict], out: Path, blocks: int = 10) -> None:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("runs", type=Path, help="a folder of run folders (each with summary.json)")
+    p.add_argument("--publish", type=Path, help="copy the runs' logs here, and write here")
     args = p.parse_args(argv)
     runs = load(args.runs)
     if not runs:
         raise SystemExit(f"{args.runs}: no */summary.json; run examples/online_sac/run.py first")
+    out = args.runs
+    if args.publish:
+        for f in sorted(args.runs.glob("*/summary.json")):
+            dst = args.publish / "runs" / f.parent.name
+            dst.mkdir(parents=True, exist_ok=True)
+            for name in ("summary.json", "episodes.jsonl", "curve.png"):
+                if (f.parent / name).exists():
+                    shutil.copy2(f.parent / name, dst / name)
+            # a run still going: only the episodes of its last checkpoint, as its summary
+            truncate_episodes(dst / "episodes.jsonl", json.loads(f.read_text())["env_steps"])
+        out, runs = args.publish, load(args.publish / "runs")
     text = (
         "Final-block success rate (mean over seeds; each seed; env steps: `12k of 100k` is a "
         "run still going, as of its last checkpoint)\n\n" + table(runs)
     )
-    (args.runs / "summary.md").write_text(text)
-    plot(runs, args.runs / "curves.png")
+    (out / "summary.md").write_text(text)
+    plot(runs, out / "curves.png")
     print(text, end="")
     return 0
 
