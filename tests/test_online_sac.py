@@ -192,3 +192,22 @@ def test_the_committed_online_table_is_its_runs_final_blocks(tmp_path):
         assert block["success"] == r["final_success"], r["task"]
         assert block["episodes"] == r["final_episodes"]
     assert report.table(runs) in (ONLINE / "summary.md").read_text()
+
+
+@pytest.mark.sim
+def test_the_expert_reference_drives_the_runs_envs_with_the_scripted_policy(tiny_model):
+    pytest.importorskip("metaworld")
+    from conftest import running_server
+
+    expert = example_module("online_sac", "expert_return")
+    assert type(expert.policy_for("drawer-close-v3")).__name__ == "SawyerDrawerCloseV3Policy"
+    with running_server(tiny_model) as srv:
+        flags = ["--episodes", "3", "--horizon", "12", "--size", "64", "--use", "raw"]
+        cmd = [sys.executable, str(EXAMPLE / "expert_return.py"), *flags]
+        done = subprocess.run(
+            [*cmd, "--target", f"127.0.0.1:{srv.port}"], capture_output=True, text=True, cwd=ROOT
+        )
+    assert done.returncode == 0, done.stderr[-2000:]
+    out = json.loads(done.stdout.strip().splitlines()[-1])
+    assert out["episodes"] == len(out["each"]) == 3 and out["task"] == "reach-v3"
+    assert out["env_return"] == pytest.approx(np.mean([e["env_return"] for e in out["each"]]), 1e-3)
