@@ -211,3 +211,23 @@ def test_the_expert_reference_drives_the_runs_envs_with_the_scripted_policy(tiny
     out = json.loads(done.stdout.strip().splitlines()[-1])
     assert out["episodes"] == len(out["each"]) == 3 and out["task"] == "reach-v3"
     assert out["env_return"] == pytest.approx(np.mean([e["env_return"] for e in out["each"]]), 1e-3)
+
+
+@pytest.mark.sim
+def test_each_env_of_a_run_draws_its_own_configurations():
+    """One MT1 seed for every env would give each env the same goal at every reset."""
+    pytest.importorskip("metaworld")
+    run = example_module("online_sac", "run")
+    args = run.parse(["--reward", "sparse", "--out", "unused", "--horizon", "5"])
+    venv = run.vec_env(args, render=False)
+    try:
+        goals = [venv.reset()[:, -3:].copy()]
+        for _ in range(5):
+            obs, _, dones, infos = venv.step(np.zeros((2, 4)))
+        assert dones.all()
+        goals.append(np.stack([i["terminal_observation"][-3:] for i in infos]))
+        goals.append(obs[:, -3:].copy())  # the next episode's goals
+    finally:
+        venv.close()
+    for g in goals[::2]:
+        assert not np.allclose(g[0], g[1])

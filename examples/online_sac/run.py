@@ -64,7 +64,7 @@ def make_env(
     env = gym.make(
         "Meta-World/MT1",
         env_name=task,
-        seed=seed,  # MT1's 50 training configurations: the same set for a seed, resumed or not
+        seed=seed,  # MT1's 50 training configurations: the same for a seed, resumed or not
         max_episode_steps=horizon,
         **(view if render else {}),
     )
@@ -117,15 +117,8 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
 
 def build_env(args):
     """The VecEnv the agent trains on, and the timer around the env alone (physics + frames)."""
-    from stable_baselines3.common.env_util import make_vec_env
-    from stable_baselines3.common.vec_env import SubprocVecEnv
-
-    kwargs = {"task": args.task, "size": args.size, "horizon": args.horizon}
-    kwargs |= {"fast_render": args.fast_render, "seed": args.seed}
-    common = {"n_envs": args.envs, "seed": args.seed, "vec_env_cls": SubprocVecEnv}
     if args.reward != "d2r":
-        env = make_vec_env(make_env, env_kwargs={**kwargs, "render": False}, **common)
-        env_timer = StepTimer(env)
+        env_timer = StepTimer(vec_env(args, render=False))
         return StepTimer(EnvReward(env_timer, sparse=args.reward == "sparse")), env_timer
     from dream2reward.data.metaworld_tasks import INSTRUCTIONS
     from dream2reward_client import RewardClient
@@ -134,16 +127,37 @@ def build_env(args):
 
     with RewardClient(args.target) as c:
         fps = c.info().fps
-    venv = make_vec_env(
-        make_env,
-        env_kwargs={**kwargs, "render": True},
-        wrapper_class=GridCamera,
-        wrapper_kwargs={"fps": fps},
-        **common,
-    )
-    env_timer = StepTimer(venv)
+    env_timer = StepTimer(vec_env(args, render=True, wrap=(GridCamera, {"fps": fps})))
     reward = RewardVecEnv(env_timer, args.target, INSTRUCTIONS[args.task], use=args.use)
     return StepTimer(reward), env_timer
+
+
+def vec_env(args, render: bool, wrap: tuple | None = None):
+    """`args.envs` SubprocVecEnv workers, env `rank` on MT1's configurations of seed
+    `1000 * args.seed + rank` (with one MT1 seed for all, every env would draw the same
+    configuration at every reset: Meta-World's reset ignores its seed), as SB3's make_vec_env
+    otherwise builds them (Monitor, then the wrapper; reset seeds `args.seed + rank`)."""
+    from stable_baselines3.common.monitor import Monitor
+    from stable_baselines3.common.vec_env import SubprocVecEnv
+
+    def one(rank: int):
+        def make():
+            env = make_env(
+                args.task,
+                args.size,
+                args.horizon,
+                render,
+                args.fast_render,
+                1000 * args.seed + rank,
+            )
+            env = Monitor(env)
+            return wrap[0](env, **wrap[1]) if wrap else env
+
+        return make
+
+    venv = SubprocVecEnv([one(rank) for rank in range(args.envs)])
+    venv.seed(args.seed)
+    return venv
 
 
 def main(argv: list[str] | None = None) -> int:
