@@ -231,3 +231,42 @@ def test_each_env_of_a_run_draws_its_own_configurations():
         venv.close()
     for g in goals[::2]:
         assert not np.allclose(g[0], g[1])
+
+
+def test_the_readme_quotes_the_committed_online_runs():
+    readme = " ".join((ROOT / "README.md").read_text().split())
+    final = {
+        reward: json.loads((ONLINE / "runs" / f"reach-v3-{reward}-0" / "summary.json").read_text())
+        for reward in ("d2r", "sparse", "shaped")
+    }
+    assert all(s["env_steps"] == s["target_steps"] for s in final.values())  # finished runs
+    said = "success {d2r:.2f} with the served reward, sparse flag {sparse:.2f}, shaped {shaped:.2f}"
+    assert said.format(**{k: s["final_success"] for k, s in final.items()}) in readme
+
+
+def test_the_guide_quotes_the_committed_online_runs():
+    """The guide's reach-v3 table and the 10k-block figures beside it are the committed runs'."""
+    guide = " ".join((ROOT / "docs" / "guide" / "rl.md").read_text().split())
+    for reward in ("d2r", "sparse", "shaped"):
+        s = json.loads((ONLINE / "runs" / f"reach-v3-{reward}-0" / "summary.json").read_text())
+        cell = f"| {s['final_success']:.2f} ({s['final_episodes']} episodes) | "
+        assert cell + f"{s['final_env_return']:.0f} |" in guide, reward
+    rows = episodes.read_episodes(ONLINE / "runs" / "reach-v3-d2r-0" / "episodes.jsonl")
+    blocks = [
+        [r for r in rows if k < r["env_steps"] <= k + 10_000] for k in range(0, 100_000, 10_000)
+    ]
+
+    def mean(block, key):
+        return np.mean([r[key] for r in block])
+
+    first, last = blocks[0], blocks[-1]
+    said = f"rises from {mean(first, 'return'):.0f} "
+    assert (
+        said.replace("-", "−") in guide
+        and f"to {mean(last, 'return'):.0f},".replace("-", "−") in guide
+    )
+    assert f"({mean(first, 'env_return'):.0f} → {mean(last, 'env_return'):.0f})" in guide
+    first_win = next(r["env_steps"] for r in rows if r["success"])
+    assert f"episodes succeed from {first_win // 1000}k steps on" in guide
+    late = [mean(b, "success") for b in blocks[4:]]
+    assert f"stays at {min(late):.2f}–{max(late):.2f} per 10k block" in guide
