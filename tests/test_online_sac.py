@@ -270,3 +270,12 @@ def test_the_guide_quotes_the_committed_online_runs():
     assert f"episodes succeed from {first_win // 1000}k steps on" in guide
     late = [mean(b, "success") for b in blocks[4:]]
     assert f"stays at {min(late):.2f}–{max(late):.2f} per 10k block" in guide
+
+
+def test_the_guide_quotes_the_committed_expert_reference():
+    guide = " ".join((ROOT / "docs" / "guide" / "rl.md").read_text().split())
+    e = json.loads((ONLINE / "expert-reach-v3.json").read_text())
+    each = [x["return"] for x in e["each"]]
+    said = f"gets a return of {e['return']:.0f} ({min(each):.0f} to {max(each):+.0f} over its "
+    assert said.replace("-", "−") + f"{e['episodes']} episodes)" in guide
+    assert e["success"] == 1.0 and "succeeds in every one" in guide
