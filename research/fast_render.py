@@ -43,15 +43,14 @@ def lighting(scene, on: bool) -> None:
 
 
 def episode(task: str, mode: str, seed: int) -> dict:
-    from metaworld import policies
+    from metaworld.policies import ENV_POLICY_MAP
 
     from dream2reward.data.metaworld_tasks import INSTRUCTIONS
     from dream2reward_client import RewardClient
 
     env, scene = env_for(task, seed=100 + seed)
     obs, _ = env.reset(seed=100 + seed)
-    name = "Sawyer" + "".join(w.capitalize() for w in task.split("-")[:-1]) + "V3Policy"
-    policy, rng = getattr(policies, name)(), np.random.default_rng(seed)
+    policy, rng = ENV_POLICY_MAP[task](), np.random.default_rng(seed)
     frames, won = {True: [], False: []}, False
     for k in range(150):
         if k % 3 == 0:

@@ -34,6 +34,21 @@ def test_the_final_block_is_the_end_of_the_run_not_its_best():
     assert episodes.final_block([], 1000, 0.2)["success"] is None
 
 
+def test_the_tally_sums_each_envs_episode_and_starts_again_when_it_is_done():
+    tally = episodes.Tally(2)
+    infos = [{"env_reward": 1.0}, {"env_reward": 2.0, "success": 1.0}]
+    assert tally.step(np.array([0.5, 1.0]), infos, [False, False]) == []
+    rows = tally.step(
+        np.array([0.5, 1.0]), [{"env_reward": 1.0}, {"env_reward": 2.0}], [True, False]
+    )
+    assert rows == [{"return": 1.0, "env_return": 2.0, "success": False}]
+    rows = tally.step(np.array([3.0, 1.0]), infos, [True, True])
+    assert rows == [
+        {"return": 3.0, "env_return": 1.0, "success": False},  # env 0's new episode only
+        {"return": 3.0, "env_return": 6.0, "success": True},  # success at any step
+    ]
+
+
 def test_the_success_curve_is_the_rate_of_the_episodes_ending_in_each_block():
     rows = [*_rows([False, True, True, True]), {"env_steps": 700, "success": True}]
     x, y = episodes.success_curve(rows, 200, 800)
@@ -251,6 +266,13 @@ def test_the_guide_quotes_the_committed_online_runs():
         s = json.loads((ONLINE / "runs" / f"reach-v3-{reward}-0" / "summary.json").read_text())
         cell = f"| {s['final_success']:.2f} ({s['final_episodes']} episodes) | "
         assert cell + f"{s['final_env_return']:.0f} |" in guide, reward
+        if reward != "sparse":  # the pace it quotes (the sparse run shared its cores)
+            assert f"{s['env_steps_per_s']:.{1 if reward == 'd2r' else 0}f} env steps/s" in guide
+    d2r = json.loads((ONLINE / "runs" / "reach-v3-d2r-0" / "summary.json").read_text())
+    shares = (d2r["share_env"], d2r["share_sac"], d2r["share_reward"])
+    said = "the env and its frames {:.0%} of the wall time, SAC's updates {:.0%}, the "
+    said += "reward's round trip {:.0%}"
+    assert said.format(*shares).replace("%", " %") in guide
     rows = episodes.read_episodes(ONLINE / "runs" / "reach-v3-d2r-0" / "episodes.jsonl")
     blocks = [
         [r for r in rows if k < r["env_steps"] <= k + 10_000] for k in range(0, 100_000, 10_000)

@@ -8,6 +8,31 @@ from pathlib import Path
 import numpy as np
 
 
+class Tally:
+    """Each env's running return, Meta-World's shaped return and success flag; a finished
+    episode's row when its env is done (a VecEnv step's rewards, infos and dones)."""
+
+    def __init__(self, envs: int):
+        self.ret, self.env_ret, self.won = np.zeros(envs), np.zeros(envs), np.zeros(envs, bool)
+
+    def step(self, rewards, infos, dones) -> list[dict]:
+        self.ret += rewards
+        rows = []
+        for i, info in enumerate(infos):
+            self.env_ret[i] += info["env_reward"]
+            self.won[i] |= bool(info.get("success", 0.0))
+            if dones[i]:
+                rows.append(
+                    {
+                        "return": float(self.ret[i]),
+                        "env_return": float(self.env_ret[i]),  # Meta-World's shaped reward
+                        "success": bool(self.won[i]),
+                    }
+                )
+                self.ret[i], self.env_ret[i], self.won[i] = 0.0, 0.0, False
+        return rows
+
+
 def read_episodes(path: Path) -> list[dict]:
     if not path.exists():
         return []

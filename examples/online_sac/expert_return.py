@@ -21,13 +21,13 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
+from episodes import Tally
 
 
 def policy_for(task: str):
-    from metaworld import policies
+    from metaworld.policies import ENV_POLICY_MAP
 
-    name = "Sawyer" + "".join(w.capitalize() for w in task.split("-")[:-1]) + "V3Policy"
-    return getattr(policies, name)()
+    return ENV_POLICY_MAP[task]()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -48,19 +48,10 @@ def main(argv: list[str] | None = None) -> int:
     args.envs, args.reward = 2, "d2r"
     venv, _ = run.build_env(args)
     policy = policy_for(args.task)
-    obs = venv.reset()
-    ret, env_ret, won = np.zeros(2), np.zeros(2), np.zeros(2, bool)
-    rows: list[dict] = []
+    obs, tally, rows = venv.reset(), Tally(2), []
     while len(rows) < args.episodes:
-        actions = np.stack([policy.get_action(o) for o in obs])
-        obs, reward, dones, infos = venv.step(actions)
-        ret += reward
-        for i, info in enumerate(infos):
-            env_ret[i] += info["env_reward"]
-            won[i] |= bool(info.get("success", 0.0))
-            if dones[i]:
-                rows.append({"return": ret[i], "env_return": env_ret[i], "success": bool(won[i])})
-                ret[i], env_ret[i], won[i] = 0.0, 0.0, False
+        obs, reward, dones, infos = venv.step(np.stack([policy.get_action(o) for o in obs]))
+        rows += tally.step(reward, infos, dones)
     venv.close()
     rows = rows[: args.episodes]
     out = {

@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-from episodes import final_block, read_episodes, truncate_episodes
+from episodes import Tally, final_block, read_episodes, truncate_episodes
 from wrappers import EnvReward, StepTimer
 
 REWARDS = ("d2r", "sparse", "shaped")
@@ -205,21 +205,13 @@ def main(argv: list[str] | None = None) -> int:
             """One line per finished episode: its return, Meta-World's, and the env's success."""
 
             def _on_training_start(self) -> None:
-                self.ret, self.env_ret = np.zeros(args.envs), np.zeros(args.envs)
-                self.won = np.zeros(args.envs, bool)
+                self.tally = Tally(args.envs)
 
             def _on_step(self) -> bool:
-                self.ret += self.locals["rewards"]
-                for i, info in enumerate(self.locals["infos"]):
-                    self.env_ret[i] += info["env_reward"]
-                    self.won[i] |= bool(info.get("success", 0.0))
-                    if self.locals["dones"][i]:
-                        row = {"env_steps": self.num_timesteps, "return": float(self.ret[i])}
-                        row["env_return"] = float(self.env_ret[i])  # Meta-World's shaped reward
-                        row["success"] = bool(self.won[i])
-                        log.write(json.dumps(row) + "\n")
-                        log.flush()
-                        self.ret[i], self.env_ret[i], self.won[i] = 0.0, 0.0, False
+                got = self.locals
+                for row in self.tally.step(got["rewards"], got["infos"], got["dones"]):
+                    log.write(json.dumps({"env_steps": self.num_timesteps, **row}) + "\n")
+                    log.flush()
                 return True
 
         whole = args.horizon * args.envs  # a chunk of whole episodes of every env
